@@ -1,0 +1,1 @@
+"""Surgical tasks with scripted experts and injectable failure modes (the scenarios issue)."""

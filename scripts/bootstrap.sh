@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Create .venv with a Python 3.12 found on this machine and install dvrk-twin into it (editable,
+# with the dev tools). Safe to rerun: it only (re)installs when pyproject.toml changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+venv=.venv
+stamp=$venv/.installed
+
+find_python() {
+  if command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null; then
+    command -v python3.12; return
+  fi
+  if command -v pyenv >/dev/null 2>&1; then
+    local v
+    for v in $(pyenv versions --bare 2>/dev/null | grep -E '^3\.12(\.|$)' | sort -V -r); do
+      PYENV_VERSION=$v pyenv which python3.12 2>/dev/null && return
+    done
+  fi
+  for p in "$HOME"/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do
+    [ -x "$p" ] && { echo "$p"; return; }
+  done
+  echo "error: dvrk-twin needs Python 3.12 (lerobot 0.6.1 requires it); install it, e.g. 'pyenv install 3.12'" >&2
+  exit 1
+}
+
+# torchcodec (used by lerobot's datasets) needs FFmpeg's shared libraries; install them where we can.
+if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && ! ldconfig -p | grep -q libavformat.so.59; then
+  echo "installing FFmpeg libraries for torchcodec (apt-get) ..."
+  (apt-get install -y -q libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4 >/dev/null 2>&1 \
+    || { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4 >/dev/null 2>&1; }) \
+    || echo "warning: FFmpeg libraries not installed; lerobot falls back to pyav" >&2
+fi
+
+if [ ! -x $venv/bin/python ]; then
+  py=$(find_python)
+  echo "creating $venv with $py"
+  "$py" -m venv $venv
+fi
+if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ]; then
+  echo "installing dvrk-twin and its dependencies into $venv (first time: about 6 minutes) ..."
+  $venv/bin/python -m pip install --progress-bar on -q -e ".[dev]"
+  touch $stamp
+fi

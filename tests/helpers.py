@@ -1,0 +1,22 @@
+"""Helpers shared by the tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twin.constants import JOINT_LOWER, JOINT_UPPER
+
+
+def random_joints(rng: np.random.Generator, n: int, margin: float = 0.05) -> np.ndarray:
+    """`(n, 6)` joint positions inside the limits, `margin` of each range kept free; insertion
+    at least 50 mm so the tool is past the cannula."""
+    span = JOINT_UPPER - JOINT_LOWER
+    low, high = JOINT_LOWER + margin * span, JOINT_UPPER - margin * span
+    low[2] = max(low[2], 0.05)
+    return rng.uniform(low, high, size=(n, 6))
+
+
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle (rad) of the rotation between the rotation parts of two 4x4 poses."""
+    r = a[:3, :3].T @ b[:3, :3]
+    return float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))

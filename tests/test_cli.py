@@ -1,0 +1,63 @@
+"""The `twin` command line: help, version, `twin sim`, and one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import pytest
+
+import twin
+
+
+def run_twin(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_help_and_version() -> None:
+    help_ = run_twin("--help")
+    assert help_.returncode == 0 and "sim" in help_.stdout
+    version = run_twin("--version")
+    assert version.returncode == 0 and version.stdout.strip() == f"dvrk-twin {twin.__version__}"
+
+
+def test_sim_writes_a_video_of_both_views_and_the_first_frame(tmp_path: Path) -> None:
+    result = run_twin("sim", "--seed", "1", "--steps", "6", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    video = cv2.VideoCapture(str(tmp_path / "sim.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    assert (video.get(cv2.CAP_PROP_FRAME_WIDTH), video.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (448, 224)
+    first = cv2.imread(str(tmp_path / "first_frame.png"))
+    assert first.shape == (224, 448, 3)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("sim", "--steps", "-3"), "non-negative integer"),
+        (("sim", "--steps", "0"), "positive integer"),
+        (("sim", "--seed", "abc"), "expected an integer"),
+        (("fly",), "invalid choice"),
+        (("sim", "--bogus"), "unrecognized arguments"),
+    ],
+)
+def test_bad_arguments_give_one_line_and_a_non_zero_exit(
+    args: tuple[str, ...], message: str
+) -> None:
+    result = run_twin(*args)
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_an_unwritable_output_folder_is_a_one_line_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = run_twin("sim", "--steps", "2", "--out", str(blocker / "sub"))
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines()[-1].startswith("twin: error:")
+    assert "Traceback" not in result.stderr
