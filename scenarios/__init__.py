@@ -1,1 +1,11 @@
-"""Surgical tasks with scripted experts and injectable failure modes (the scenarios issue)."""
+"""Surgical tasks with scripted experts and injectable failure modes.
+
+Importing the package registers every task (`TASKS`) and failure mode (`FAILURES`, under
+`task/failure`); `Scenario(name)` runs one of them.
+"""
+
+from scenarios import failures, needle_pickup, ring_over_post  # noqa: F401  (registration)
+from scenarios.base import FAILURES, TASKS
+from scenarios.scenario import Scenario, resolve
+
+__all__ = ["FAILURES", "TASKS", "Scenario", "resolve"]

@@ -66,7 +66,10 @@ def pose_matrix(position: np.ndarray, quaternion_xyzw: np.ndarray) -> np.ndarray
 
 
 def link_pose(client: int, body: int, link: int) -> np.ndarray:
-    """World pose (4x4) of a link's URDF frame."""
+    """World pose (4x4) of a link's URDF frame; link -1 is the body's base."""
+    if link == -1:
+        position, orientation = pb.getBasePositionAndOrientation(body, physicsClientId=client)
+        return pose_matrix(np.asarray(position), np.asarray(orientation))
     state = pb.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=client)
     return pose_matrix(np.asarray(state[4]), np.asarray(state[5]))
 

@@ -2,7 +2,10 @@
 
 Examples:
     twin --version
+    twin list
     twin sim --seed 0 --steps 60 --out runs/sim
+    twin demo --task ring_over_post --episodes 50 --out data/demos/ring_over_post
+    twin demo --scenario ring_drop --episodes 20 --out data/failures/ring_drop
 """
 
 from __future__ import annotations
@@ -48,6 +51,51 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario(text: str) -> str:
+    from scenarios.scenario import resolve
+
+    try:
+        return str(resolve(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _task(text: str) -> str:
+    from scenarios.base import TASKS
+
+    try:
+        TASKS.get(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from scenarios.base import TASKS
+    from scenarios.scenario import failure_names
+
+    print("tasks and their failure modes (scenario = task/failure, or task for nominal):")
+    for task in TASKS.names():
+        print(f"  {task}: {', '.join(failure_names(task))}")
+    print("interventions: none yet")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from twin.recording import record
+
+    if (args.task is None) == (args.scenario is None):
+        raise ValueError("give exactly one of --task and --scenario")
+    name = args.scenario or f"{args.task}/nominal"
+    out = args.out or Path("data") / "demos" / name.replace("/", "_")
+    result = record(name, out, args.episodes, seed=args.seed, keep=args.keep)
+    print(
+        f"kept {result.kept} of {result.attempted} episodes of {name}; {result.root} now holds "
+        f"{result.total_episodes}"
+    )
+    return 0 if result.kept == args.episodes else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twin", description="dvrk-twin: a digital twin of the dVRK PSM.")
     parser.add_argument("--version", action="version", version=f"dvrk-twin {twin.__version__}")
@@ -57,6 +105,26 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--steps", type=_positive_int, default=60, help="control steps of 0.1 s")
     sim.add_argument("--out", type=Path, default=Path("runs/sim"), help="output folder")
     sim.set_defaults(handler=_cmd_sim)
+
+    listing = sub.add_parser("list", help="list the tasks, failure modes and interventions")
+    listing.set_defaults(handler=_cmd_list)
+
+    demo = sub.add_parser("demo", help="record scripted-expert episodes as a LeRobotDataset")
+    demo.add_argument("--task", type=_task, help="record nominal episodes of this task")
+    demo.add_argument(
+        "--scenario", type=_scenario, help="record rollouts of a scenario (task/failure)"
+    )
+    demo.add_argument("--episodes", type=_positive_int, default=50, help="episodes to keep")
+    demo.add_argument("--out", type=Path, help="dataset folder (appends when it exists)")
+    demo.add_argument(
+        "--seed", type=_non_negative_int, help="first seed (default: after the last one)"
+    )
+    demo.add_argument(
+        "--keep",
+        choices=("success", "failure", "all"),
+        help="outcomes to keep (default: success, or failure with an injected failure)",
+    )
+    demo.set_defaults(handler=_cmd_demo)
     return parser
 
 

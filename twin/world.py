@@ -6,6 +6,8 @@ nothing uses PyBullet's implicit default client.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from twin.arm import PSM, link_pose
@@ -26,6 +28,8 @@ TRAY_HALF_EXTENTS = (0.09, 0.09, 0.002)
 TRAY_TEXTURE = PSM_URDF.parent.parent / "textures" / "tray_grid.png"
 """A silicone training pad with a grid, so that camera motion shows in the images."""
 TABLE_HALF_EXTENTS = (0.6, 0.6, 0.02)
+TABLE_TOP = -2 * TRAY_HALF_EXTENTS[2]
+"""The table around the tray is lower than the work surface by the tray's thickness."""
 
 
 class World:
@@ -44,12 +48,15 @@ class World:
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.steps = 0
+        self.substep_hooks: list[Callable[[int], None]] = []
         c = self.client
         pb.resetSimulation(physicsClientId=c)
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
         pb.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=c)
         pb.setPhysicsEngineParameter(numSolverIterations=100, physicsClientId=c)
-        self.table = self._box(TABLE_HALF_EXTENTS, (0.0, 0.0, -0.004 - 0.02), (0.42, 0.44, 0.47))
+        self.table = self._box(
+            TABLE_HALF_EXTENTS, (0.0, 0.0, TABLE_TOP - TABLE_HALF_EXTENTS[2]), (0.42, 0.44, 0.47)
+        )
         self.tray = self._box(TRAY_HALF_EXTENTS, (0.0, 0.0, -0.002), (1.0, 1.0, 1.0))
         texture = pb.loadTexture(str(TRAY_TEXTURE), physicsClientId=c)
         pb.changeVisualShape(self.tray, -1, textureUniqueId=texture, physicsClientId=c)
@@ -84,10 +91,13 @@ class World:
         return self.steps * CONTROL_PERIOD
 
     def step(self) -> None:
-        """Advance one control period: the arm's setpoints are applied at every physics step."""
+        """Advance one control period: the arm's setpoints are applied at every physics step,
+        after which each of `substep_hooks` is called with the control step's index."""
         for _ in range(SUBSTEPS):
             self.psm._apply()
             pb.stepSimulation(physicsClientId=self.client)
+            for hook in self.substep_hooks:
+                hook(self.steps)
         self.steps += 1
 
     def render(self, camera: str) -> np.ndarray:

@@ -1,0 +1,110 @@
+"""The interfaces of tasks and failure modes, and their registries.
+
+A `Task` builds its objects into a `World`, gives a scripted expert and evaluates success. A
+`FailureMode` perturbs the scene, the actuators or the sensors of a running task from its onset.
+Both draw every random choice from the world's seeded generator.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+import numpy as np
+
+from scenarios.expert import WaypointExpert
+from scenarios.grasp import Grasp
+from twin.arm import link_pose
+from twin.registry import Registry
+from twin.world import World
+
+
+class Task(ABC):
+    """A surgical task in the twin. Subclasses document Task description / Randomisations /
+    Success conditions in their docstring."""
+
+    name: ClassVar[str]
+    instruction: ClassVar[str]
+    """The natural-language task string stored with every recorded frame."""
+    max_steps: ClassVar[int]
+    """Episode limit in control steps (0.1 s each)."""
+    surface_height: ClassVar[float]
+    """World height (m) of the surface the object lies on."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self.object: int = -1
+        self.grasp: Grasp
+
+    @abstractmethod
+    def build(self, rng: np.random.Generator) -> None:
+        """Add the task's objects at randomised poses; set `self.object` and `self.grasp`."""
+
+    @abstractmethod
+    def expert(self, rng: np.random.Generator) -> WaypointExpert:
+        """A scripted expert planned from the current state, with small noise from `rng`."""
+
+    @abstractmethod
+    def evaluate(self) -> dict[str, bool]:
+        """Named flags: at least `success` and `failed` (= not success), and the task's own."""
+
+    @abstractmethod
+    def in_transport(self) -> bool:
+        """True while the object is held and carried (lifted, not yet at its goal)."""
+
+    def object_position(self) -> np.ndarray:
+        """World position `(3,)` of the task's object (its body origin)."""
+        return link_pose(self.world.client, self.object, -1)[:3, 3]
+
+
+class FailureMode:
+    """A failure injected into a running task.
+
+    The onset is drawn at reset from `onset_window` (control steps); the failure fires at the
+    first step at or after it at which `ready()` holds, and that step is recorded in `onset`
+    (ground truth for time to detection). Failures that act from the start have the window (0, 0).
+    The hooks below do nothing unless a subclass overrides them.
+    """
+
+    name: ClassVar[str]
+    onset_window: ClassVar[tuple[int, int]] = (0, 0)
+
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
+        self.task, self.rng = task, rng
+        low, high = self.onset_window
+        self.planned_onset = int(rng.integers(low, high + 1))
+        self.onset: int | None = None
+
+    def ready(self) -> bool:
+        """Whether the failure can fire now (e.g. the object is held)."""
+        return True
+
+    def setup(self) -> None:
+        """Change the scene after the task is built (before the first step)."""
+
+    def fire(self, step: int) -> None:
+        """Called once, at the onset."""
+
+    def actuate(self, step: int, q: np.ndarray, jaw: float) -> tuple[np.ndarray, float]:
+        """The joint and jaw targets the arm really executes for the commanded ones."""
+        return q, jaw
+
+    def after_step(self, step: int) -> None:
+        """Scene effects after each control step from the onset on."""
+
+    def tick(self, step: int) -> None:
+        """Fire at the onset, then run the per-step effects."""
+        if self.onset is None and step >= self.planned_onset and self.ready():
+            self.onset = step
+            self.fire(step)
+        if self.onset is not None:
+            self.after_step(step)
+
+    @property
+    def active(self) -> bool:
+        return self.onset is not None
+
+
+TASKS: Registry[type[Task]] = Registry("task")
+FAILURES: Registry[type[FailureMode]] = Registry("scenario")
+"""Failure modes under their qualified names, `task/failure`."""

@@ -1,0 +1,136 @@
+"""Ring over post."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenarios.base import TASKS, Task
+from scenarios.expert import Waypoint, WaypointExpert, pose, top_down_grasp_rotation
+from scenarios.grasp import Grasp
+from scenarios.objects import (
+    BOARD_HALF_EXTENTS,
+    BOARD_RGBA,
+    POST_HEIGHT,
+    POST_RADIUS,
+    RING_RADIUS,
+    RING_TUBE,
+    make_box,
+    make_post,
+    make_ring,
+)
+from twin.bullet import pb
+
+BOARD_CENTRE = np.array([0.005, 0.005])
+BOARD_TOP = 2 * BOARD_HALF_EXTENTS[2]
+GRASP_DEPTH = 0.005
+CARRY_CLEARANCE = 0.008
+"""Height of the ring's underside above the post's top while carried."""
+ENCIRCLE_TOLERANCE = RING_RADIUS - RING_TUBE - POST_RADIUS + 0.0005
+"""Largest distance of the ring's centre from the post's axis with the post through the hole."""
+RESTS_LOW = 0.012
+"""The ring's centre must be at most this high above the board at the end."""
+
+
+@TASKS.register("ring_over_post")
+class RingOverPost(Task):
+    """Put a ring over a post.
+
+    Task description: a ring (7 mm radius, 3 mm tube) lies flat on a board next to a vertical post
+    (2.5 mm radius, 25 mm tall). The PSM grasps the ring's rim on the side away from the post,
+    lifts it above the post, carries it over the post, lowers it so the post passes through the
+    hole, releases it and withdraws.
+    Randomisations: the post's position (±6 mm in x and y); the ring's distance from the post
+    (26-34 mm) and direction (±40° around the post's -x side); the expert's grasp point (±0.4 mm),
+    grasp depth (±0.7 mm) and speeds (±15%).
+    Success conditions: at the end the ring is released, the post passes through it (its centre
+    within 3.5 mm of the post's axis) and it rests low on the post (centre at most 12 mm above
+    the board).
+
+    The board is foam: the jaw fingers may sink into it (their collisions with it are off).
+    """
+
+    name = "ring_over_post"
+    instruction = "Grasp the ring, carry it over the post and lower it onto the post."
+    max_steps = 90
+    surface_height = BOARD_TOP
+
+    def build(self, rng: np.random.Generator) -> None:
+        c = self.world.client
+        self.board = make_box(
+            c, BOARD_HALF_EXTENTS, np.array([*BOARD_CENTRE, BOARD_HALF_EXTENTS[2]]), BOARD_RGBA
+        )
+        post_xy = BOARD_CENTRE + np.array([0.012, 0.0]) + rng.uniform(-0.006, 0.006, size=2)
+        self.post_base = np.array([*post_xy, BOARD_TOP])
+        self.post = make_post(c, self.post_base)
+        distance = float(rng.uniform(0.026, 0.034))
+        direction = np.pi + float(rng.uniform(-0.7, 0.7))
+        self.place_ring(post_xy + distance * np.array([np.cos(direction), np.sin(direction)]))
+
+    def place_ring(self, centre_xy: np.ndarray) -> None:
+        """Put the ring flat on the board with its centre at `centre_xy`."""
+        c = self.world.client
+        self.object = make_ring(c, np.array([*centre_xy, BOARD_TOP + RING_TUBE]), 0.0)
+        for finger in ("jaw_left_link", "jaw_right_link"):
+            link = self.world.psm.link_index[finger]
+            pb.setCollisionFilterPair(
+                self.world.psm.body, self.board, link, -1, 0, physicsClientId=c
+            )
+        self.grasp = Grasp(self.world.psm, self.object)
+        self.world.substep_hooks.append(self.grasp.update)
+
+    def post_position(self) -> np.ndarray:
+        """World position of the post's bottom centre."""
+        position, _ = pb.getBasePositionAndOrientation(self.post, physicsClientId=self.world.client)
+        return np.asarray(position) - [0.0, 0.0, POST_HEIGHT / 2]
+
+    def expert(self, rng: np.random.Generator) -> WaypointExpert:
+        psm = self.world.psm
+        ring = self.object_position()
+        post = self.post_position()
+        away = ring[:2] - post[:2]
+        away /= np.linalg.norm(away)
+        offset = RING_RADIUS * away  # rim point, relative to the ring's centre
+        rim = np.array([*(ring[:2] + offset), ring[2]]) + np.append(rng.normal(0.0, 0.0004, 2), 0.0)
+        rotation = top_down_grasp_rotation(np.array([-away[1], away[0]]), psm.measured_cp()[:3, 0])
+        depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))
+        speed = float(rng.uniform(0.85, 1.15))
+        grasp_z = rim[2] + depth
+        carry_z = post[2] + POST_HEIGHT + CARRY_CLEARANCE + RING_TUBE + depth
+        over = post[:2] + offset
+        lower_z = BOARD_TOP + 0.006 + depth
+        return WaypointExpert(
+            psm,
+            [
+                Waypoint("approach", pose(rotation, rim + [0, 0, 0.02 + depth]), 1.2, 0.04 * speed),
+                Waypoint("descend", pose(rotation, [*rim[:2], grasp_z]), 1.2, 0.02 * speed),
+                Waypoint("close", pose(rotation, [*rim[:2], grasp_z]), -0.2, 0.02, dwell=3),
+                Waypoint("lift", pose(rotation, [*rim[:2], carry_z]), -0.2, 0.03 * speed),
+                Waypoint("carry", pose(rotation, [*over, carry_z]), -0.2, 0.03 * speed),
+                Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed),
+                Waypoint("release", pose(rotation, [*over, lower_z]), 1.0, 0.02, dwell=3),
+                Waypoint("withdraw", pose(rotation, [*over, carry_z]), 1.0, 0.03 * speed),
+                Waypoint("rest", pose(rotation, [*over, carry_z]), 1.0, 0.03, dwell=10**6),
+            ],
+        )
+
+    def _ring_to_post(self) -> float:
+        return float(np.linalg.norm(self.object_position()[:2] - self.post_position()[:2]))
+
+    def evaluate(self) -> dict[str, bool]:
+        released = not self.grasp.held
+        encircles = bool(self._ring_to_post() <= ENCIRCLE_TOLERANCE)
+        low = bool(self.object_position()[2] - BOARD_TOP <= RESTS_LOW)
+        grasped = any(e.kind == "made" for e in self.grasp.events)
+        success = bool(released and encircles and low)
+        return {
+            "success": success,
+            "failed": not success,
+            "grasped": grasped,
+            "released": released,
+            "encircles": encircles,
+            "rests_low": low,
+        }
+
+    def in_transport(self) -> bool:
+        lifted = self.object_position()[2] - BOARD_TOP > RING_TUBE + 0.006
+        return self.grasp.held and lifted and self._ring_to_post() > 0.01

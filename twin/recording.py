@@ -1,0 +1,227 @@
+"""Recording scenario rollouts as LeRobotDataset v3 folders, with lerobot's own writer.
+
+Every frame holds both camera images (224x224 RGB, stored as images in the parquet files), the
+state (6 joints + jaw), the 7-D joint-target action, the task string, and the per-frame fields the
+studies need: the episode's `seed`, `failure_onset` (control step, -1 for none), whether the
+failure is `failure_active` at that frame, and the episode's final `success`.
+
+Episodes are buffered in memory and written whole when they end, so an interruption loses at most
+the episode in progress; `twin_recording.json` beside the dataset lists the seeds recorded so far,
+and recording into an existing folder appends.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import datasets
+import numpy as np
+from tqdm import tqdm
+
+from scenarios.scenario import Scenario
+from twin.constants import (
+    ACTION,
+    CONTROL_PERIOD,
+    IMAGE_SIZE,
+    JOINT_NAMES,
+    OBS_IMAGE_FIXED,
+    OBS_IMAGE_WRIST,
+    OBS_STATE,
+)
+
+SIDECAR = "twin_recording.json"
+FPS = round(1.0 / CONTROL_PERIOD)
+STATE_NAMES = [*JOINT_NAMES, "jaw"]
+EXTRA_FIELDS = ("seed", "failure_onset", "failure_active", "success")
+
+
+def features() -> dict[str, dict]:
+    """The LeRobotDataset feature spec of a twin recording."""
+    image = {
+        "dtype": "image",
+        "shape": (IMAGE_SIZE, IMAGE_SIZE, 3),
+        "names": ["height", "width", "channel"],
+    }
+    vector = {"dtype": "float32", "shape": (7,), "names": STATE_NAMES}
+    scalar = {"dtype": "int64", "shape": (1,), "names": None}
+    return {
+        OBS_IMAGE_FIXED: image,
+        OBS_IMAGE_WRIST: dict(image),
+        OBS_STATE: vector,
+        ACTION: dict(vector),
+        **{name: dict(scalar) for name in EXTRA_FIELDS},
+    }
+
+
+Policy = Callable[[Scenario, dict[str, np.ndarray]], np.ndarray]
+"""Chooses the 7-D action from the scenario and its observation."""
+
+
+def expert_policy(scenario: Scenario, observation: dict[str, np.ndarray]) -> np.ndarray:
+    return scenario.expert_action()
+
+
+@dataclass
+class Episode:
+    """A rolled-out episode: frames `(obs, action)` and its outcome."""
+
+    seed: int
+    frames: list[tuple[dict[str, np.ndarray], np.ndarray]] = field(default_factory=list)
+    flags: dict[str, bool] = field(default_factory=dict)
+    failure_onset: int | None = None
+
+
+def rollout(scenario: Scenario, seed: int, policy: Policy = expert_policy) -> Episode:
+    """Run one episode of `scenario` for `seed`, observing every step."""
+    scenario.reset(seed)
+    episode = Episode(seed)
+    while not scenario.done:
+        observation = scenario.observe()
+        action = np.asarray(policy(scenario, observation), dtype=np.float32)
+        episode.frames.append((observation, action))
+        scenario.step(action)
+    episode.flags = scenario.evaluate()
+    episode.failure_onset = scenario.failure_onset
+    return episode
+
+
+@dataclass(frozen=True)
+class RecordingResult:
+    root: Path
+    kept: int
+    attempted: int
+    total_episodes: int
+
+
+class Recorder:
+    """Appends episodes of one scenario to a LeRobotDataset at `root` (created if missing)."""
+
+    def __init__(self, root: Path, scenario_name: str, instruction: str) -> None:
+        self.root = Path(root)
+        self.scenario_name, self.instruction = scenario_name, instruction
+        sidecar = self.root / SIDECAR
+        if (self.root / "meta" / "info.json").exists():
+            if not sidecar.exists():
+                raise ValueError(f"{self.root} holds a dataset that dvrk-twin did not record")
+            self.meta = json.loads(sidecar.read_text())
+            if self.meta["task"] != instruction:
+                raise ValueError(
+                    f"{self.root} holds episodes of {self.meta['scenario']!r}; cannot append "
+                    f"{scenario_name!r} (another task)"
+                )
+            self.dataset = _lerobot().resume(repo_id=self.meta["repo_id"], root=self.root)
+        else:
+            if self.root.exists() and any(self.root.iterdir()):
+                raise ValueError(
+                    f"{self.root} exists and is not a dvrk-twin dataset; choose another --out"
+                )
+            repo_id = f"dvrk-twin/{scenario_name.replace('/', '_')}"
+            self.meta = {
+                "repo_id": repo_id,
+                "scenario": scenario_name,
+                "task": instruction,
+                "seeds": [],
+            }
+            self.dataset = _lerobot().create(
+                repo_id=repo_id,
+                fps=FPS,
+                features=features(),
+                root=self.root,
+                robot_type="dvrk_psm",
+                use_videos=False,
+            )
+            self._write_sidecar()
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(self.meta["seeds"])
+
+    def add(self, episode: Episode) -> None:
+        onset = -1 if episode.failure_onset is None else episode.failure_onset
+        success = int(episode.flags["success"])
+        for step, (observation, action) in enumerate(episode.frames):
+            active = int(onset >= 0 and step >= onset)
+            frame = {
+                **observation,
+                ACTION: action,
+                "seed": np.array([episode.seed]),
+                "failure_onset": np.array([onset]),
+                "failure_active": np.array([active]),
+                "success": np.array([success]),
+                "task": self.instruction,
+            }
+            self.dataset.add_frame(frame)
+        self.dataset.save_episode()
+        self.meta["seeds"].append(episode.seed)
+        self._write_sidecar()
+
+    def _write_sidecar(self) -> None:
+        (self.root / SIDECAR).parent.mkdir(parents=True, exist_ok=True)
+        (self.root / SIDECAR).write_text(json.dumps(self.meta, indent=2))
+
+    def close(self) -> None:
+        if self.dataset.has_pending_frames():
+            self.dataset.clear_episode_buffer()
+        self.dataset.finalize()
+
+
+def _lerobot():  # type: ignore[no-untyped-def]
+    logging.getLogger("lerobot").setLevel(logging.WARNING)
+    datasets.disable_progress_bars()
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset
+
+
+KEEP_CHOICES = ("success", "failure", "all")
+
+
+def record(
+    scenario_name: str,
+    root: Path,
+    episodes: int,
+    *,
+    seed: int | None = None,
+    keep: str | None = None,
+    policy: Policy = expert_policy,
+    max_attempts_factor: int = 3,
+) -> RecordingResult:
+    """Record `episodes` kept episodes of `scenario_name` into `root`.
+
+    Seeds are tried upwards from `seed` (default: one past the largest seed already recorded),
+    skipping recorded ones. `keep` chooses which outcomes are saved: `success` (the default for
+    nominal scenarios), `failure` (the default with an injected failure: rollouts that really
+    failed) or `all`.
+    """
+    scenario = Scenario(scenario_name)
+    if keep is None:
+        keep = "failure" if scenario.name.failure else "success"
+    if keep not in KEEP_CHOICES:
+        raise ValueError(f"unknown keep {keep!r}; valid: {', '.join(KEEP_CHOICES)}")
+    recorder = Recorder(root, str(scenario.name), scenario.task_cls.instruction)
+    done = set(recorder.seeds)
+    next_seed = seed if seed is not None else (max(done) + 1 if done else 0)
+    kept = attempted = 0
+    try:
+        with tqdm(total=episodes, desc=f"recording {scenario.name}", unit="episode") as bar:
+            while kept < episodes and attempted < max_attempts_factor * episodes:
+                if next_seed in done:
+                    next_seed += 1
+                    continue
+                episode = rollout(scenario, next_seed, policy)
+                attempted += 1
+                next_seed += 1
+                success = episode.flags["success"]
+                if keep == "all" or (keep == "success") == success:
+                    recorder.add(episode)
+                    kept += 1
+                    bar.update(1)
+                bar.set_postfix(attempted=attempted)
+    finally:
+        recorder.close()
+        scenario.close()
+    return RecordingResult(root, kept, attempted, len(recorder.seeds))
