@@ -61,3 +61,10 @@ def test_an_unwritable_output_folder_is_a_one_line_error(tmp_path: Path) -> None
     assert result.returncode == 1
     assert result.stderr.strip().splitlines()[-1].startswith("twin: error:")
     assert "Traceback" not in result.stderr
+
+
+def test_list_names_tasks_and_failure_modes() -> None:
+    result = run_twin("list")
+    assert result.returncode == 0
+    assert "ring_over_post: blood_occlusion, insecure_grasp, lateral_grasp_drift" in result.stdout
+    assert "needle_pickup: blood_occlusion, execution_mismatch" in result.stdout

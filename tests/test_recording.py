@@ -1,0 +1,102 @@
+"""`twin demo` recordings: LeRobotDataset v3 that lerobot reloads, appends, failure fields,
+interruption safety."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.recording import SIDECAR, features, record
+
+
+def load(root: Path) -> LeRobotDataset:
+    meta = json.loads((root / SIDECAR).read_text())
+    return LeRobotDataset(meta["repo_id"], root=root)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("demos") / "needle"
+    result = record("needle_pickup", root, 2, seed=0)
+    assert (result.kept, result.attempted, result.total_episodes) == (2, 2, 2)
+    return root
+
+
+def test_dataset_reloads_with_the_declared_features(demos: Path) -> None:
+    dataset = load(demos)
+    assert dataset.num_episodes == 2
+    assert dataset.fps == 10
+    for name, spec in features().items():
+        assert dataset.features[name]["dtype"] == spec["dtype"]
+        assert tuple(dataset.features[name]["shape"]) == tuple(spec["shape"])
+    frame = dataset[3]
+    assert frame[OBS_IMAGE_FIXED].shape == (3, 224, 224)
+    assert frame[OBS_IMAGE_WRIST].shape == (3, 224, 224)
+    assert frame[OBS_STATE].shape == (7,) and frame[ACTION].shape == (7,)
+    assert frame["task"] == "Pick up the needle from the tissue pad and lift it."
+    assert int(frame["failure_onset"]) == -1 and int(frame["success"]) == 1
+    assert sorted({int(s) for s in dataset.hf_dataset["seed"]}) == [0, 1]
+
+
+def test_recording_again_appends_new_seeds(demos: Path) -> None:
+    result = record("needle_pickup", demos, 1)
+    assert result.total_episodes == 3
+    assert json.loads((demos / SIDECAR).read_text())["seeds"] == [0, 1, 2]
+    assert load(demos).num_episodes == 3
+
+
+def test_another_task_cannot_be_appended(demos: Path) -> None:
+    with pytest.raises(ValueError, match="cannot append"):
+        record("ring_over_post", demos, 1)
+
+
+def test_failed_rollouts_are_recorded_with_their_onset(tmp_path: Path) -> None:
+    root = tmp_path / "drops"
+    record("needle_drop", root, 1, seed=0)
+    dataset = load(root)
+    onset = np.asarray(dataset.hf_dataset["failure_onset"]).ravel()
+    active = np.asarray(dataset.hf_dataset["failure_active"]).ravel()
+    assert onset[0] >= 21 and np.all(onset == onset[0])
+    np.testing.assert_array_equal(active, np.arange(len(active)) >= onset[0])
+    assert np.all(np.asarray(dataset.hf_dataset["success"]) == 0)
+
+
+def test_an_interrupted_recording_keeps_the_finished_episodes(tmp_path: Path) -> None:
+    root = tmp_path / "interrupted"
+    calls = {"n": 0}
+
+    def interrupting_expert(scenario, observation):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] > 60 + 10:  # first episode (60 steps) done, second in progress
+            raise KeyboardInterrupt
+        return scenario.expert_action()
+
+    with pytest.raises(KeyboardInterrupt):
+        record("needle_pickup", root, 3, seed=0, policy=interrupting_expert)
+    dataset = load(root)
+    assert dataset.num_episodes == 1
+    assert json.loads((root / SIDECAR).read_text())["seeds"] == [0]
+
+
+def test_demo_cli_refuses_bad_names_in_one_line(tmp_path: Path) -> None:
+    for args, message in [
+        (["--task", "suturing"], "valid: needle_pickup, ring_over_post"),
+        (["--scenario", "insecure_grasp"], "ambiguous"),
+        (["--task", "needle_pickup", "--scenario", "ring_drop"], "exactly one of"),
+    ]:
+        result = subprocess.run(
+            [sys.executable, "-m", "twin.cli", "demo", *args, "--out", str(tmp_path / "x")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert result.returncode != 0
+        assert message in result.stderr and "Traceback" not in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
