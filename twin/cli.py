@@ -6,6 +6,8 @@ Examples:
     twin sim --seed 0 --steps 60 --out runs/sim
     twin demo --task ring_over_post --episodes 50 --out data/demos/ring_over_post
     twin demo --scenario ring_drop --episodes 20 --out data/failures/ring_drop
+    twin train policy --task ring_over_post
+    twin eval policy --task ring_over_post --episodes 20
 """
 
 from __future__ import annotations
@@ -96,6 +98,64 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0 if result.kept == args.episodes else 1
 
 
+def _encoder(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from twin.encoder import Encoder
+
+    return Encoder(args.encoder, weights=args.encoder_weights)
+
+
+def _policy_size(name: str):  # type: ignore[no-untyped-def]
+    from policy.dino_act import TINY, PolicySize
+
+    return TINY if name == "tiny" else PolicySize()
+
+
+def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from policy.train import TrainConfig
+    from twin.policy_runs import train_policy_run
+
+    encoder = _encoder(args)
+    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, seed=args.seed)
+    out = train_policy_run(
+        args.task,
+        demos=args.demos,
+        episodes=args.episodes,
+        out=args.out,
+        encoder=encoder,
+        size=_policy_size(args.size),
+        config=config,
+    )
+    print(f"policy for {args.task} written to {out} (encoder {encoder.identity})")
+    return 0
+
+
+def _cmd_eval_policy(args: argparse.Namespace) -> int:
+    import datetime
+
+    from twin.policy_runs import default_checkpoint, eval_policy_run
+
+    encoder = _encoder(args)
+    checkpoint = args.checkpoint or default_checkpoint(args.task, encoder.identity)
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d/%H%M%S")
+    out = args.out or Path("runs") / "eval" / args.task / stamp
+    metrics = eval_policy_run(args.task, checkpoint, args.episodes, args.seed, out, encoder)
+    print(
+        f"{args.task}: success {metrics['success']}/{metrics['episodes']} "
+        f"({100 * metrics['success_rate']:.0f}%) with encoder {encoder.identity}; "
+        f"metrics and videos in {out}"
+    )
+    return 0
+
+
+def _add_encoder_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--encoder", default="dinov2_vits14", help="visual encoder (registry name)")
+    parser.add_argument(
+        "--encoder-weights",
+        type=Path,
+        help="pretrained weights file (default: $DVRK_TWIN_ENCODER_WEIGHTS, then the hub cache)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twin", description="dvrk-twin: a digital twin of the dVRK PSM.")
     parser.add_argument("--version", action="version", version=f"dvrk-twin {twin.__version__}")
@@ -125,6 +185,38 @@ def build_parser() -> argparse.ArgumentParser:
         help="outcomes to keep (default: success, or failure with an injected failure)",
     )
     demo.set_defaults(handler=_cmd_demo)
+
+    train = sub.add_parser("train", help="train a model").add_subparsers(
+        dest="what", metavar="WHAT", parser_class=_Parser, required=True
+    )
+    train_policy = train.add_parser("policy", help="train DINOv2-ACT on expert demonstrations")
+    train_policy.add_argument("--task", type=_task, required=True)
+    train_policy.add_argument("--demos", type=Path, help="demonstrations (recorded if missing)")
+    train_policy.add_argument("--episodes", type=_positive_int, default=50, help="demonstrations")
+    train_policy.add_argument("--steps", type=_positive_int, default=3000, help="training steps")
+    train_policy.add_argument("--batch-size", type=_positive_int, default=16)
+    train_policy.add_argument("--seed", type=_non_negative_int, default=0)
+    train_policy.add_argument(
+        "--size",
+        choices=("default", "tiny"),
+        default="default",
+        help="model size (tiny: for tests and smoke runs)",
+    )
+    train_policy.add_argument("--out", type=Path, help="checkpoint folder")
+    _add_encoder_options(train_policy)
+    train_policy.set_defaults(handler=_cmd_train_policy)
+
+    evaluate = sub.add_parser("eval", help="evaluate a model").add_subparsers(
+        dest="what", metavar="WHAT", parser_class=_Parser, required=True
+    )
+    eval_policy = evaluate.add_parser("policy", help="closed-loop rollouts on held-out seeds")
+    eval_policy.add_argument("--task", type=_task, required=True)
+    eval_policy.add_argument("--episodes", type=_positive_int, default=20)
+    eval_policy.add_argument("--seed", type=_non_negative_int, default=0)
+    eval_policy.add_argument("--checkpoint", type=Path, help="policy folder (default: the task's)")
+    eval_policy.add_argument("--out", type=Path, help="folder for metrics.json and videos")
+    _add_encoder_options(eval_policy)
+    eval_policy.set_defaults(handler=_cmd_eval_policy)
     return parser
 
 

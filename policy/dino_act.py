@@ -1,0 +1,227 @@
+"""DINOv2-ACT: lerobot's ACT with the shared encoder's patch tokens in place of its ResNet.
+
+`DinoACTPolicy` subclasses `lerobot.policies.act.ACTPolicy`: the backbone becomes a pass-through
+of precomputed patch features `(B, C, 16, 16)` per view, and the 1x1 input projection maps C (384
+for DINOv2 ViT-S/14) to the model width. Everything else is lerobot's: the 2-D sine positions (one
+encoder token per patch per view), the VAE training objective, action chunking and temporal
+ensembling, the normalisation processors and the save format.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
+from lerobot.policies.act.configuration_act import ACTConfig
+from lerobot.policies.act.modeling_act import ACTPolicy
+from lerobot.policies.act.processor_act import make_act_pre_post_processors
+from torch import nn
+
+from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.encoder import check_identity
+
+TWIN_META = "twin_policy.json"
+
+
+@dataclass(frozen=True)
+class PolicySize:
+    """Model size of DINOv2-ACT (lerobot `ACTConfig` fields)."""
+
+    chunk_size: int = 20
+    """Actions predicted per inference (2 s at 10 Hz)."""
+    dim_model: int = 256
+    n_heads: int = 8
+    dim_feedforward: int = 1024
+    n_encoder_layers: int = 2
+    n_decoder_layers: int = 1
+    latent_dim: int = 32
+    kl_weight: float = 10.0
+    dropout: float = 0.1
+    temporal_ensemble_coeff: float | None = 0.01
+    """ACT's temporal ensembling (None: execute chunks open loop, `chunk_size` steps each)."""
+    token_pool: int = 2
+    """Encoder tokens per view: 16x16 patches pooled in `token_pool` blocks. 1 keeps one token
+    per patch (514 encoder tokens; about 5 s per training step of 16 on the 2-core CPU); the
+    default 2 keeps 64 per view (130 tokens), which makes a 30-minute training budget possible."""
+
+    def __post_init__(self) -> None:
+        if self.chunk_size < 1 or self.dim_model % self.n_heads:
+            raise ValueError("chunk_size must be >= 1 and dim_model divisible by n_heads")
+
+
+TINY = PolicySize(chunk_size=4, dim_model=16, n_heads=2, dim_feedforward=32, latent_dim=4)
+"""For tests."""
+
+
+def make_config(feature_dim: int, grid: tuple[int, int], size: PolicySize) -> DinoACTConfig:
+    """An `ACTConfig` for two views of `(feature_dim, *grid)` features, the 7-D state and action."""
+    visual = PolicyFeature(type=FeatureType.VISUAL, shape=(feature_dim, *grid))
+    vector = PolicyFeature(type=FeatureType.STATE, shape=(7,))
+    return DinoACTConfig(
+        token_pool=size.token_pool,
+        input_features={OBS_IMAGE_FIXED: visual, OBS_IMAGE_WRIST: visual, OBS_STATE: vector},
+        output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,))},
+        normalization_mapping={
+            "VISUAL": NormalizationMode.IDENTITY,  # encoder tokens are layer-normalised already
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        },
+        chunk_size=size.chunk_size,
+        n_action_steps=1 if size.temporal_ensemble_coeff is not None else size.chunk_size,
+        temporal_ensemble_coeff=size.temporal_ensemble_coeff,
+        dim_model=size.dim_model,
+        n_heads=size.n_heads,
+        dim_feedforward=size.dim_feedforward,
+        n_encoder_layers=size.n_encoder_layers,
+        n_decoder_layers=size.n_decoder_layers,
+        latent_dim=size.latent_dim,
+        kl_weight=size.kl_weight,
+        dropout=size.dropout,
+        pretrained_backbone_weights=None,
+        device="cpu",
+    )
+
+
+class FeatureMapPassThrough(nn.Module):
+    """Stands in for ACT's backbone: the features are computed once by the shared encoder.
+    With `pool` > 1 each token is the mean of a `pool x pool` block of patches."""
+
+    def __init__(self, pool: int) -> None:
+        super().__init__()
+        self.pool = pool
+
+    def forward(self, features: torch.Tensor) -> dict[str, torch.Tensor]:
+        if self.pool > 1:
+            features = nn.functional.avg_pool2d(features, self.pool)
+        return {"feature_map": features}
+
+
+@PreTrainedConfig.register_subclass("dino_act")
+@dataclass
+class DinoACTConfig(ACTConfig):
+    """`ACTConfig` plus how the encoder's patch grid becomes encoder tokens."""
+
+    token_pool: int = 1
+    """1: one token per patch per view (16x16); 2: one per 2x2 block of patches (8x8)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.token_pool < 1:
+            raise ValueError(f"token_pool must be >= 1, got {self.token_pool}")
+
+
+class DinoACTPolicy(ACTPolicy):
+    """ACT over precomputed encoder patch features `(B, C, 16, 16)` for both views."""
+
+    config_class = DinoACTConfig
+    name = "dino_act"
+
+    def __init__(self, config: DinoACTConfig, **kwargs: object) -> None:
+        super().__init__(config, **kwargs)
+        feature_dim = config.input_features[OBS_IMAGE_FIXED].shape[0]
+        self.model.backbone = FeatureMapPassThrough(config.token_pool)
+        self.model.encoder_img_feat_input_proj = nn.Conv2d(feature_dim, config.dim_model, 1)
+
+
+class CheckpointError(ValueError):
+    """A policy checkpoint that is missing, corrupt or made for another encoder."""
+
+
+@dataclass
+class LoadedPolicy:
+    """A trained policy with lerobot's processors and what it was trained on."""
+
+    policy: DinoACTPolicy
+    preprocessor: object
+    postprocessor: object
+    meta: dict
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    @torch.no_grad()
+    def select_action(
+        self, fixed: torch.Tensor, wrist: torch.Tensor, state: np.ndarray
+    ) -> np.ndarray:
+        """Patch features `(16, 16, C)` of each view and the state `(7,)` -> action `(7,)`."""
+        batch = {
+            OBS_IMAGE_FIXED: fixed.permute(2, 0, 1).float(),
+            OBS_IMAGE_WRIST: wrist.permute(2, 0, 1).float(),
+            OBS_STATE: torch.as_tensor(np.asarray(state), dtype=torch.float32),
+        }
+        batch = self.preprocessor(batch)  # type: ignore[operator]
+        action = self.policy.select_action(batch)
+        action = self.postprocessor(action)  # type: ignore[operator]
+        return action.squeeze(0).numpy().astype(np.float64)
+
+
+def save_policy(
+    directory: Path,
+    policy: DinoACTPolicy,
+    preprocessor,
+    postprocessor,
+    meta: dict,  # type: ignore[no-untyped-def]
+) -> None:
+    """lerobot's save format (config.json, model.safetensors, processors) plus `twin_policy.json`
+    with the encoder identity and the training data."""
+    directory.mkdir(parents=True, exist_ok=True)
+    policy.save_pretrained(directory)
+    preprocessor.save_pretrained(directory)
+    postprocessor.save_pretrained(directory)
+    (directory / TWIN_META).write_text(json.dumps(meta, indent=2, default=str))
+
+
+def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
+    """Load a checkpoint; refuse one that is missing, corrupt or made with another encoder."""
+    from lerobot.processor import PolicyProcessorPipeline
+    from lerobot.processor.converters import (
+        batch_to_transition,
+        policy_action_to_transition,
+        transition_to_batch,
+        transition_to_policy_action,
+    )
+
+    directory = Path(directory)
+    meta_path = directory / TWIN_META
+    if not meta_path.exists():
+        raise CheckpointError(f"{directory} is not a dvrk-twin policy checkpoint (no {TWIN_META})")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{meta_path} is corrupt: {error}") from None
+    check_identity(meta.get("encoder", "?"), encoder_identity, f"policy checkpoint {directory}")
+    try:
+        policy = DinoACTPolicy.from_pretrained(str(directory))
+        preprocessor = PolicyProcessorPipeline.from_pretrained(
+            str(directory),
+            config_filename="policy_preprocessor.json",
+            to_transition=batch_to_transition,
+            to_output=transition_to_batch,
+        )
+        postprocessor = PolicyProcessorPipeline.from_pretrained(
+            str(directory),
+            config_filename="policy_postprocessor.json",
+            to_transition=policy_action_to_transition,
+            to_output=transition_to_policy_action,
+        )
+    except Exception as error:  # noqa: BLE001  (lerobot/safetensors raise many kinds)
+        raise CheckpointError(f"cannot load policy checkpoint {directory}: {error}") from None
+    policy.eval()
+    return LoadedPolicy(policy, preprocessor, postprocessor, meta)
+
+
+def new_policy(feature_dim: int, grid: tuple[int, int], size: PolicySize, stats: dict):  # type: ignore[no-untyped-def]
+    """A fresh policy with lerobot's pre/post processors for dataset `stats`."""
+    config = make_config(feature_dim, grid, size)
+    policy = DinoACTPolicy(config)
+    preprocessor, postprocessor = make_act_pre_post_processors(config, dataset_stats=stats)
+    return policy, preprocessor, postprocessor
+
+
+def size_dict(size: PolicySize) -> dict:
+    return asdict(size)

@@ -1,0 +1,133 @@
+"""Training DINOv2-ACT on cached encoder features of recorded demonstrations."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from policy.dino_act import DinoACTPolicy, PolicySize, new_policy
+from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings; the model size is `PolicySize`."""
+
+    steps: int = 3000
+    batch_size: int = 16
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1 or self.lr <= 0:
+            raise ValueError("steps and batch_size must be >= 1 and lr > 0")
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """Frames of recorded episodes: features per view `(N, 16, 16, C)`, states and actions
+    `(N, 7)`, and each frame's episode index `(N,)`."""
+
+    fixed: np.ndarray
+    wrist: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    episodes: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.states)
+        if not (len(self.fixed) == len(self.wrist) == len(self.actions) == len(self.episodes) == n):
+            raise ValueError("features, states, actions and episode indices differ in length")
+
+    def chunk(self, indices: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Action chunks `(B, size, 7)` starting at each frame and their padding mask
+        `(B, size)`: past an episode's end the last action repeats and is marked as padding."""
+        offsets = indices[:, None] + np.arange(size)[None, :]
+        last = np.searchsorted(self.episodes, self.episodes[indices], side="right") - 1
+        pad = offsets > last[:, None]
+        offsets = np.minimum(offsets, last[:, None])
+        return self.actions[offsets], pad
+
+    def batch(self, indices: np.ndarray, chunk_size: int) -> dict[str, torch.Tensor]:
+        actions, pad = self.chunk(indices, chunk_size)
+        order = np.sort(indices)  # memory-mapped reads are faster in order
+        back = np.argsort(np.argsort(indices))
+        views = {
+            key: torch.from_numpy(np.asarray(array[order], dtype=np.float32)[back]).permute(
+                0, 3, 1, 2
+            )
+            for key, array in ((OBS_IMAGE_FIXED, self.fixed), (OBS_IMAGE_WRIST, self.wrist))
+        }
+        return {
+            **views,
+            OBS_STATE: torch.from_numpy(self.states[indices].astype(np.float32)),
+            ACTION: torch.from_numpy(actions.astype(np.float32)),
+            "action_is_pad": torch.from_numpy(pad),
+        }
+
+
+def stats_of(demos: Demonstrations) -> dict[str, dict[str, np.ndarray]]:
+    """Mean/std (and min/max) of the state and action, for lerobot's normaliser."""
+    out = {}
+    for key, values in ((OBS_STATE, demos.states), (ACTION, demos.actions)):
+        out[key] = {
+            "mean": values.mean(0),
+            "std": np.maximum(values.std(0), 1e-6),
+            "min": values.min(0),
+            "max": values.max(0),
+        }
+    return out
+
+
+@dataclass
+class TrainResult:
+    policy: DinoACTPolicy
+    preprocessor: object
+    postprocessor: object
+    losses: list[float]
+    seconds: float
+
+
+def run_training(
+    demos: Demonstrations, size: PolicySize, config: TrainConfig, log_path: Path | None = None
+) -> TrainResult:
+    """Train a fresh DINOv2-ACT on `demos`; writes one JSON line per step to `log_path`."""
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    policy, preprocessor, postprocessor = new_policy(
+        demos.fixed.shape[-1], demos.fixed.shape[1:3], size, stats_of(demos)
+    )
+    policy.train()
+    optimizer = torch.optim.AdamW(
+        policy.get_optim_params(), lr=config.lr, weight_decay=config.weight_decay
+    )
+    losses: list[float] = []
+    start = time.time()
+    log = log_path.open("w") if log_path else None
+    try:
+        bar = tqdm(range(config.steps), desc="training policy", unit="step")
+        for step in bar:
+            indices = rng.integers(0, len(demos.states), size=config.batch_size)
+            batch = preprocessor(demos.batch(indices, size.chunk_size))  # type: ignore[operator]
+            loss, parts = policy.forward(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
+            optimizer.step()
+            losses.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{losses[-1]:.3f}")
+            if log:
+                log.write(json.dumps({"step": step, "loss": losses[-1], **parts}) + "\n")
+    finally:
+        if log:
+            log.close()
+    policy.eval()
+    return TrainResult(policy, preprocessor, postprocessor, losses, time.time() - start)

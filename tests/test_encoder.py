@@ -1,0 +1,121 @@
+"""The encoder registry, weight loading (timm and torch-hub layouts), identities, shapes."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from twin.encoder import (
+    ENCODERS,
+    WEIGHTS_ENV,
+    Encoder,
+    EncoderWeightsError,
+    check_identity,
+)
+from twin.registry import UnknownNameError
+
+
+def quiet(*args, **kwargs) -> Encoder:  # type: ignore[no-untyped-def]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return Encoder(*args, **kwargs)
+
+
+def test_the_default_is_vit_small_patch14_dinov2_returning_16x16x384() -> None:
+    with pytest.warns(UserWarning, match=r"dinov2_vits14\[random-init\]"):
+        encoder = Encoder("dinov2_vits14")
+    assert not encoder.pretrained
+    assert encoder.identity.startswith("dinov2_vits14[random-init]@")
+    views = np.random.default_rng(0).integers(0, 255, size=(2, 224, 224, 3), dtype=np.uint8)
+    tokens = encoder.encode_views(list(views))
+    assert tokens.shape == (2, 16, 16, 384) and tokens.dtype == torch.float32
+    assert not any(p.requires_grad for p in encoder.parameters())
+
+
+def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:
+    again = quiet("dinov2_tiny")
+    assert again.identity == tiny_encoder.identity
+    x = torch.rand(1, 3, 224, 224)
+    torch.testing.assert_close(again(x), tiny_encoder(x))
+
+
+def test_unknown_encoder_lists_the_valid_ones() -> None:
+    with pytest.raises(UnknownNameError, match="dinov2_tiny, dinov2_vits14"):
+        Encoder("resnet18")
+
+
+def other_weights(encoder: Encoder) -> dict[str, torch.Tensor]:
+    """The tiny encoder's state dict with every tensor changed (timm layout, float32)."""
+    return {k: v.float() + 0.01 for k, v in encoder.vit.state_dict().items()}
+
+
+@pytest.mark.parametrize("suffix", [".safetensors", ".pth"])
+def test_timm_layout_weights_load_and_change_the_identity(
+    tmp_path: Path, tiny_encoder: Encoder, suffix: str
+) -> None:
+    state = other_weights(tiny_encoder)
+    path = tmp_path / f"weights{suffix}"
+    if suffix == ".safetensors":
+        save_file(state, str(path))
+    else:
+        torch.save({"model": state}, path)
+    loaded = Encoder("dinov2_tiny", weights=path, dtype=torch.float32)
+    assert loaded.pretrained and loaded.identity.startswith(f"dinov2_tiny[file:{path.name}]@")
+    assert loaded.identity != tiny_encoder.identity
+    for key, value in state.items():
+        torch.testing.assert_close(loaded.vit.state_dict()[key], value)
+
+
+def test_torch_hub_layout_weights_load(tmp_path: Path, tiny_encoder: Encoder, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    state = other_weights(tiny_encoder)
+    # DINOv2's hub checkpoints carry a mask token and a 37x37 position grid (518 px).
+    state["mask_token"] = torch.zeros(1, 32)
+    grid = state["pos_embed"][:, 1:].reshape(1, 16, 16, 32).permute(0, 3, 1, 2)
+    big = torch.nn.functional.interpolate(grid, size=(37, 37), mode="bicubic")
+    state["pos_embed"] = torch.cat(
+        [state["pos_embed"][:, :1], big.permute(0, 2, 3, 1).reshape(1, 37 * 37, 32)], dim=1
+    )
+    path = tmp_path / "hub.pth"
+    torch.save(state, path)
+    monkeypatch.setenv(WEIGHTS_ENV, str(path))  # the documented environment variable
+    loaded = Encoder("dinov2_tiny", dtype=torch.float32)
+    assert loaded.identity.startswith("dinov2_tiny[file:hub.pth]@")
+    assert loaded.vit.pos_embed.shape == (1, 257, 32)
+    torch.testing.assert_close(
+        loaded.vit.state_dict()["blocks.0.attn.qkv.weight"], state["blocks.0.attn.qkv.weight"]
+    )
+
+
+def test_wrong_or_corrupt_weights_are_refused_with_the_reason(
+    tmp_path: Path, tiny_encoder: Encoder
+) -> None:
+    wrong = tmp_path / "wrong.safetensors"
+    save_file({"fc.weight": torch.zeros(3, 3)}, str(wrong))
+    with pytest.raises(EncoderWeightsError, match="does not match the encoder"):
+        Encoder("dinov2_tiny", weights=wrong)
+    resized = tmp_path / "resized.safetensors"
+    state = other_weights(tiny_encoder)
+    state["blocks.0.attn.qkv.weight"] = torch.zeros(5, 5)
+    save_file(state, str(resized))
+    with pytest.raises(EncoderWeightsError, match="does not match the encoder"):
+        Encoder("dinov2_tiny", weights=resized)
+    corrupt = tmp_path / "corrupt.pth"
+    corrupt.write_bytes(b"not a checkpoint")
+    with pytest.raises(EncoderWeightsError, match="cannot read"):
+        Encoder("dinov2_tiny", weights=corrupt)
+    with pytest.raises(EncoderWeightsError, match="do not exist"):
+        Encoder("dinov2_tiny", weights=tmp_path / "missing.safetensors")
+
+
+def test_check_identity_names_both() -> None:
+    with pytest.raises(ValueError, match=r"made with encoder a@1.*encoder now is b@2"):
+        check_identity("a@1", "b@2", "checkpoint x")
+
+
+def test_registry_has_the_default() -> None:
+    assert "dinov2_vits14" in ENCODERS

@@ -1,0 +1,197 @@
+"""DINOv2-ACT at tiny size: feature cache, backbone swap, training, checkpoints, CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from policy.dino_act import (
+    TINY,
+    CheckpointError,
+    DinoACTPolicy,
+    FeatureMapPassThrough,
+    PolicySize,
+    load_policy,
+    new_policy,
+    save_policy,
+)
+from policy.train import Demonstrations, TrainConfig, run_training, stats_of
+from twin.encoder import Encoder
+from twin.features import cache_dir, encode_dataset
+from twin.policy_runs import load_demonstrations, open_dataset
+
+
+@pytest.fixture(scope="module")
+def demos(one_demo: Path, tiny_encoder: Encoder) -> Demonstrations:
+    return load_demonstrations(one_demo, tiny_encoder)
+
+
+def test_cached_features_equal_features_computed_afresh(
+    one_demo: Path, tiny_encoder: Encoder
+) -> None:
+    dataset = open_dataset(one_demo)
+    cache = encode_dataset(dataset, tiny_encoder)
+    assert cache.root == cache_dir(one_demo, tiny_encoder.identity)
+    assert cache.views["wrist"].shape == (60, 16, 16, 32)
+    for index in (0, 33, 59):
+        frame = dataset[index]
+        fresh = tiny_encoder(
+            torch.stack([frame["observation.images.fixed"], frame["observation.images.wrist"]])
+        )
+        cached = torch.from_numpy(
+            np.stack([cache.views["fixed"][index], cache.views["wrist"][index]]).astype(np.float32)
+        )
+        torch.testing.assert_close(cached, fresh, atol=2e-3, rtol=2e-3)  # float16 storage
+    again = encode_dataset(dataset, tiny_encoder)  # reuses the cache
+    assert again.root == cache.root
+
+
+def test_chunks_pad_past_the_episode_end(demos: Demonstrations) -> None:
+    actions, pad = demos.chunk(np.array([0, 58]), 4)
+    assert actions.shape == (2, 4, 7)
+    assert not pad[0].any() and pad[1].tolist() == [False, False, True, True]
+    np.testing.assert_array_equal(actions[1, 2], demos.actions[59])
+
+
+def test_backbone_swap_gives_actions_of_the_right_shape(demos: Demonstrations) -> None:
+    policy, pre, post = new_policy(32, (16, 16), TINY, stats_of(demos))
+    assert isinstance(policy, DinoACTPolicy)
+    assert isinstance(policy.model.backbone, FeatureMapPassThrough)
+    assert policy.model.encoder_img_feat_input_proj.in_channels == 32
+    batch = pre(
+        {k: v for k, v in demos.batch(np.array([3]), TINY.chunk_size).items() if "action" not in k}
+    )
+    chunk = policy.predict_action_chunk(batch)
+    assert chunk.shape == (1, TINY.chunk_size, 7)
+    action = post(policy.select_action(batch))
+    assert action.shape == (1, 7) and torch.isfinite(action).all()
+
+
+@pytest.mark.parametrize("pool", [1, 2])
+def test_token_pool_sets_the_number_of_image_tokens(pool: int) -> None:
+    features = torch.zeros(1, 32, 16, 16)
+    assert FeatureMapPassThrough(pool)(features)["feature_map"].shape == (
+        1,
+        32,
+        16 // pool,
+        16 // pool,
+    )
+
+
+def test_training_steps_reduce_the_loss(demos: Demonstrations) -> None:
+    size = PolicySize(**{**TINY.__dict__, "dropout": 0.0})
+    result = run_training(demos, size, TrainConfig(steps=30, batch_size=8, lr=1e-3))
+    assert len(result.losses) == 30
+    assert np.mean(result.losses[-5:]) < np.mean(result.losses[:5])
+
+
+def test_a_checkpoint_round_trips(
+    tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
+) -> None:
+    result = run_training(demos, TINY, TrainConfig(steps=2, batch_size=4))
+    save_policy(
+        tmp_path,
+        result.policy,
+        result.preprocessor,
+        result.postprocessor,
+        {"encoder": tiny_encoder.identity},
+    )
+    loaded = load_policy(tmp_path, tiny_encoder.identity)
+    fixed = torch.from_numpy(np.asarray(demos.fixed[5], dtype=np.float32))
+    wrist = torch.from_numpy(np.asarray(demos.wrist[5], dtype=np.float32))
+    result.policy.reset()
+    loaded.reset()
+    batch = result.preprocessor(
+        {
+            "observation.images.fixed": fixed.permute(2, 0, 1),
+            "observation.images.wrist": wrist.permute(2, 0, 1),
+            "observation.state": torch.as_tensor(demos.states[5], dtype=torch.float32),
+        }
+    )
+    expected = result.postprocessor(result.policy.select_action(batch)).squeeze(0).numpy()
+    np.testing.assert_allclose(
+        loaded.select_action(fixed, wrist, demos.states[5]), expected, atol=1e-5
+    )
+
+
+def test_mismatched_or_corrupt_checkpoints_are_refused(
+    tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
+) -> None:
+    result = run_training(demos, TINY, TrainConfig(steps=1, batch_size=4))
+    save_policy(
+        tmp_path,
+        result.policy,
+        result.preprocessor,
+        result.postprocessor,
+        {"encoder": tiny_encoder.identity},
+    )
+    with pytest.raises(ValueError, match="made with encoder dinov2_tiny.*now is dinov2_vits14"):
+        load_policy(tmp_path, "dinov2_vits14[random-init]@000000000000")
+    (tmp_path / "model.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError, match="cannot load policy checkpoint"):
+        load_policy(tmp_path, tiny_encoder.identity)
+    with pytest.raises(CheckpointError, match="not a dvrk-twin policy checkpoint"):
+        load_policy(tmp_path / "nothing", tiny_encoder.identity)
+
+
+def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: Path) -> None:
+    def twin(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True, timeout=600
+        )
+
+    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
+    trained = twin(
+        "train",
+        "policy",
+        *common,
+        "--demos",
+        str(one_demo),
+        "--episodes",
+        "1",
+        "--steps",
+        "3",
+        "--size",
+        "tiny",
+        "--out",
+        str(tmp_path / "policy"),
+    )
+    assert trained.returncode == 0, trained.stderr[-2000:]
+    meta = json.loads((tmp_path / "policy" / "twin_policy.json").read_text())
+    assert meta["encoder"].startswith("dinov2_tiny[random-init]@") and meta["episodes"] == 1
+    assert len((tmp_path / "policy" / "train_log.jsonl").read_text().splitlines()) == 3
+    evaluated = twin(
+        "eval",
+        "policy",
+        *common,
+        "--episodes",
+        "1",
+        "--checkpoint",
+        str(tmp_path / "policy"),
+        "--out",
+        str(tmp_path / "eval"),
+    )
+    assert evaluated.returncode == 0, evaluated.stderr[-2000:]
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["episodes"] == 1 and metrics["seeds"][0] >= 100_000
+    assert metrics["encoder"] == meta["encoder"]
+    assert (tmp_path / "eval" / "episode_0.mp4").stat().st_size > 0
+    refused = twin(
+        "eval",
+        "policy",
+        "--task",
+        "needle_pickup",
+        "--checkpoint",
+        str(tmp_path / "policy"),
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "eval2"),
+    )
+    assert refused.returncode == 1 and "made with encoder" in refused.stderr.splitlines()[-1]

@@ -1,0 +1,223 @@
+"""The visual encoders shared by the policy and the monitor, in a registry.
+
+The default, `dinov2_vits14`, is timm's `vit_small_patch14_dinov2` at 224x224: a batch of views
+`(B, 3, 224, 224)` (uint8, or float in [0, 1]) becomes its patch tokens `(B, 16, 16, 384)`, frozen,
+in inference mode. Pretrained weights come from, in this order:
+
+1. a file given by the user (`weights=`, the CLI's `--encoder-weights`, or the environment
+   variable `DVRK_TWIN_ENCODER_WEIGHTS`), in timm's or torch hub's key layout (.safetensors,
+   .pth or .pt);
+2. the local Hugging Face / timm cache;
+3. a download, when the hub can be reached.
+
+When none is available the same architecture is built from a fixed seeded initialisation and the
+encoder's identity says so: `dinov2_vits14[random-init]@<digest>` (a warning is logged). The
+identity always ends in a digest of the weights, so a checkpoint trained on one set of features
+is refused with another.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import socket
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import timm
+import torch
+from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
+
+from twin.registry import Registry
+
+WEIGHTS_ENV = "DVRK_TWIN_ENCODER_WEIGHTS"
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+INIT_SEED = 0
+
+log = logging.getLogger(__name__)
+
+
+class EncoderWeightsError(ValueError):
+    """A weights file that cannot be loaded into the encoder; the message says why."""
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    """How to build one registered encoder."""
+
+    name: str
+    build: Callable[[], VisionTransformer]
+    hub_repo: str | None
+    """The Hugging Face repository of its pretrained timm weights (None: none exist)."""
+
+
+ENCODERS: Registry[EncoderSpec] = Registry("encoder")
+
+
+def _register(spec: EncoderSpec) -> None:
+    ENCODERS.register(spec.name)(spec)
+
+
+_register(
+    EncoderSpec(
+        "dinov2_vits14",
+        lambda: timm.create_model("vit_small_patch14_dinov2", pretrained=False, img_size=224),
+        "timm/vit_small_patch14_dinov2.lvd142m",
+    )
+)
+_register(
+    EncoderSpec(
+        "dinov2_tiny",
+        # The same architecture family at test size (patch 14, LayerScale), for fast tests.
+        lambda: VisionTransformer(
+            img_size=224, patch_size=14, embed_dim=32, depth=1, num_heads=2, init_values=1e-5
+        ),
+        None,
+    )
+)
+
+
+def _digest(model: torch.nn.Module) -> str:
+    h = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().to(torch.float32).contiguous().numpy().tobytes())
+    return h.hexdigest()[:12]
+
+
+def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
+    if not path.is_file():
+        raise EncoderWeightsError(f"encoder weights {path} do not exist")
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+
+            state = load_file(str(path))
+        else:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001  (any unreadable file is refused the same way)
+        raise EncoderWeightsError(f"cannot read encoder weights {path}: {error}") from None
+    for key in ("model", "state_dict", "teacher"):
+        if isinstance(state, dict) and key in state and isinstance(state[key], dict):
+            state = state[key]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise EncoderWeightsError(f"{path} does not hold a state dict of tensors")
+    return state
+
+
+def load_weights(model: VisionTransformer, path: Path) -> None:
+    """Load timm- or torch-hub-layout weights into `model`; `EncoderWeightsError` says why not."""
+    state = checkpoint_filter_fn(_read_state_dict(path), model)
+    missing, unexpected = (
+        sorted(set(model.state_dict()) - set(state)),
+        sorted(set(state) - set(model.state_dict())),
+    )
+    if missing or unexpected:
+        raise EncoderWeightsError(
+            f"{path} does not match the encoder: {len(missing)} keys missing {missing[:3]}, "
+            f"{len(unexpected)} unexpected {unexpected[:3]}"
+        )
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as error:
+        raise EncoderWeightsError(f"{path} does not match the encoder: {error}") from None
+
+
+def _hub_weights(repo: str) -> Path | None:
+    """Pretrained weights from the local cache, else downloaded when the hub is reachable."""
+    from huggingface_hub import hf_hub_download, try_to_load_from_cache
+
+    cached = try_to_load_from_cache(repo, "model.safetensors")
+    if isinstance(cached, str):
+        return Path(cached)
+    if os.environ.get("HF_HUB_OFFLINE") == "1":
+        return None
+    try:
+        socket.create_connection(("huggingface.co", 443), timeout=2).close()
+    except OSError:
+        return None
+    try:
+        return Path(hf_hub_download(repo, "model.safetensors"))
+    except Exception:  # noqa: BLE001  (no weights: fall back to the seeded initialisation)
+        return None
+
+
+class Encoder(torch.nn.Module):
+    """A frozen ViT returning patch tokens; call it on `(B, 3, H, W)` views, get `(B, h, w, C)`.
+
+    `identity` names the encoder and its weights, e.g. `dinov2_vits14[lvd142m]@1a2b3c4d5e6f` or
+    `dinov2_vits14[random-init]@...`; `pretrained` is False for the seeded initialisation.
+    """
+
+    def __init__(
+        self,
+        name: str = "dinov2_vits14",
+        weights: str | Path | None = None,
+        dtype: torch.dtype = torch.bfloat16,
+    ) -> None:
+        super().__init__()
+        spec = ENCODERS.get(name)
+        with torch.random.fork_rng():
+            torch.manual_seed(INIT_SEED)
+            self.vit = spec.build()
+        weights = weights or os.environ.get(WEIGHTS_ENV) or None
+        if weights is not None:
+            load_weights(self.vit, Path(weights))
+            source = f"file:{Path(weights).name}"
+        elif spec.hub_repo and (hub := _hub_weights(spec.hub_repo)) is not None:
+            load_weights(self.vit, hub)
+            source = spec.hub_repo.split(".", 1)[-1]
+        else:
+            source = "random-init"
+        self.pretrained = source != "random-init"
+        self.identity = f"{name}[{source}]@{_digest(self.vit)}"
+        if not self.pretrained:
+            message = (
+                f"no pretrained weights for {name} (set {WEIGHTS_ENV} or --encoder-weights); "
+                f"using a seeded random initialisation: {self.identity}. Its patch features are "
+                "local random projections of the pixels, not DINOv2's; results made with them "
+                "are not the paper's."
+            )
+            warnings.warn(message, stacklevel=2)
+        self.vit.eval().requires_grad_(False)
+        self.vit.to(dtype)
+        self.dtype = dtype
+        grid = self.vit.patch_embed.grid_size
+        self.grid: tuple[int, int] = (int(grid[0]), int(grid[1]))
+        self.dim: int = int(self.vit.embed_dim)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+
+    @torch.inference_mode()
+    def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """Views `(B, 3, 224, 224)` uint8 or float in [0, 1] -> patch tokens `(B, 16, 16, C)`
+        float32."""
+        x = torch.as_tensor(images)
+        if x.ndim != 4 or x.shape[1] != 3:
+            raise ValueError(f"expected views of shape (B, 3, H, W), got {tuple(x.shape)}")
+        x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
+        x = ((x - self.mean) / self.std).to(self.dtype)
+        tokens = self.vit.forward_features(x)[:, self.vit.num_prefix_tokens :]
+        return tokens.float().reshape(x.shape[0], *self.grid, self.dim)
+
+    def encode_views(self, views: list[np.ndarray]) -> torch.Tensor:
+        """Several RGB images `(224, 224, 3)` uint8 in one batched call -> `(V, 16, 16, C)`."""
+        batch = torch.from_numpy(np.stack(views)).permute(0, 3, 1, 2)
+        return self(batch)
+
+
+def check_identity(expected: str, actual: str, what: str) -> None:
+    """Refuse `what` (a checkpoint, a cache) made with another encoder identity."""
+    if expected != actual:
+        raise ValueError(
+            f"{what} was made with encoder {expected}, but the encoder now is {actual}; "
+            "use the same encoder weights or retrain"
+        )
+
+
+logging.getLogger("timm").setLevel(logging.WARNING)

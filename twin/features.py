@@ -1,0 +1,88 @@
+"""Feature caches: a recorded dataset's frames encoded once, stored next to it.
+
+`DATASET/features/<encoder identity>/` holds `fixed.npy` and `wrist.npy` (float16 patch tokens,
+`(N, 16, 16, C)`, frame order of the dataset) and `meta.json` (identity, frame count). Training
+and the studies read the cache; a cache made with another encoder identity is never used.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
+from twin.encoder import Encoder, check_identity
+
+VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
+
+
+def cache_dir(dataset_root: Path, identity: str) -> Path:
+    slug = re.sub(r"[^A-Za-z0-9_.@-]+", "_", identity)
+    return Path(dataset_root) / "features" / slug
+
+
+@dataclass(frozen=True)
+class FeatureCache:
+    """Memory-mapped features of one dataset: `views[name]` is `(N, 16, 16, C)` float16."""
+
+    root: Path
+    identity: str
+    views: dict[str, np.ndarray]
+
+    @property
+    def num_frames(self) -> int:
+        return int(next(iter(self.views.values())).shape[0])
+
+
+def load_cache(dataset_root: Path, identity: str, num_frames: int) -> FeatureCache | None:
+    """The cache for `identity` if it is complete for `num_frames` frames, else None."""
+    root = cache_dir(dataset_root, identity)
+    meta_path = root / "meta.json"
+    if not meta_path.exists():
+        return None
+    meta = json.loads(meta_path.read_text())
+    check_identity(meta["identity"], identity, f"feature cache {root}")
+    if meta["num_frames"] != num_frames:
+        return None
+    views = {name: np.load(root / f"{name}.npy", mmap_mode="r") for name in CAMERA_NAMES}
+    return FeatureCache(root, identity, views)
+
+
+def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCache:  # type: ignore[no-untyped-def]
+    """Encode every frame of a `LeRobotDataset` (both views, one batched call per chunk of
+    frames), or reuse its cache; returns the cache."""
+    root_dataset = Path(dataset.root)
+    n = dataset.num_frames
+    cached = load_cache(root_dataset, encoder.identity, n)
+    if cached is not None:
+        return cached
+    root = cache_dir(root_dataset, encoder.identity)
+    root.mkdir(parents=True, exist_ok=True)
+    shape = (n, *encoder.grid, encoder.dim)
+    arrays = {
+        name: np.lib.format.open_memmap(root / f"{name}.npy", "w+", np.float16, shape)
+        for name in CAMERA_NAMES
+    }
+    table = dataset.hf_dataset
+    for start in tqdm(range(0, n, batch_size), desc="encoding frames", unit="batch"):
+        rows = table[start : start + batch_size]
+        views = [
+            torch.stack([torch.as_tensor(img) for img in rows[VIEW_KEYS[name]]])
+            for name in CAMERA_NAMES
+        ]
+        count = views[0].shape[0]
+        tokens = encoder(torch.cat(views))  # (2 * count, 16, 16, C)
+        for i, name in enumerate(CAMERA_NAMES):
+            arrays[name][start : start + count] = tokens[i * count : (i + 1) * count].numpy()
+    for array in arrays.values():
+        array.flush()
+    (root / "meta.json").write_text(json.dumps({"identity": encoder.identity, "num_frames": n}))
+    return FeatureCache(
+        root, encoder.identity, {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in arrays}
+    )

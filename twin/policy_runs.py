@@ -1,0 +1,170 @@
+"""`twin train policy` and `twin eval policy`: demonstrations -> feature cache -> DINOv2-ACT ->
+closed-loop rollouts on held-out seeds.
+
+Default folders: demonstrations in `data/demos/<task>_nominal`, checkpoints in
+`artifacts/policy/<task>/<encoder identity>`, evaluations in `runs/eval/<task>/<time>`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policy.dino_act import LoadedPolicy, PolicySize, load_policy, save_policy
+from policy.train import Demonstrations, TrainConfig, run_training
+from scenarios import Scenario
+from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
+from twin.encoder import Encoder
+from twin.features import encode_dataset
+from twin.recording import SIDECAR, Episode, record, rollout
+from twin.video import side_by_side, write_mp4
+
+EVAL_SEED_OFFSET = 100_000
+"""Evaluation seeds start here, far from the demonstration seeds (which start at 0)."""
+
+
+def slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.@-]+", "_", text)
+
+
+def default_demos(task: str) -> Path:
+    return Path("data") / "demos" / f"{task}_nominal"
+
+
+def default_checkpoint(task: str, identity: str) -> Path:
+    return Path("artifacts") / "policy" / task / slug(identity)
+
+
+def open_dataset(root: Path):  # type: ignore[no-untyped-def]
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    meta = json.loads((root / SIDECAR).read_text())
+    return LeRobotDataset(meta["repo_id"], root=root)
+
+
+def ensure_demos(task: str, root: Path, episodes: int) -> int:
+    """Record nominal expert demonstrations into `root` until it holds `episodes`."""
+    have = (
+        len(json.loads((root / SIDECAR).read_text())["seeds"]) if (root / SIDECAR).exists() else 0
+    )
+    if have < episodes:
+        print(f"recording {episodes - have} demonstrations of {task} into {root} (~10 s each) ...")
+        record(f"{task}/nominal", root, episodes - have)
+    return max(have, episodes)
+
+
+def load_demonstrations(root: Path, encoder: Encoder) -> Demonstrations:
+    """Features (from the cache, encoding it first if needed), states, actions, episodes."""
+    dataset = open_dataset(root)
+    cache = encode_dataset(dataset, encoder)
+    table = dataset.hf_dataset.select_columns(["observation.state", "action", "episode_index"])
+    columns = table.with_format("numpy")[:]
+    return Demonstrations(
+        fixed=cache.views["fixed"],
+        wrist=cache.views["wrist"],
+        states=np.asarray(columns["observation.state"], dtype=np.float64),
+        actions=np.asarray(columns["action"], dtype=np.float64),
+        episodes=np.asarray(columns["episode_index"]).ravel(),
+    )
+
+
+def train_policy_run(
+    task: str,
+    *,
+    demos: Path | None,
+    episodes: int,
+    out: Path | None,
+    encoder: Encoder,
+    size: PolicySize,
+    config: TrainConfig,
+) -> Path:
+    """The whole `twin train policy`; returns the checkpoint folder."""
+    demos = demos or default_demos(task)
+    count = ensure_demos(task, demos, episodes)
+    data = load_demonstrations(demos, encoder)
+    out = out or default_checkpoint(task, encoder.identity)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_training(data, size, config, log_path=out / "train_log.jsonl")
+    meta = {
+        "encoder": encoder.identity,
+        "encoder_pretrained": encoder.pretrained,
+        "task": task,
+        "demonstrations": str(demos),
+        "episodes": count,
+        "frames": int(len(data.states)),
+        "size": asdict(size),
+        "train": asdict(config),
+        "training_seconds": round(result.seconds, 1),
+        "final_loss_mean_last_100": float(np.mean(result.losses[-100:])),
+    }
+    save_policy(out, result.policy, result.preprocessor, result.postprocessor, meta)
+    return out
+
+
+def policy_controller(loaded: LoadedPolicy, encoder: Encoder):  # type: ignore[no-untyped-def]
+    """A `(scenario, observation) -> action` callable: both views in one encoder call."""
+
+    def act(scenario: Scenario, observation: dict[str, np.ndarray]) -> np.ndarray:
+        tokens = encoder.encode_views([observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]])
+        return loaded.select_action(tokens[0], tokens[1], observation["observation.state"])
+
+    return act
+
+
+def eval_policy_run(
+    task: str,
+    checkpoint: Path,
+    episodes: int,
+    seed: int,
+    out: Path,
+    encoder: Encoder,
+    videos: int = 2,
+) -> dict:
+    """Closed-loop rollouts on nominal seeds `EVAL_SEED_OFFSET + seed + k`; writes
+    `metrics.json` and `episode_<k>.mp4` for the first `videos` episodes into `out`."""
+    loaded = load_policy(checkpoint, encoder.identity)
+    controller = policy_controller(loaded, encoder)
+    scenario = Scenario(f"{task}/nominal")
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    start = time.time()
+    from tqdm import tqdm
+
+    try:
+        for k in tqdm(range(episodes), desc=f"evaluating on {task}", unit="episode"):
+            episode_seed = EVAL_SEED_OFFSET + seed + k
+            loaded.reset()
+            episode: Episode = rollout(scenario, episode_seed, controller)
+            results.append({"seed": episode_seed, **episode.flags})
+            if k < videos:
+                frames = [
+                    side_by_side(obs[f"observation.images.{v}"] for v in CAMERA_NAMES)
+                    for obs, _ in episode.frames
+                ]
+                write_mp4(out / f"episode_{k}.mp4", frames, fps=10)
+    finally:
+        scenario.close()
+    success = sum(r["success"] for r in results)
+    metrics = {
+        "task": task,
+        "checkpoint": str(checkpoint),
+        "encoder": encoder.identity,
+        "encoder_pretrained": encoder.pretrained,
+        "episodes": episodes,
+        "success": success,
+        "success_rate": success / max(episodes, 1),
+        "seeds": [r["seed"] for r in results],
+        "per_episode": results,
+        "demonstrations": loaded.meta.get("episodes"),
+        "training_seconds": loaded.meta.get("training_seconds"),
+        "eval_seconds": round(time.time() - start, 1),
+        "torch_threads": torch.get_num_threads(),
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
