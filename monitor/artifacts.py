@@ -1,0 +1,84 @@
+"""Saving and loading trained monitors: `monitor.safetensors` plus `monitor.json` (the configs
+and the encoder identity). A monitor made with another encoder, or a corrupt one, is refused."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from safetensors.torch import load_file, save_file
+
+from monitor.rnd import RND, RNDConfig
+from monitor.scoring import MonitorModels
+from monitor.vae import FeatureVAE, VAEConfig
+from monitor.world_model import FlowWorldModel, WorldModelConfig
+
+WEIGHTS, CONFIG = "monitor.safetensors", "monitor.json"
+
+
+class MonitorCheckpointError(ValueError):
+    """A monitor folder that is missing, corrupt or made for another encoder."""
+
+
+def _modules(models: MonitorModels) -> dict[str, object]:
+    out: dict[str, object] = {"world_model": models.world_model, "logpzo": models.logpzo}
+    out.update({f"vae.{v}": m for v, m in models.vaes.items()})
+    out.update({f"rnd.{v}": m for v, m in models.rnd.items()})
+    return out
+
+
+def save_models(directory: Path, models: MonitorModels, meta: dict | None = None) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {
+        f"{prefix}.{key}": value.contiguous()
+        for prefix, module in _modules(models).items()
+        for key, value in module.state_dict().items()  # type: ignore[attr-defined]
+    }
+    save_file(tensors, str(directory / WEIGHTS))
+    config = {
+        "encoder": models.encoder,
+        "vae": asdict(next(iter(models.vaes.values())).config),
+        "world_model": asdict(models.world_model.config),
+        "logpzo": asdict(models.logpzo.config),
+        "rnd": asdict(next(iter(models.rnd.values())).config),
+        **(meta or {}),
+    }
+    (directory / CONFIG).write_text(json.dumps(config, indent=2))
+
+
+def _config(cls, values: dict):  # type: ignore[no-untyped-def]
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def load_models(directory: Path, encoder: str) -> MonitorModels:
+    directory = Path(directory)
+    if not (directory / CONFIG).exists():
+        raise MonitorCheckpointError(f"{directory} is not a monitor checkpoint (no {CONFIG})")
+    try:
+        config = json.loads((directory / CONFIG).read_text())
+    except json.JSONDecodeError as error:
+        raise MonitorCheckpointError(f"{directory / CONFIG} is corrupt: {error}") from None
+    if config.get("encoder") != encoder:
+        raise MonitorCheckpointError(
+            f"monitor {directory} was made with encoder {config.get('encoder')}, but the encoder "
+            f"now is {encoder}; use the same encoder weights or retrain"
+        )
+    wm = _config(WorldModelConfig, config["world_model"])
+    models = MonitorModels(
+        vaes={v: FeatureVAE(_config(VAEConfig, config["vae"])) for v in wm.views},
+        world_model=FlowWorldModel(wm),
+        logpzo=FlowWorldModel(_config(WorldModelConfig, config["logpzo"])),
+        rnd={v: RND(_config(RNDConfig, config["rnd"])) for v in wm.views},
+        encoder=encoder,
+    )
+    try:
+        tensors = load_file(str(directory / WEIGHTS))
+        for prefix, module in _modules(models).items():
+            state = {
+                k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")
+            }
+            module.load_state_dict(state, strict=True)  # type: ignore[attr-defined]
+    except Exception as error:  # noqa: BLE001  (safetensors and torch raise many kinds)
+        raise MonitorCheckpointError(f"cannot load monitor {directory}: {error}") from None
+    return models.eval()

@@ -1,0 +1,244 @@
+"""FoMo-FD: ODE oracles, conformal thresholds, tiny models learning, scoring, OnlineMonitor."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from monitor.artifacts import MonitorCheckpointError, load_models, save_models
+from monitor.calibration import conformal_threshold
+from monitor.ode import integrate
+from monitor.online import OnlineMonitor
+from monitor.rnd import RNDConfig
+from monitor.scoring import SCORERS, SolverConfig, Window, batch_scores, make_scorer
+from monitor.train import MonitorData, MonitorTrainConfig, train_monitor, window_ends
+from monitor.vae import FeatureVAE, VAEConfig, utilisation_loss
+from monitor.world_model import FlowWorldModel, WorldModelConfig
+
+SHAPE = (4, 4, 2)
+TINY_WM = WorldModelConfig(latent_shape=SHAPE, history=2, horizon=2, hidden=16, depth=1, heads=2)
+
+
+@pytest.mark.parametrize(
+    ("method", "steps", "tol"), [("euler", 400, 5e-3), ("midpoint", 100, 2e-4), ("rk4", 20, 1e-5)]
+)
+def test_inverse_transport_recovers_the_known_start_point(
+    method: str, steps: int, tol: float
+) -> None:
+    # dx/dtau = a x has the flow x(tau) = x0 exp(a tau): from x1 at tau = 1 back to x0.
+    a = torch.tensor([0.5, -1.0, 2.0])
+    x0 = torch.tensor([[1.0, 2.0, -0.5]])
+    x1 = x0 * torch.exp(a)
+    recovered = integrate(lambda x, tau: a * x, x1, 1.0, 0.0, steps, method)
+    torch.testing.assert_close(recovered, x0, atol=tol, rtol=tol)
+
+
+def test_straight_paths_invert_exactly_in_one_euler_step() -> None:
+    x0, x1 = torch.randn(3, 5), torch.randn(3, 5)
+    field = lambda x, tau: x1 - x0  # noqa: E731  (the linear path's velocity)
+    torch.testing.assert_close(integrate(field, x1, 1.0, 0.0, 1), x0)
+    with pytest.raises(ValueError, match="valid: euler, midpoint, rk4"):
+        integrate(field, x1, 1.0, 0.0, 1, "dopri")
+
+
+def test_threshold_rank_formula_on_hand_made_lists() -> None:
+    scores = [5.0, 1.0, 4.0, 2.0, 3.0]
+    assert conformal_threshold(scores, 0.2) == 5.0  # ceil(6 * 0.8) = 5th smallest
+    assert conformal_threshold(scores, 0.5) == 3.0  # ceil(6 * 0.5) = 3rd
+    assert conformal_threshold(scores, 1 / 6) == 5.0  # the smallest alpha N = 5 allows
+    assert conformal_threshold(list(range(19)), 0.05) == 18.0  # the paper's N = 19, alpha = 0.05
+    with pytest.raises(ValueError, match="needs at least N = 9"):
+        conformal_threshold(scores, 0.1)
+    with pytest.raises(ValueError, match="needs at least N = 19"):
+        conformal_threshold(list(range(10)), 0.05)
+    with pytest.raises(ValueError):
+        conformal_threshold(scores, 1.0)
+
+
+def test_false_alarm_rate_on_exchangeable_scores_is_at_most_alpha() -> None:
+    rng = np.random.default_rng(0)
+    alpha, n, trials = 0.1, 19, 5000
+    calibration = rng.gamma(2.0, size=(trials, n))
+    test = rng.gamma(2.0, size=trials)
+    thresholds = np.array([conformal_threshold(row, alpha) for row in calibration])
+    far = float((test > thresholds).mean())
+    assert far <= alpha + 0.015
+    assert far >= alpha - 0.05  # and not vacuous: 1 - 18/20 = 0.1 expected
+
+
+def test_tiny_vae_reduces_its_loss_and_uses_its_channels() -> None:
+    torch.manual_seed(0)
+    features = torch.randn(64, 4, 4, 16) @ torch.randn(16, 16)
+    vae = FeatureVAE(VAEConfig(feature_dim=16, latent_dim=4, hidden_dim=32))
+    vae.set_feature_stats(features)
+    optimizer = torch.optim.Adam(vae.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss, _ = vae.loss(features)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss))
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+    assert float(utilisation_loss(torch.randn(100, 8))) < 0.05
+    collapsed = torch.cat([torch.randn(100, 1) * 10, torch.randn(100, 7) * 0.01], dim=1)
+    assert float(utilisation_loss(collapsed)) > 1.0
+
+
+def test_tiny_world_model_reduces_its_loss() -> None:
+    torch.manual_seed(0)
+    model = FlowWorldModel(TINY_WM)
+    history, actions = torch.randn(16, 2, *SHAPE), torch.randn(16, 2, 7)
+    endpoint, nxt = history[:, -1] + 0.5, history[:, -1] + 0.25
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss, parts = model.loss("wrist", history, actions, endpoint, nxt)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss))
+    assert set(parts) == {"fm", "aux"}
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+
+
+@pytest.mark.parametrize("mode", ["none", "mod", "tok", "tok+mod"])
+def test_every_conditioning_mode_gives_a_velocity_of_the_latent_shape(mode: str) -> None:
+    config = WorldModelConfig(**{**TINY_WM.__dict__, "conditioning": mode})
+    velocity, aux = FlowWorldModel(config)(
+        "fixed",
+        torch.randn(3, *SHAPE),
+        torch.rand(3),
+        torch.randn(3, 2, *SHAPE),
+        torch.randn(3, 2, 7),
+    )
+    assert velocity.shape == (3, *SHAPE) and aux is not None and aux.shape == (3, *SHAPE)
+    with pytest.raises(ValueError, match="valid: none, mod, tok, tok"):
+        WorldModelConfig(conditioning="film")
+
+
+def synthetic_episodes(episodes: int = 6, length: int = 20, seed: int = 0) -> MonitorData:
+    """Features whose next frame follows the action: y_{t+1} = y_t + B a_t (smooth, nominal)."""
+    rng = np.random.default_rng(seed)
+    mix = rng.normal(size=(7, 16)) * 0.3
+    features, actions, index = [], [], []
+    for e in range(episodes):
+        y = rng.normal(size=(4, 4, 16))
+        for _ in range(length):
+            a = np.sin(np.arange(7) + rng.normal(0, 0.1))
+            features.append(y.copy())
+            actions.append(a)
+            index.append(e)
+            y = y + (a @ mix)[None, None, :]
+    f = np.asarray(features, dtype=np.float32)
+    return MonitorData(
+        {"fixed": f, "wrist": f.copy()}, np.asarray(actions, np.float32), np.asarray(index)
+    )
+
+
+@pytest.fixture(scope="module")
+def trained() -> tuple:
+    data = synthetic_episodes()
+    models, curves = train_monitor(
+        data,
+        encoder="test-encoder@000",
+        vae_config=VAEConfig(feature_dim=16, latent_dim=2, hidden_dim=32),
+        wm_config=TINY_WM,
+        rnd_config=RNDConfig(latent_shape=SHAPE, hidden=32, output=8),
+        train=MonitorTrainConfig(
+            vae_steps=150,
+            world_model_steps=300,
+            logpzo_steps=150,
+            rnd_steps=150,
+            batch_size=16,
+            lr=3e-3,
+        ),
+    )
+    return models, curves, data
+
+
+def test_training_all_stages_lowers_every_loss(trained: tuple) -> None:
+    _, curves, _ = trained
+    assert set(curves) == {"vae/fixed", "vae/wrist", "world_model", "logpzo", "rnd"}
+    for name, losses in curves.items():
+        assert np.mean(losses[-10:]) < np.mean(losses[:10]), name
+
+
+def episode_latents(models, data: MonitorData, episode: int) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]
+    frames = np.flatnonzero(data.episodes == episode)
+    z = models.latents("wrist", torch.from_numpy(data.features["wrist"][frames]))
+    return z, torch.from_numpy(data.actions[frames])
+
+
+@pytest.mark.parametrize("name", sorted(SCORERS))
+def test_a_perturbed_endpoint_scores_higher_than_a_nominal_one(trained: tuple, name: str) -> None:
+    models, _, data = trained
+    z, a = episode_latents(models, data, 0)
+    scorer = make_scorer(name, models, SolverConfig("euler", 8))
+    ends = torch.arange(10, 18)
+    first = ends - 3
+    history = z[first[:, None] + torch.arange(2)[None, :]]
+    actions = a[(ends - 2)[:, None] + torch.arange(2)[None, :]]
+    nominal = scorer.score("wrist", Window(history, actions, z[ends]))
+    perturbed = scorer.score(
+        "wrist", Window(history, actions, z[ends] + 3.0 * torch.randn_like(z[ends]))
+    )
+    assert float(perturbed.median()) > float(nominal.median())
+
+
+def test_online_monitor_matches_batch_scoring_of_the_same_episode(trained: tuple) -> None:
+    models, _, data = trained
+    monitor = OnlineMonitor(models, sorted(SCORERS), thresholds={"wm-nc": {"wrist": 0.0}})
+    frames = np.flatnonzero(data.episodes == 1)
+    latents = {
+        v: models.latents(v, torch.from_numpy(data.features[v][frames])) for v in models.views
+    }
+    steps = [
+        monitor.update({v: latents[v][t] for v in models.views}, data.actions[frames[t]])
+        for t in range(len(frames))
+    ]
+    window = models.history + models.horizon
+    assert all(s.scores["wm-nc"]["wrist"] is None for s in steps[: window - 1])
+    assert steps[window - 1].scores["wm-nc"]["wrist"] is not None
+    assert (
+        steps[window - 1].alarms["wm-nc"]["wrist"] and not steps[window - 1].alarms["rnd"]["wrist"]
+    )
+    actions = torch.from_numpy(data.actions[frames])
+    for name in SCORERS:
+        for view in models.views:
+            offline = batch_scores(make_scorer(name, models), view, latents[view], actions)
+            online = torch.tensor(
+                [
+                    float("nan") if s.scores[name][view] is None else s.scores[name][view]
+                    for s in steps
+                ]
+            )
+            torch.testing.assert_close(online, offline, rtol=1e-4, atol=1e-5, equal_nan=True)
+
+
+def test_window_ends_stay_inside_episodes() -> None:
+    episodes = np.array([0] * 6 + [1] * 3)
+    assert window_ends(episodes, history=2, horizon=2).tolist() == [1, 2, 3]
+
+
+def test_monitor_round_trips_and_refuses_another_encoder(trained: tuple, tmp_path: Path) -> None:
+    models, _, data = trained
+    save_models(tmp_path, models, {"task": "synthetic"})
+    loaded = load_models(tmp_path, "test-encoder@000")
+    z, a = episode_latents(models, data, 2)
+    for name in SCORERS:
+        torch.testing.assert_close(
+            batch_scores(make_scorer(name, loaded), "wrist", z, a),
+            batch_scores(make_scorer(name, models), "wrist", z, a),
+            equal_nan=True,
+        )
+    with pytest.raises(MonitorCheckpointError, match="made with encoder test-encoder@000"):
+        load_models(tmp_path, "dinov2_vits14[random-init]@1")
+    (tmp_path / "monitor.safetensors").write_bytes(b"broken")
+    with pytest.raises(MonitorCheckpointError, match="cannot load monitor"):
+        load_models(tmp_path, "test-encoder@000")
+    assert math.isfinite(float(conformal_threshold([1.0] * 19, 0.05)))
