@@ -147,6 +147,59 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _monitor_sizes(name: str):  # type: ignore[no-untyped-def]
+    from monitor.train import MonitorTrainConfig
+    from monitor.world_model import WorldModelConfig
+
+    if name == "tiny":
+        return MonitorTrainConfig(5, 5, 5, 5, batch_size=4), WorldModelConfig(
+            hidden=16, depth=1, heads=2
+        )
+    return MonitorTrainConfig(), WorldModelConfig()
+
+
+def _cmd_train_monitor(args: argparse.Namespace) -> int:
+    from twin.monitor_runs import train_monitor_run
+
+    encoder = _encoder(args)
+    train, wm = _monitor_sizes(args.size)
+    out = train_monitor_run(
+        args.task,
+        demos=args.demos,
+        episodes=args.episodes,
+        out=args.out,
+        encoder=encoder,
+        train=train,
+        wm=wm,
+    )
+    print(f"monitor for {args.task} written to {out} (encoder {encoder.identity})")
+    return 0
+
+
+def _study_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from twin.monitor_runs import StudySetup
+
+    return StudySetup.build(args.task, _encoder(args), args.controller, args.policy, args.monitor)
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from twin.monitor_runs import calibrate_run
+
+    out = calibrate_run(_study_setup(args), args.episodes, args.alpha)
+    print(f"thresholds for {args.task} written to {out}")
+    return 0
+
+
+def _cmd_study_offline(args: argparse.Namespace) -> int:
+    from twin.monitor_runs import study_offline_run
+
+    setup = _study_setup(args)
+    root = study_offline_run(setup, args.per_mode, args.nominal, args.calibration, args.alpha)
+    print((root / "table.md").read_text())
+    print(f"table.md, table.csv and wrist_traces.png in {root}")
+    return 0
+
+
 def _add_encoder_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--encoder", default="dinov2_vits14", help="visual encoder (registry name)")
     parser.add_argument(
@@ -217,6 +270,54 @@ def build_parser() -> argparse.ArgumentParser:
     eval_policy.add_argument("--out", type=Path, help="folder for metrics.json and videos")
     _add_encoder_options(eval_policy)
     eval_policy.set_defaults(handler=_cmd_eval_policy)
+
+    train_monitor = train.add_parser(
+        "monitor", help="train FoMo-FD (VAEs, world model) and baselines"
+    )
+    train_monitor.add_argument("--task", type=_task, required=True)
+    train_monitor.add_argument("--demos", type=Path, help="demonstrations (recorded if missing)")
+    train_monitor.add_argument("--episodes", type=_positive_int, default=50, help="demonstrations")
+    train_monitor.add_argument(
+        "--size",
+        choices=("default", "tiny"),
+        default="default",
+        help="model size and steps (tiny: for tests and smoke runs)",
+    )
+    train_monitor.add_argument("--out", type=Path, help="monitor folder")
+    _add_encoder_options(train_monitor)
+    train_monitor.set_defaults(handler=_cmd_train_monitor)
+
+    def add_parts(parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--task", type=_task, required=True)
+        parser.add_argument("--policy", type=Path, help="policy folder (default: the task's)")
+        parser.add_argument("--monitor", type=Path, help="monitor folder (default: the task's)")
+        parser.add_argument(
+            "--controller",
+            choices=("act", "expert"),
+            default="act",
+            help="who drives the rollouts (default: the DINOv2-ACT policy)",
+        )
+        parser.add_argument("--alpha", type=float, default=0.05, help="conformal miscoverage level")
+        _add_encoder_options(parser)
+
+    calibrate = sub.add_parser("calibrate", help="conformal thresholds from successful rollouts")
+    add_parts(calibrate)
+    calibrate.add_argument("--episodes", type=_positive_int, default=19)
+    calibrate.set_defaults(handler=_cmd_calibrate)
+
+    study = sub.add_parser("study", help="run a study").add_subparsers(
+        dest="what", metavar="WHAT", parser_class=_Parser, required=True
+    )
+    offline = study.add_parser("offline", help="the paper's Table I on policy rollouts")
+    add_parts(offline)
+    offline.add_argument(
+        "--per-mode", type=_positive_int, default=20, help="failed rollouts per mode"
+    )
+    offline.add_argument("--nominal", type=_positive_int, default=20, help="held-out successes")
+    offline.add_argument(
+        "--calibration", type=_positive_int, default=19, help="calibration successes"
+    )
+    offline.set_defaults(handler=_cmd_study_offline)
     return parser
 
 

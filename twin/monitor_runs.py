@@ -1,0 +1,417 @@
+"""`twin train monitor`, `twin calibrate` and `twin study offline`.
+
+Folders: monitors in `artifacts/monitor/<task>/<encoder identity>/` (with `thresholds.json` once
+calibrated); studies in `runs/study/<task>/<encoder identity>/`, whose `rollouts/` keep every
+rollout's latents, actions, per-step scores and outcome (`.npz`), so that scoring again with
+another scorer or threshold does not re-simulate.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from monitor.artifacts import load_models, save_models
+from monitor.calibration import conformal_threshold
+from monitor.online import OnlineMonitor
+from monitor.rnd import RNDConfig
+from monitor.scoring import SCORERS, MonitorModels, SolverConfig
+from monitor.train import MonitorData, MonitorTrainConfig, train_monitor
+from monitor.vae import VAEConfig
+from monitor.world_model import WorldModelConfig
+from policy.dino_act import LoadedPolicy, load_policy
+from scenarios import Scenario
+from scenarios.scenario import failure_names
+from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.encoder import Encoder
+from twin.features import encode_dataset
+from twin.policy_runs import default_checkpoint, default_demos, ensure_demos, open_dataset, slug
+
+ALPHA = 0.05
+CALIBRATION_SEEDS, NOMINAL_SEEDS, FAILURE_SEEDS = 200_000, 300_000, 400_000
+
+
+def default_monitor(task: str, identity: str) -> Path:
+    return Path("artifacts") / "monitor" / task / slug(identity)
+
+
+def train_monitor_run(
+    task: str,
+    *,
+    demos: Path | None,
+    episodes: int,
+    out: Path | None,
+    encoder: Encoder,
+    train: MonitorTrainConfig,
+    wm: WorldModelConfig | None = None,
+) -> Path:
+    """Train the VAEs, the world model, logpZO and RND on the task's demonstrations."""
+    demos = demos or default_demos(task)
+    ensure_demos(task, demos, episodes)
+    dataset = open_dataset(demos)
+    cache = encode_dataset(dataset, encoder)
+    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
+    data = MonitorData(
+        features=dict(cache.views),
+        actions=np.asarray(columns["action"], dtype=np.float32),
+        episodes=np.asarray(columns["episode_index"]).ravel(),
+    )
+    wm = wm or WorldModelConfig()
+    out = out or default_monitor(task, encoder.identity)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    log = out / "train_log.jsonl"
+    log.unlink(missing_ok=True)
+    models, curves = train_monitor(
+        data,
+        encoder.identity,
+        VAEConfig(feature_dim=encoder.dim),
+        wm,
+        RNDConfig(latent_shape=wm.latent_shape),
+        train,
+        log,
+    )
+    meta = {
+        "task": task,
+        "demonstrations": str(demos),
+        "frames": len(data.actions),
+        "train": asdict(train),
+        "training_seconds": round(time.time() - start, 1),
+        "final_losses": {k: float(np.mean(v[-50:])) for k, v in curves.items()},
+        "encoder_pretrained": encoder.pretrained,
+    }
+    save_models(out, models, meta)
+    return out
+
+
+@dataclass
+class Rollout:
+    """One policy rollout as the study keeps it."""
+
+    scenario: str
+    seed: int
+    success: bool
+    failure_onset: int
+    latents: dict[str, np.ndarray]
+    actions: np.ndarray
+    scores: dict[str, dict[str, np.ndarray]]
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f"latents/{v}": z.astype(np.float16) for v, z in self.latents.items()}
+        arrays.update(
+            {f"scores/{s}/{v}": x for s, by_view in self.scores.items() for v, x in by_view.items()}
+        )
+        meta = np.array(
+            json.dumps(
+                {
+                    "scenario": self.scenario,
+                    "seed": self.seed,
+                    "success": self.success,
+                    "failure_onset": self.failure_onset,
+                }
+            )
+        )
+        np.savez_compressed(path, actions=self.actions, meta=meta, **arrays)
+
+    @staticmethod
+    def load(path: Path) -> Rollout:
+        with np.load(path) as f:
+            meta = json.loads(str(f["meta"]))
+            latents = {
+                k.split("/", 1)[1]: f[k].astype(np.float32)
+                for k in f.files
+                if k.startswith("latents/")
+            }
+            scores: dict[str, dict[str, np.ndarray]] = {}
+            for k in f.files:
+                if k.startswith("scores/"):
+                    _, scorer, view = k.split("/")
+                    scores.setdefault(scorer, {})[view] = f[k]
+            return Rollout(
+                meta["scenario"],
+                meta["seed"],
+                meta["success"],
+                meta["failure_onset"],
+                latents,
+                f["actions"],
+                scores,
+            )
+
+    def peak(self, scorer: str, view: str) -> float:
+        return float(np.nanmax(self.scores[scorer][view]))
+
+
+@dataclass
+class Controller:
+    """Who drives the arm in a rollout: the DINOv2-ACT policy, or (without one) the expert."""
+
+    policy: LoadedPolicy | None
+
+    def reset(self) -> None:
+        if self.policy is not None:
+            self.policy.reset()
+
+    def act(self, scenario: Scenario, obs: dict, tokens: torch.Tensor) -> np.ndarray:
+        if self.policy is None:
+            return scenario.expert_action()
+        return self.policy.select_action(tokens[0], tokens[1], obs[OBS_STATE])
+
+
+def policy_rollout(
+    scenario: Scenario, seed: int, controller: Controller, encoder: Encoder, monitor: OnlineMonitor
+) -> Rollout:
+    """Run the controller in closed loop with the monitor scoring every step."""
+    scenario.reset(seed)
+    controller.reset()
+    monitor.reset()
+    latents: dict[str, list[np.ndarray]] = {v: [] for v in CAMERA_NAMES}
+    actions, steps = [], []
+    while not scenario.done:
+        obs = scenario.observe()
+        tokens = encoder.encode_views([obs[OBS_IMAGE_FIXED], obs[OBS_IMAGE_WRIST]])
+        action = controller.act(scenario, obs, tokens)
+        z = {v: monitor.models.latents(v, tokens[i : i + 1])[0] for i, v in enumerate(CAMERA_NAMES)}
+        steps.append(monitor.update(z, action))
+        for v in CAMERA_NAMES:
+            latents[v].append(z[v].numpy())
+        actions.append(action)
+        scenario.step(action)
+    scores = {
+        s: {
+            v: np.array([np.nan if st.scores[s][v] is None else st.scores[s][v] for st in steps])
+            for v in CAMERA_NAMES
+        }
+        for s in monitor.scorers
+    }
+    onset = scenario.failure_onset
+    return Rollout(
+        str(scenario.name),
+        seed,
+        bool(scenario.evaluate()["success"]),
+        -1 if onset is None else onset,
+        {v: np.stack(x) for v, x in latents.items()},
+        np.stack(actions).astype(np.float32),
+        scores,
+    )
+
+
+def collect(
+    name: str,
+    first_seed: int,
+    count: int,
+    want_success: bool,
+    root: Path,
+    policy: LoadedPolicy,
+    encoder: Encoder,
+    monitor: OnlineMonitor,
+    max_attempts: int,
+) -> tuple[list[Rollout], int]:
+    """Rollouts of `name` with the wanted outcome until `count`, reusing saved ones; returns them
+    and how many seeds were tried."""
+    scenario = Scenario(name)
+    kept: list[Rollout] = []
+    attempted = 0
+    folder = root / "rollouts" / name.replace("/", "__")
+    try:
+        with tqdm(total=count, desc=f"rollouts {name}", unit="rollout") as bar:
+            for seed in range(first_seed, first_seed + max_attempts):
+                if len(kept) >= count:
+                    break
+                path = folder / f"{seed}.npz"
+                rollout = (
+                    Rollout.load(path)
+                    if path.exists()
+                    else policy_rollout(scenario, seed, policy, encoder, monitor)
+                )
+                if not path.exists():
+                    rollout.save(path)
+                attempted += 1
+                if rollout.success == want_success:
+                    kept.append(rollout)
+                    bar.update(1)
+    finally:
+        scenario.close()
+    return kept, attempted
+
+
+def thresholds_from(calibration: list[Rollout], alpha: float) -> dict[str, dict[str, float]]:
+    return {
+        s: {
+            v: conformal_threshold([r.peak(s, v) for r in calibration], alpha) for v in CAMERA_NAMES
+        }
+        for s in SCORERS
+    }
+
+
+CONTROLLERS = ("act", "expert")
+
+
+@dataclass
+class StudySetup:
+    """The pieces a calibration or a study runs with, and the folder its rollouts go to."""
+
+    task: str
+    encoder: Encoder
+    controller: Controller
+    monitor: OnlineMonitor
+    monitor_dir: Path
+    root: Path
+
+    @staticmethod
+    def build(
+        task: str,
+        encoder: Encoder,
+        controller: str,
+        policy_dir: Path | None,
+        monitor_dir: Path | None,
+    ) -> StudySetup:
+        if controller not in CONTROLLERS:
+            raise ValueError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
+        policy = None
+        if controller == "act":
+            policy = load_policy(
+                policy_dir or default_checkpoint(task, encoder.identity), encoder.identity
+            )
+        monitor_dir = monitor_dir or default_monitor(task, encoder.identity)
+        models: MonitorModels = load_models(monitor_dir, encoder.identity)
+        monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
+        root = Path("runs") / "study" / task / slug(encoder.identity) / controller
+        return StudySetup(task, encoder, Controller(policy), monitor, monitor_dir, root)
+
+    def collect(self, scenario: str, first_seed: int, count: int, success: bool, attempts: int):  # type: ignore[no-untyped-def]
+        return collect(
+            f"{self.task}/{scenario}",
+            first_seed,
+            count,
+            success,
+            self.root,
+            self.controller,
+            self.encoder,
+            self.monitor,
+            attempts,
+        )
+
+
+def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Path:
+    """Thresholds from `episodes` successful rollouts, stored beside the monitor."""
+    calibration, attempted = setup.collect(
+        "nominal", CALIBRATION_SEEDS, episodes, True, 4 * episodes
+    )
+    if len(calibration) < episodes:
+        raise RuntimeError(
+            f"only {len(calibration)} of {attempted} rollouts succeeded; need {episodes}"
+        )
+    out = setup.monitor_dir / "thresholds.json"
+    record = {
+        "alpha": alpha,
+        "episodes": episodes,
+        "encoder": setup.encoder.identity,
+        "thresholds": thresholds_from(calibration, alpha),
+    }
+    out.write_text(json.dumps(record, indent=2))
+    return out
+
+
+def study_offline_run(
+    setup: StudySetup, per_mode: int, nominal: int, calibration: int, alpha: float = ALPHA
+) -> Path:
+    """Table I and the Fig. 3 analog for one task, in `setup.root`."""
+    cal, cal_tried = setup.collect("nominal", CALIBRATION_SEEDS, calibration, True, 4 * calibration)
+    held, held_tried = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
+    if len(cal) < calibration:
+        raise RuntimeError(f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}")
+    failures: dict[str, tuple[list[Rollout], int]] = {}
+    for k, mode in enumerate(failure_names(setup.task)):
+        failures[mode] = setup.collect(
+            mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode
+        )
+    thresholds = thresholds_from(cal, alpha)
+    write_table(
+        setup.root,
+        setup.task,
+        setup.encoder,
+        alpha,
+        thresholds,
+        cal,
+        held,
+        failures,
+        (cal_tried, held_tried),
+    )
+    plot_traces(setup.root / "wrist_traces.png", cal, failures, thresholds)
+    return setup.root
+
+
+def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tried) -> None:  # type: ignore[no-untyped-def]
+    header = ["failure mode"] + [f"{s} {v}" for s in SCORERS for v in CAMERA_NAMES]
+    rows = []
+    detected_total = {(s, v): 0 for s in SCORERS for v in CAMERA_NAMES}
+    total_failed = 0
+    for mode, (rollouts, attempted) in failures.items():
+        total_failed += len(rollouts)
+        row = [f"{mode} ({len(rollouts)} failed of {attempted} run)"]
+        for s in SCORERS:
+            for v in CAMERA_NAMES:
+                hits = sum(r.peak(s, v) > thresholds[s][v] for r in rollouts)
+                detected_total[(s, v)] += hits
+                row.append(f"{hits}/{len(rollouts)}")
+        rows.append(row)
+    far_row = ["no failure (false alarms)"]
+    for s in SCORERS:
+        for v in CAMERA_NAMES:
+            far_row.append(f"{sum(r.peak(s, v) > thresholds[s][v] for r in held)}/{len(held)}")
+    rows.append(far_row)
+    fdr_row = ["FDR overall"] + [
+        f"{100 * detected_total[(s, v)] / max(total_failed, 1):.1f}%"
+        for s in SCORERS
+        for v in CAMERA_NAMES
+    ]
+    rows.append(fdr_row)
+    with (root / "table.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([header, *rows])
+    lines = [
+        f"# Offline failure detection: {task}",
+        "",
+        f"Encoder: {encoder.identity}"
+        + (
+            ""
+            if encoder.pretrained
+            else " (no pretrained DINOv2 weights: seeded random initialisation)"
+        ),
+        f"Calibration: {len(cal)} successful rollouts (of {tried[0]} run), alpha = {alpha}; "
+        f"held-out successes: {len(held)} (of {tried[1]} run).",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+        *("| " + " | ".join(row) + " |" for row in rows),
+    ]
+    (root / "table.md").write_text("\n".join(lines) + "\n")
+
+
+def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict) -> None:  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SCORERS), figsize=(4 * len(SCORERS), 3.2))
+    for ax, scorer in zip(axes, SCORERS, strict=True):
+        for r in cal:
+            ax.plot(r.scores[scorer]["wrist"], "b--", lw=0.8, alpha=0.6)
+        for rollouts, _ in failures.values():
+            for r in rollouts[:2]:
+                ax.plot(r.scores[scorer]["wrist"], "r-", lw=1.0, alpha=0.8)
+        ax.axhline(thresholds[scorer]["wrist"], color="gray", ls="-.")
+        ax.set_title(f"{scorer} (wrist)")
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
