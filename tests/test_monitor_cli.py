@@ -1,0 +1,96 @@
+"""`twin train monitor`, `twin calibrate` and `twin study offline` end to end at tiny size, with
+the scripted expert driving (a tiny policy would not succeed often enough to calibrate)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=cwd,
+    )
+
+
+def test_train_calibrate_and_study_offline(tmp_path: Path, one_demo: Path) -> None:
+    monitor = tmp_path / "monitor"
+    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
+    trained = twin(
+        tmp_path,
+        "train",
+        "monitor",
+        *common,
+        "--demos",
+        str(one_demo),
+        "--episodes",
+        "1",
+        "--size",
+        "tiny",
+        "--out",
+        str(monitor),
+    )
+    assert trained.returncode == 0, trained.stderr[-3000:]
+    config = json.loads((monitor / "monitor.json").read_text())
+    assert config["encoder"].startswith("dinov2_tiny[random-init]@")
+    assert config["world_model"]["history"] == 4 and config["world_model"]["horizon"] == 4
+    stages = {
+        json.loads(line)["stage"] for line in (monitor / "train_log.jsonl").read_text().splitlines()
+    }
+    assert stages == {"vae/fixed", "vae/wrist", "world model", "logpzo", "rnd"}
+
+    parts = [*common, "--monitor", str(monitor), "--controller", "expert", "--alpha", "0.5"]
+    calibrated = twin(tmp_path, "calibrate", *parts, "--episodes", "1")
+    assert calibrated.returncode == 0, calibrated.stderr[-3000:]
+    thresholds = json.loads((monitor / "thresholds.json").read_text())["thresholds"]
+    assert set(thresholds) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
+    rollouts = sorted((tmp_path / "runs" / "study").rglob("*.npz"))
+    assert len(rollouts) == 1
+    stamp = rollouts[0].stat().st_mtime_ns
+
+    study = twin(
+        tmp_path,
+        "study",
+        "offline",
+        *parts,
+        "--per-mode",
+        "1",
+        "--nominal",
+        "1",
+        "--calibration",
+        "1",
+    )
+    assert study.returncode == 0, study.stderr[-3000:]
+    assert rollouts[0].stat().st_mtime_ns == stamp  # the calibration rollout was reused, not re-run
+    root = rollouts[0].parent.parent.parent
+    table = list(csv.reader((root / "table.csv").open()))
+    assert table[0][:3] == ["failure mode", "wm-nc fixed", "wm-nc wrist"]
+    assert len(table) == 1 + 6 + 2  # header, six failure modes, false alarms, FDR
+    assert "dinov2_tiny[random-init]" in (root / "table.md").read_text()
+    assert (root / "wrist_traces.png").stat().st_size > 0
+
+    refused = twin(
+        tmp_path,
+        "calibrate",
+        "--task",
+        "needle_pickup",
+        "--monitor",
+        str(monitor),
+        "--controller",
+        "expert",
+        "--alpha",
+        "0.5",
+        "--episodes",
+        "1",
+    )
+    assert (
+        refused.returncode == 1
+        and "made with encoder dinov2_tiny" in refused.stderr.splitlines()[-1]
+    )
