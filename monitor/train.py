@@ -88,6 +88,67 @@ def window_ends(episodes: np.ndarray, history: int, horizon: int) -> np.ndarray:
     return index[(index - history + 1 >= first) & (index + horizon <= last)]
 
 
+def train_world_model(
+    latents: dict[str, torch.Tensor],
+    actions: torch.Tensor,
+    episodes: np.ndarray,
+    wm_config: WorldModelConfig,
+    train: MonitorTrainConfig,
+    rng: np.random.Generator,
+    log: Path | None = None,
+) -> tuple[FlowWorldModel, list[float]]:
+    """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`."""
+    world_model = FlowWorldModel(wm_config)
+    if world_model.actions is not None:
+        world_model.actions.mean.copy_(actions.mean(0))
+        world_model.actions.std.copy_(actions.std(0).clamp_min(1e-6))
+    ends = window_ends(episodes, wm_config.history, wm_config.horizon)
+    if len(ends) == 0:
+        raise ValueError(
+            "no demonstration episode is long enough for one window (L + K + 1 frames)"
+        )
+    L, K = wm_config.history, wm_config.horizon
+
+    def wm_loss() -> tuple[torch.Tensor, dict]:
+        t = torch.from_numpy(rng.choice(ends, size=train.batch_size))
+        hist = t[:, None] - L + 1 + torch.arange(L)[None, :]
+        acts = actions[t[:, None] + torch.arange(K)[None, :]]
+        total, parts = torch.zeros(()), {}
+        for view in wm_config.views:
+            z = latents[view]
+            loss, p = world_model.loss(view, z[hist], acts, z[t + K], z[t + 1])
+            total = total + loss
+            parts.update({f"{view}/{k}": v for k, v in p.items()})
+        return total, parts
+
+    curve = _fit(
+        "world model",
+        list(world_model.parameters()),
+        train.world_model_steps,
+        train.lr,
+        wm_loss,
+        log,
+    )
+    world_model.eval().requires_grad_(False)
+    return world_model, curve
+
+
+def demo_latents(
+    vaes: dict[str, FeatureVAE], features: dict[str, np.ndarray]
+) -> dict[str, torch.Tensor]:
+    """Frozen latents of every demonstration frame, per view."""
+    out = {}
+    for view, vae in vaes.items():
+        n = len(features[view])
+        out[view] = torch.cat(
+            [
+                vae.latents(_frames(features[view], np.arange(i, min(i + 256, n))))
+                for i in range(0, n, 256)
+            ]
+        )
+    return out
+
+
 def train_monitor(
     data: MonitorData,
     encoder: str,
@@ -131,36 +192,8 @@ def train_monitor(
         vaes[view] = vae
 
     actions = torch.from_numpy(np.asarray(data.actions, dtype=np.float32))
-    world_model = FlowWorldModel(wm_config)
-    if world_model.actions is not None:
-        world_model.actions.mean.copy_(actions.mean(0))
-        world_model.actions.std.copy_(actions.std(0).clamp_min(1e-6))
-    ends = window_ends(data.episodes, wm_config.history, wm_config.horizon)
-    if len(ends) == 0:
-        raise ValueError(
-            "no demonstration episode is long enough for one window (L + K + 1 frames)"
-        )
-    L, K = wm_config.history, wm_config.horizon
-
-    def wm_loss() -> tuple[torch.Tensor, dict]:
-        t = torch.from_numpy(rng.choice(ends, size=train.batch_size))
-        hist = t[:, None] - L + 1 + torch.arange(L)[None, :]
-        acts = actions[t[:, None] + torch.arange(K)[None, :]]
-        total, parts = torch.zeros(()), {}
-        for view in wm_config.views:
-            z = latents[view]
-            loss, p = world_model.loss(view, z[hist], acts, z[t + K], z[t + 1])
-            total = total + loss
-            parts.update({f"{view}/{k}": v for k, v in p.items()})
-        return total, parts
-
-    curves["world_model"] = _fit(
-        "world model",
-        list(world_model.parameters()),
-        train.world_model_steps,
-        train.lr,
-        wm_loss,
-        log,
+    world_model, curves["world_model"] = train_world_model(
+        latents, actions, data.episodes, wm_config, train, rng, log
     )
 
     logpzo_config = WorldModelConfig(

@@ -15,6 +15,7 @@ import numpy as np
 from scenarios.expert import WaypointExpert
 from scenarios.grasp import Grasp
 from twin.arm import link_pose
+from twin.bullet import pb
 from twin.registry import Registry
 from twin.world import World
 
@@ -51,6 +52,18 @@ class Task(ABC):
     @abstractmethod
     def in_transport(self) -> bool:
         """True while the object is held and carried (lifted, not yet at its goal)."""
+
+    def attach_object(self, body: int, support: int) -> None:
+        """Make `body` the task's object: graspable by the jaws, which may sink into the soft
+        `support` it lies on (finger-support collisions off)."""
+        psm, c = self.world.psm, self.world.client
+        for finger in ("jaw_left_link", "jaw_right_link"):
+            pb.setCollisionFilterPair(
+                psm.body, support, psm.link_index[finger], -1, 0, physicsClientId=c
+            )
+        self.object = body
+        self.grasp = Grasp(psm, body)
+        self.world.substep_hooks.append(self.grasp.update)
 
     def object_position(self) -> np.ndarray:
         """World position `(3,)` of the task's object (its body origin)."""

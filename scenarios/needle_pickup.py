@@ -6,7 +6,6 @@ import numpy as np
 
 from scenarios.base import TASKS, Task
 from scenarios.expert import Waypoint, WaypointExpert, pose, top_down_grasp_rotation
-from scenarios.grasp import Grasp
 from scenarios.objects import (
     NEEDLE_RADIUS,
     NEEDLE_WIRE,
@@ -16,7 +15,6 @@ from scenarios.objects import (
     make_needle,
 )
 from twin.arm import link_pose
-from twin.bullet import pb
 
 PAD_CENTRE = np.array([0.01, 0.005])
 PAD_TOP = 2 * PAD_HALF_EXTENTS[2]
@@ -58,13 +56,7 @@ class NeedlePickup(Task):
 
     def place_needle(self, position: np.ndarray, yaw: float) -> None:
         """Put the needle (arc centre at `position`, heading `yaw`) into the scene."""
-        c = self.world.client
-        self.object = make_needle(c, position, yaw)
-        for finger in ("jaw_left_link", "jaw_right_link"):
-            link = self.world.psm.link_index[finger]
-            pb.setCollisionFilterPair(self.world.psm.body, self.pad, link, -1, 0, physicsClientId=c)
-        self.grasp = Grasp(self.world.psm, self.object)
-        self.world.substep_hooks.append(self.grasp.update)
+        self.attach_object(make_needle(self.world.client, position, yaw), self.pad)
 
     def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
         """World position of the middle of the needle's arc and the arc's tangent there."""

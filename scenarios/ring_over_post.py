@@ -6,7 +6,6 @@ import numpy as np
 
 from scenarios.base import TASKS, Task
 from scenarios.expert import Waypoint, WaypointExpert, pose, top_down_grasp_rotation
-from scenarios.grasp import Grasp
 from scenarios.objects import (
     BOARD_HALF_EXTENTS,
     BOARD_RGBA,
@@ -68,15 +67,8 @@ class RingOverPost(Task):
 
     def place_ring(self, centre_xy: np.ndarray) -> None:
         """Put the ring flat on the board with its centre at `centre_xy`."""
-        c = self.world.client
-        self.object = make_ring(c, np.array([*centre_xy, BOARD_TOP + RING_TUBE]), 0.0)
-        for finger in ("jaw_left_link", "jaw_right_link"):
-            link = self.world.psm.link_index[finger]
-            pb.setCollisionFilterPair(
-                self.world.psm.body, self.board, link, -1, 0, physicsClientId=c
-            )
-        self.grasp = Grasp(self.world.psm, self.object)
-        self.world.substep_hooks.append(self.grasp.update)
+        ring = make_ring(self.world.client, np.array([*centre_xy, BOARD_TOP + RING_TUBE]), 0.0)
+        self.attach_object(ring, self.board)
 
     def post_position(self) -> np.ndarray:
         """World position of the post's bottom centre."""

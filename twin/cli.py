@@ -195,9 +195,32 @@ def _cmd_study_offline(args: argparse.Namespace) -> int:
 
     setup = _study_setup(args)
     root = study_offline_run(setup, args.per_mode, args.nominal, args.calibration, args.alpha)
+    if args.ablate:
+        from twin.monitor_runs import ablation_run
+
+        train, _ = _monitor_sizes(args.size)
+        ablation_run(
+            setup, args.ablate, args.per_mode, args.nominal, args.calibration, args.alpha, train
+        )
+        print((root / f"ablation_{args.ablate}.md").read_text())
     print((root / "table.md").read_text())
     print(f"table.md, table.csv and wrist_traces.png in {root}")
     return 0
+
+
+def _add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None:
+    """The options every `twin train` command shares, encoder options included."""
+    parser.add_argument("--task", type=_task, required=True)
+    parser.add_argument("--demos", type=Path, help="demonstrations (recorded if missing)")
+    parser.add_argument("--episodes", type=_positive_int, default=50, help="demonstrations")
+    parser.add_argument(
+        "--size",
+        choices=("default", "tiny"),
+        default="default",
+        help="tiny: for tests and smoke runs",
+    )
+    parser.add_argument("--out", type=Path, help=out_help)
+    _add_encoder_options(parser)
 
 
 def _add_encoder_options(parser: argparse.ArgumentParser) -> None:
@@ -243,20 +266,10 @@ def build_parser() -> argparse.ArgumentParser:
         dest="what", metavar="WHAT", parser_class=_Parser, required=True
     )
     train_policy = train.add_parser("policy", help="train DINOv2-ACT on expert demonstrations")
-    train_policy.add_argument("--task", type=_task, required=True)
-    train_policy.add_argument("--demos", type=Path, help="demonstrations (recorded if missing)")
-    train_policy.add_argument("--episodes", type=_positive_int, default=50, help="demonstrations")
+    _add_training_options(train_policy, "checkpoint folder")
     train_policy.add_argument("--steps", type=_positive_int, default=3000, help="training steps")
     train_policy.add_argument("--batch-size", type=_positive_int, default=16)
     train_policy.add_argument("--seed", type=_non_negative_int, default=0)
-    train_policy.add_argument(
-        "--size",
-        choices=("default", "tiny"),
-        default="default",
-        help="model size (tiny: for tests and smoke runs)",
-    )
-    train_policy.add_argument("--out", type=Path, help="checkpoint folder")
-    _add_encoder_options(train_policy)
     train_policy.set_defaults(handler=_cmd_train_policy)
 
     evaluate = sub.add_parser("eval", help="evaluate a model").add_subparsers(
@@ -271,20 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_encoder_options(eval_policy)
     eval_policy.set_defaults(handler=_cmd_eval_policy)
 
-    train_monitor = train.add_parser(
-        "monitor", help="train FoMo-FD (VAEs, world model) and baselines"
-    )
-    train_monitor.add_argument("--task", type=_task, required=True)
-    train_monitor.add_argument("--demos", type=Path, help="demonstrations (recorded if missing)")
-    train_monitor.add_argument("--episodes", type=_positive_int, default=50, help="demonstrations")
-    train_monitor.add_argument(
-        "--size",
-        choices=("default", "tiny"),
-        default="default",
-        help="model size and steps (tiny: for tests and smoke runs)",
-    )
-    train_monitor.add_argument("--out", type=Path, help="monitor folder")
-    _add_encoder_options(train_monitor)
+    train_monitor = train.add_parser("monitor", help="train FoMo-FD (VAEs, world model), baselines")
+    _add_training_options(train_monitor, "monitor folder")
     train_monitor.set_defaults(handler=_cmd_train_monitor)
 
     def add_parts(parser: argparse.ArgumentParser) -> None:
@@ -316,6 +317,13 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--nominal", type=_positive_int, default=20, help="held-out successes")
     offline.add_argument(
         "--calibration", type=_positive_int, default=19, help="calibration successes"
+    )
+    offline.add_argument("--ablate", choices=("action", "horizon"), help="also run an ablation")
+    offline.add_argument(
+        "--size",
+        choices=("default", "tiny"),
+        default="default",
+        help="training size of the ablation's world models (tiny: tests)",
     )
     offline.set_defaults(handler=_cmd_study_offline)
     return parser

@@ -415,3 +415,105 @@ def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+ABLATIONS = ("action", "horizon")
+
+
+def replay_peaks(monitor: OnlineMonitor, rollout: Rollout, scorer: str) -> dict[str, float]:
+    """Peak score per view of a stored rollout, replayed through `monitor` (no simulation)."""
+    monitor.reset()
+    peaks = {v: -np.inf for v in CAMERA_NAMES}
+    for t in range(len(rollout.actions)):
+        z = {v: torch.from_numpy(rollout.latents[v][t]) for v in CAMERA_NAMES}
+        step = monitor.update(z, rollout.actions[t])
+        for v in CAMERA_NAMES:
+            value = step.scores[scorer][v]
+            if value is not None:
+                peaks[v] = max(peaks[v], value)
+    return peaks
+
+
+def ablation_run(
+    setup: StudySetup,
+    kind: str,
+    per_mode: int,
+    nominal: int,
+    calibration: int,
+    alpha: float = ALPHA,
+    train: MonitorTrainConfig | None = None,
+) -> Path:
+    """The paper's ablations (`action`: conditioning modes; `horizon`: K = 1..4): retrain the
+    world model per variant on the same demonstrations and rescore the study's stored rollouts
+    with WM-NC. Writes `ablation_<kind>.md` and `.csv` into the study folder."""
+    if kind not in ABLATIONS:
+        raise ValueError(f"unknown ablation {kind!r}; valid: {', '.join(ABLATIONS)}")
+    from dataclasses import replace
+
+    from monitor.train import demo_latents, train_world_model
+    from monitor.world_model import CONDITIONING_MODES
+
+    cal, _ = setup.collect("nominal", CALIBRATION_SEEDS, calibration, True, 4 * calibration)
+    held, _ = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
+    failed = [
+        r
+        for k, mode in enumerate(failure_names(setup.task))
+        for r in setup.collect(mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode)[0]
+    ]
+    models = setup.monitor.models
+    meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
+    dataset = open_dataset(Path(meta["demonstrations"]))
+    cache = encode_dataset(dataset, setup.encoder)
+    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
+    actions = torch.from_numpy(np.asarray(columns["action"], dtype=np.float32))
+    episodes = np.asarray(columns["episode_index"]).ravel()
+    latents = demo_latents(models.vaes, dict(cache.views))
+    base = models.world_model.config
+    variants = (
+        [replace(base, conditioning=m) for m in CONDITIONING_MODES]
+        if kind == "action"
+        else [replace(base, horizon=k) for k in (1, 2, 3, 4)]
+    )
+    train = train or MonitorTrainConfig()
+    header = ["variant", "FDR fixed", "FDR wrist", "FAR fixed", "FAR wrist"]
+    rows = []
+    for variant in variants:
+        rng = np.random.default_rng(train.seed)
+        world_model, _ = train_world_model(latents, actions, episodes, variant, train, rng)
+        monitor = OnlineMonitor(replace(models, world_model=world_model), ["wm-nc"])
+        peaks = {id(r): replay_peaks(monitor, r, "wm-nc") for r in (*cal, *held, *failed)}
+        limit = {
+            v: conformal_threshold([peaks[id(r)][v] for r in cal], alpha) for v in CAMERA_NAMES
+        }
+
+        def rate(rollouts: list[Rollout], view: str, peaks=peaks, limit=limit) -> float:  # type: ignore[no-untyped-def]
+            return (
+                100
+                * sum(peaks[id(r)][view] > limit[view] for r in rollouts)
+                / max(len(rollouts), 1)
+            )
+
+        name = (
+            f"conditioning={variant.conditioning}" if kind == "action" else f"K={variant.horizon}"
+        )
+        rows.append(
+            [
+                name,
+                *(f"{rate(failed, v):.1f}%" for v in CAMERA_NAMES),
+                *(f"{rate(held, v):.1f}%" for v in CAMERA_NAMES),
+            ]
+        )
+    with (setup.root / f"ablation_{kind}.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([header, *rows])
+    lines = [
+        f"# Ablation ({kind}) of WM-NC: {setup.task}",
+        "",
+        f"Encoder: {setup.encoder.identity}; {len(cal)} calibration, {len(held)} held-out "
+        f"successes, {len(failed)} failed rollouts; alpha = {alpha}.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+        *("| " + " | ".join(row) + " |" for row in rows),
+    ]
+    (setup.root / f"ablation_{kind}.md").write_text("\n".join(lines) + "\n")
+    return setup.root
