@@ -76,6 +76,31 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, one_demo: Path) -> No
     assert "dinov2_tiny[random-init]" in (root / "table.md").read_text()
     assert (root / "wrist_traces.png").stat().st_size > 0
 
+    ablation = twin(
+        tmp_path,
+        "study",
+        "offline",
+        *parts,
+        "--per-mode",
+        "1",
+        "--nominal",
+        "1",
+        "--calibration",
+        "1",
+        "--ablate",
+        "action",
+        "--size",
+        "tiny",
+    )
+    assert ablation.returncode == 0, ablation.stderr[-3000:]
+    rows = list(csv.reader((root / "ablation_action.csv").open()))
+    assert [row[0] for row in rows[1:]] == [
+        "conditioning=none",
+        "conditioning=mod",
+        "conditioning=tok",
+        "conditioning=tok+mod",
+    ]
+
     refused = twin(
         tmp_path,
         "calibrate",
