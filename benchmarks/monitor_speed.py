@@ -4,9 +4,9 @@
 
 Times one window for both views with each solver setting (median, p95 over `--windows` windows)
 and compares its scores with a fine reference solve (rk4, 32 steps) by Spearman rank correlation
-on held-out windows: windows of demonstration episodes the world model saw least (the last
-episodes), and the same windows with their endpoint replaced by another episode's frame (so
-that the comparison covers high scores as well as nominal ones).
+on windows of the last fifth of the demonstration frames (the world model was trained on all
+demonstrations, so these are not held out) and on the same windows with their endpoint replaced
+by a random other frame (so that the comparison covers high scores as well as nominal ones).
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def main() -> None:
     reference = make_scorer("wm-nc", models, SolverConfig("rk4", 32))
     print(f"machine: {platform.node()}, torch threads {torch.get_num_threads()}")
     print(f"encoder {encoder.identity}")
-    print(f"{len(chosen)} held-out windows (+ as many with a swapped endpoint)\n")
+    print(f"{len(chosen)} demonstration windows (+ as many with a swapped endpoint)\n")
     print("| solver | both views, median ms | p95 ms | Spearman vs rk4-32 (wrist) | (fixed) |")
     print("|---|---|---|---|---|")
     ref = {
