@@ -14,6 +14,7 @@ run: setup
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy monitor intervene
 
 test: lint
 	$(BIN)/python -m pytest -q

@@ -50,7 +50,9 @@ class OnlineMonitor:
 
     def reset(self) -> None:
         self.step = -1
-        self._latents = {view: deque(maxlen=self.window) for view in self.models.views}
+        self._latents: dict[str, deque[torch.Tensor]] = {
+            view: deque(maxlen=self.window) for view in self.models.views
+        }
         self._actions: deque[np.ndarray] = deque(maxlen=self.models.horizon + 1)
 
     def update(self, latents: dict[str, torch.Tensor], action: np.ndarray) -> MonitorStep:

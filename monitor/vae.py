@@ -45,6 +45,11 @@ def utilisation_loss(mu: torch.Tensor) -> torch.Tensor:
 class FeatureVAE(nn.Module):
     """Per-patch encoder/decoder (1x1 convolutions plus one 3x3 for local context)."""
 
+    feature_mean: torch.Tensor
+    feature_std: torch.Tensor
+    latent_mean: torch.Tensor
+    latent_std: torch.Tensor
+
     def __init__(self, config: VAEConfig) -> None:
         super().__init__()
         self.config = config

@@ -80,6 +80,9 @@ def timestep_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
 class ActionConditioner(nn.Module):
     """Action chunk `(B, K, A)` -> action tokens `(B, K, D)` and a global embedding `(B, D)`."""
 
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(self, config: WorldModelConfig) -> None:
         super().__init__()
         d, k, a = config.hidden, config.horizon, config.action_dim
@@ -140,6 +143,9 @@ class Block(nn.Module):
 
 class ViewBranch(nn.Module):
     """One view's backbone: velocity of the endpoint frame and the auxiliary next-latent head."""
+
+    mask: torch.Tensor
+    is_noisy: torch.Tensor
 
     def __init__(self, config: WorldModelConfig) -> None:
         super().__init__()

@@ -1,0 +1,43 @@
+"""Hand-off: pause, then an operator drives. Operators are registered, swappable components.
+
+In the twin the operator is the task's scripted expert restarted from the current state (it is
+registered by the twin, which knows the tasks); on the real arm it would be the surgeon at the
+console. An operator gets the observation and returns a 7-D joint target (6 joints + jaw).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class Operator(Protocol):
+    def take_over(self) -> None:
+        """Called once, when control passes to the operator (the arm is at rest)."""
+
+    def act(self, observation: Any) -> np.ndarray:
+        """The next 7-D joint target."""
+        ...
+
+
+OPERATORS: dict[str, Callable[..., Operator]] = {}
+
+
+def register_operator(name: str) -> Callable[[Callable[..., Operator]], Callable[..., Operator]]:
+    def add(factory: Callable[..., Operator]) -> Callable[..., Operator]:
+        if name in OPERATORS:
+            raise ValueError(f"duplicate operator name {name!r}")
+        OPERATORS[name] = factory
+        return factory
+
+    return add
+
+
+def make_operator(name: str, **context: Any) -> Operator:
+    if name not in OPERATORS:
+        raise ValueError(
+            f"unknown operator {name!r}; valid: {', '.join(sorted(OPERATORS)) or 'none registered'}"
+        )
+    return OPERATORS[name](**context)

@@ -1,0 +1,132 @@
+"""The supervisor: who controls the arm, as a small explicit state machine.
+
+    NOMINAL --alarm or watchdog--> ALARM --intervention--> INTERVENING
+        --> PAUSED | RETRACTED | HANDED_OFF
+
+With the intervention `none` the alarm is recorded and the policy keeps control (the state stays
+ALARM). Every transition is logged with its control step and reason. The watchdog turns a failing
+component (an exception, a NaN output, or a step slower than its latency budget) into an alarm.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+INTERVENTIONS = ("none", "pause", "retract", "handoff")
+
+
+class Mode(Enum):
+    NOMINAL = "nominal"
+    ALARM = "alarm"
+    INTERVENING = "intervening"
+    PAUSED = "paused"
+    RETRACTED = "retracted"
+    HANDED_OFF = "handed_off"
+
+
+_FINAL = {"pause": Mode.PAUSED, "retract": Mode.RETRACTED, "handoff": Mode.HANDED_OFF}
+_ALLOWED = {
+    Mode.NOMINAL: {Mode.ALARM},
+    Mode.ALARM: {Mode.INTERVENING},
+    Mode.INTERVENING: {Mode.PAUSED, Mode.RETRACTED, Mode.HANDED_OFF},
+    Mode.PAUSED: set(),
+    Mode.RETRACTED: set(),
+    Mode.HANDED_OFF: set(),
+}
+
+
+@dataclass(frozen=True)
+class Transition:
+    step: int
+    source: Mode
+    target: Mode
+    reason: str
+
+
+class WatchdogFault(RuntimeError):
+    """A supervised component failed; the message says which and how."""
+
+
+@dataclass
+class Supervisor:
+    """Decides, step by step, whether the policy, an intervention or the operator drives."""
+
+    intervention: str = "pause"
+    latency_budget: float = 0.1
+    """Seconds a supervised call may take (default: one control period)."""
+    mode: Mode = Mode.NOMINAL
+    transitions: list[Transition] = field(default_factory=list)
+    alarm_step: int | None = None
+    alarm_reason: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.intervention not in INTERVENTIONS:
+            raise ValueError(
+                f"unknown intervention {self.intervention!r}; valid: {', '.join(INTERVENTIONS)}"
+            )
+        if self.latency_budget <= 0:
+            raise ValueError("latency_budget must be > 0 s")
+
+    def _go(self, step: int, target: Mode, reason: str) -> None:
+        if target not in _ALLOWED[self.mode]:
+            raise RuntimeError(f"illegal transition {self.mode.value} -> {target.value}")
+        self.transitions.append(Transition(step, self.mode, target, reason))
+        self.mode = target
+
+    def report(self, step: int, alarm: bool, reason: str = "alarm") -> None:
+        """The monitor's verdict for this step (or a watchdog fault, with its reason)."""
+        if self.mode is not Mode.NOMINAL or not alarm:
+            return
+        self.alarm_step, self.alarm_reason = step, reason
+        self._go(step, Mode.ALARM, reason)
+        if self.intervention != "none":
+            self._go(step, Mode.INTERVENING, f"{self.intervention} engaged")
+
+    def finished(self, step: int) -> None:
+        """The intervention's motion is over: enter its final state."""
+        if self.mode is Mode.INTERVENING:
+            self._go(step, _FINAL[self.intervention], f"{self.intervention} complete")
+
+    @property
+    def policy_in_control(self) -> bool:
+        return self.mode in (Mode.NOMINAL, Mode.ALARM)
+
+    def watch(self, step: int, name: str, call: Callable[[], Any]) -> Any:
+        """Run a supervised `call`; on an exception, a non-finite result or a call slower than
+        the budget, raise the alarm (reason `watchdog: ...`) and return None."""
+        start = time.perf_counter()
+        try:
+            result = call()
+        except Exception as error:  # noqa: BLE001  (any failure of a supervised part pauses)
+            self.report(step, True, f"watchdog: {name} raised {type(error).__name__}: {error}")
+            return None
+        elapsed = time.perf_counter() - start
+        if not _finite(result):
+            self.report(step, True, f"watchdog: {name} returned a non-finite value")
+            return None
+        if elapsed > self.latency_budget:
+            budget = self.latency_budget * 1e3
+            self.report(
+                step, True, f"watchdog: {name} took {elapsed * 1e3:.0f} ms > {budget:.0f} ms"
+            )
+            return None
+        return result
+
+
+def _finite(value: Any) -> bool:
+    if value is None:
+        return True
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, np.ndarray) or hasattr(value, "__array__"):
+        return bool(np.all(np.isfinite(np.asarray(value, dtype=float))))
+    return True
