@@ -20,16 +20,18 @@ JAW_OPEN = 1.0
 @FAILURES.register("needle_pickup/needle_drop")
 @FAILURES.register("ring_over_post/ring_drop")
 class UnintendedRelease(FailureMode):
-    """Unintended release: while the object is carried, the jaw opens by itself (an actuator
-    fault) and stays open although the jaw is still commanded closed; the object falls."""
+    """Unintended release: while the object is carried, the jaw opens by itself for 0.5 s (a
+    transient actuator fault) although it is commanded closed; the object falls."""
 
     onset_window = (21, 32)
+    fault_steps = 5
 
     def ready(self) -> bool:
         return self.task.in_transport()
 
     def actuate(self, step: int, q: np.ndarray, jaw: float) -> tuple[np.ndarray, float]:
-        return q, (JAW_OPEN if self.active else jaw)
+        faulty = self.onset is not None and step < self.onset + self.fault_steps
+        return q, (JAW_OPEN if faulty else jaw)
 
 
 @FAILURES.register("needle_pickup/needle_slippage")

@@ -6,6 +6,7 @@ injection), or a failure name alone when only one task has it (`ring_drop`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,6 +154,19 @@ class Scenario:
         self.world.psm.servo_jp(q)
         self.world.psm.jaw.servo_jp(jaw)
         self.world.step()
+
+    def step_supervised(self, tick: Callable[[], None]) -> None:
+        """Advance one control period with `tick` commanding the arm at every physics step (an
+        intervention controller); the failure's scene effects go on, its actuator perturbations
+        act on policy commands only."""
+        assert self.world is not None
+        if self.failure is not None:
+            self.failure.tick(self.steps)
+        self.world.substep_hooks.insert(0, lambda _step: tick())
+        try:
+            self.world.step()
+        finally:
+            self.world.substep_hooks.pop(0)
 
     def evaluate(self) -> dict[str, bool]:
         return self.task.evaluate()

@@ -49,7 +49,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, one_demo: Path) -> No
     parts = [*common, "--monitor", str(monitor), "--controller", "expert", "--alpha", "0.5"]
     calibrated = twin(tmp_path, "calibrate", *parts, "--episodes", "1")
     assert calibrated.returncode == 0, calibrated.stderr[-3000:]
-    thresholds = json.loads((monitor / "thresholds.json").read_text())["thresholds"]
+    thresholds = json.loads((monitor / "thresholds_expert.json").read_text())["thresholds"]
     assert set(thresholds) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
     rollouts = sorted((tmp_path / "runs" / "study").rglob("*.npz"))
     assert len(rollouts) == 1

@@ -104,9 +104,9 @@ class _Setpoint:
         """A finite goal clipped to the position limits."""
         return np.clip(self.finite(goal), self.lower, self.upper)
 
-    def servo(self, goal: np.ndarray) -> None:
+    def servo(self, goal: np.ndarray, velocity: np.ndarray | None = None) -> None:
         self.position = self.checked(goal)
-        self.velocity[:] = 0.0
+        self.velocity = np.zeros_like(self.position) if velocity is None else self.finite(velocity)
         self.acceleration[:] = 0.0
         self.trajectory = None
 
@@ -228,9 +228,10 @@ class PSM:
         sp = self._setpoint
         return JointState(sp.position.copy(), sp.velocity.copy(), np.zeros(len(JOINT_NAMES)))
 
-    def servo_jp(self, q: np.ndarray) -> None:
-        """Direct joint goal `(6,)`, clipped to the joint limits."""
-        self._setpoint.servo(q)
+    def servo_jp(self, q: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Direct joint goal `(6,)`, clipped to the joint limits; optionally with a velocity
+        feed-forward `(6,)` (CRTK's servo_jp takes both)."""
+        self._setpoint.servo(q, velocity)
 
     def servo_jr(self, dq: np.ndarray) -> None:
         """Joint goal relative to the current setpoint, `(6,)`."""

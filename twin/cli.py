@@ -1,6 +1,7 @@
 """The `twin` command line.
 
 Examples:
+    twin run --scenario ring_drop --intervene pause
     twin --version
     twin list
     twin sim --seed 0 --steps 60 --out runs/sim
@@ -208,6 +209,34 @@ def _cmd_study_offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    import json
+
+    from twin.runner import RunConfig, build_parts, run_episode, run_folder, summary
+
+    config = RunConfig(
+        scenario=args.scenario,
+        intervene=args.intervene,
+        seed=args.seed,
+        policy=args.policy,
+        view=args.view,
+        scorer=args.scorer,
+        retract_distance=args.retract_distance,
+        latency_budget=args.latency_budget,
+        encoder=args.encoder,
+        encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
+    )
+    parts = build_parts(config)
+    out = args.out or run_folder(config)
+    metrics = run_episode(config, parts, out)
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(summary(metrics))
+        print(f"run folder: {out}")
+    return 0
+
+
 def _add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None:
     """The options every `twin train` command shares, encoder options included."""
     parser.add_argument("--task", type=_task, required=True)
@@ -236,6 +265,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twin", description="dvrk-twin: a digital twin of the dVRK PSM.")
     parser.add_argument("--version", action="version", version=f"dvrk-twin {twin.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    run = sub.add_parser("run", help="one monitored episode with an intervention on alarm")
+    run.add_argument(
+        "--scenario", type=_scenario, required=True, help="task/failure, e.g. ring_drop"
+    )
+    run.add_argument(
+        "--intervene", choices=("none", "pause", "retract", "handoff"), default="pause"
+    )
+    run.add_argument("--seed", type=_non_negative_int, default=0)
+    run.add_argument("--policy", choices=("act", "expert"), default="act", help="who drives")
+    run.add_argument(
+        "--view", choices=("wrist", "fixed", "any"), default="wrist", help="alarm view"
+    )
+    run.add_argument("--scorer", choices=("wm-nc", "wm-pe", "logpzo", "rnd"), default="wm-nc")
+    run.add_argument("--retract-distance", type=float, default=0.020, help="m (retract)")
+    run.add_argument(
+        "--latency-budget",
+        type=float,
+        help="s per policy/monitor call before the watchdog pauses (default: no latency check)",
+    )
+    run.add_argument("--out", type=Path, help="run folder (default: runs/<date>/<time>_...)")
+    run.add_argument("--json", action="store_true", help="print metrics.json instead of a summary")
+    _add_encoder_options(run)
+    run.set_defaults(handler=_cmd_run)
     sim = sub.add_parser("sim", help="move the arm along a short ruckig trajectory, write a video")
     sim.add_argument("--seed", type=_non_negative_int, default=0, help="episode seed (default 0)")
     sim.add_argument("--steps", type=_positive_int, default=60, help="control steps of 0.1 s")

@@ -264,6 +264,7 @@ class StudySetup:
     monitor: OnlineMonitor
     monitor_dir: Path
     root: Path
+    controller_name: str
 
     @staticmethod
     def build(
@@ -284,7 +285,7 @@ class StudySetup:
         models: MonitorModels = load_models(monitor_dir, encoder.identity)
         monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
         root = Path("runs") / "study" / task / slug(encoder.identity) / controller
-        return StudySetup(task, encoder, Controller(policy), monitor, monitor_dir, root)
+        return StudySetup(task, encoder, Controller(policy), monitor, monitor_dir, root, controller)
 
     def collect(self, scenario: str, first_seed: int, count: int, success: bool, attempts: int):  # type: ignore[no-untyped-def]
         return collect(
@@ -300,6 +301,11 @@ class StudySetup:
         )
 
 
+def thresholds_path(monitor_dir: Path, controller: str) -> Path:
+    """Thresholds are calibrated per controller: rollouts of the policy and of the expert differ."""
+    return monitor_dir / f"thresholds_{controller}.json"
+
+
 def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Path:
     """Thresholds from `episodes` successful rollouts, stored beside the monitor."""
     calibration, attempted = setup.collect(
@@ -309,7 +315,7 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
         raise RuntimeError(
             f"only {len(calibration)} of {attempted} rollouts succeeded; need {episodes}"
         )
-    out = setup.monitor_dir / "thresholds.json"
+    out = thresholds_path(setup.monitor_dir, setup.controller_name)
     record = {
         "alpha": alpha,
         "episodes": episodes,

@@ -1,0 +1,128 @@
+"""`twin run` end to end at tiny size: every file of the run folder, each intervention."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=cwd,
+    )
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory: pytest.TempPathFactory, one_demo: Path) -> Path:
+    """Tiny monitor and expert thresholds at the default artifact paths of a fresh folder."""
+    cwd = tmp_path_factory.mktemp("run")
+    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
+    trained = twin(
+        cwd,
+        "train",
+        "monitor",
+        *common,
+        "--demos",
+        str(one_demo),
+        "--episodes",
+        "1",
+        "--size",
+        "tiny",
+    )
+    assert trained.returncode == 0, trained.stderr[-3000:]
+    calibrated = twin(
+        cwd, "calibrate", *common, "--controller", "expert", "--alpha", "0.5", "--episodes", "1"
+    )
+    assert calibrated.returncode == 0, calibrated.stderr[-3000:]
+    return cwd
+
+
+@pytest.mark.parametrize("intervention", ["pause", "retract", "handoff", "none"])
+def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> None:
+    out = workdir / f"run_{intervention}"
+    result = twin(
+        workdir,
+        "run",
+        "--scenario",
+        "needle_drop",
+        "--intervene",
+        intervention,
+        "--policy",
+        "expert",
+        "--encoder",
+        "dinov2_tiny",
+        "--seed",
+        "2",
+        "--out",
+        str(out),
+        "--json",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    metrics = json.loads(result.stdout)
+    assert metrics == json.loads((out / "metrics.json").read_text())
+    for name in ("config.json", "metrics.json", "scores.csv", "scores.png", "episode.mp4"):
+        assert (out / name).stat().st_size > 0, name
+    config = json.loads((out / "config.json").read_text())
+    assert config["scenario"] == "needle_pickup/needle_drop" and config["seed"] == 2
+    rows = list(csv.DictReader((out / "scores.csv").open()))
+    assert len(rows) == 60 and set(rows[0]) == {"step", "mode", "wm-nc_fixed", "wm-nc_wrist"}
+    assert metrics["encoder"].startswith("dinov2_tiny[random-init]@")
+    assert metrics["failure_onset_step"] is None or metrics["failure_onset_step"] >= 21
+    if metrics["alarm_step"] is not None and intervention != "none":
+        final = {"pause": "paused", "retract": "retracted", "handoff": "handed_off"}[intervention]
+        assert metrics["final_mode"] == final
+        assert [t["to"] for t in metrics["transitions"]][:2] == ["alarm", "intervening"]
+        for key in ("peak_velocity_fraction", "peak_acceleration_fraction", "peak_jerk_fraction"):
+            assert metrics[key] <= 1.0 + 1e-6
+    if intervention == "none":
+        assert metrics["final_mode"] in ("nominal", "alarm")
+
+
+def test_run_is_replayable_from_its_seed(workdir: Path) -> None:
+    outs = []
+    for k in range(2):
+        out = workdir / f"replay_{k}"
+        result = twin(
+            workdir,
+            "run",
+            "--scenario",
+            "needle_pickup/needle_slippage",
+            "--intervene",
+            "pause",
+            "--policy",
+            "expert",
+            "--encoder",
+            "dinov2_tiny",
+            "--seed",
+            "5",
+            "--out",
+            str(out),
+        )
+        assert result.returncode == 0, result.stderr[-3000:]
+        outs.append(out)
+    assert (outs[0] / "scores.csv").read_text() == (outs[1] / "scores.csv").read_text()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scenario", "insecure_grasp"], "ambiguous"),
+        (["--scenario", "ring_drop", "--intervene", "freeze"], "invalid choice"),
+        (["--scenario", "ring_drop", "--view", "top"], "invalid choice"),
+    ],
+)
+def test_run_refuses_bad_arguments_in_one_line(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    result = twin(tmp_path, "run", *args)
+    assert result.returncode == 2 and message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
