@@ -2,14 +2,14 @@
 # Each creates .venv on first use (scripts/bootstrap.sh).
 VENV := .venv
 BIN := $(VENV)/bin
-ARGS ?= --seed 0 --out runs/sim
+ARGS ?= --scenario ring_drop --intervene pause
 
 .PHONY: setup run test test-slow lint bench
 setup:
 	@bash scripts/bootstrap.sh
 
 run: setup
-	$(BIN)/twin sim $(ARGS)
+	$(BIN)/twin run $(ARGS)
 
 lint: setup
 	$(BIN)/ruff check .
