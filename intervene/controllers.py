@@ -101,6 +101,11 @@ class _Ruckig:
         )
 
 
+def _at_rest(sample: JointSample) -> JointSample:
+    zero = np.zeros_like(sample.position)
+    return JointSample(sample.position, zero, zero.copy())
+
+
 class Pause:
     """Bring the arm to rest from its current state (position, velocity, acceleration) along a
     ruckig velocity-interface trajectory within the limits; then hold the rest position."""
@@ -123,8 +128,7 @@ class Pause:
             self._otg = _Ruckig(state, self.limits, self.dt, ControlInterface.Velocity)
         sample = self._otg.step()
         if self._otg.done:
-            zero = np.zeros_like(sample.position)
-            self._rest = JointSample(sample.position, zero, zero.copy())
+            self._rest = _at_rest(sample)
             return self._rest, True
         return sample, False
 
@@ -162,7 +166,6 @@ class Retract:
             self._otg.inp.target_position = goal.tolist()
         sample = self._otg.step()
         if self._otg.done:
-            zero = np.zeros_like(sample.position)
-            self._rest = JointSample(sample.position, zero, zero.copy())
+            self._rest = _at_rest(sample)
             return self._rest, True
         return sample, False

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from twin.constants import JOINT_LOWER, JOINT_UPPER
@@ -20,3 +24,14 @@ def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
     """Angle (rad) of the rotation between the rotation parts of two 4x4 poses."""
     r = a[:3, :3].T @ b[:3, :3]
     return float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def run_twin(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """The `twin` command line in a subprocess, as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=cwd,
+    )

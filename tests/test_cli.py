@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import pytest
+from helpers import run_twin
 
 import twin
-
-
-def run_twin(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True, timeout=300
-    )
 
 
 def test_help_and_version() -> None:

@@ -6,18 +6,13 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
+
+from helpers import run_twin
 
 
 def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=900,
-        cwd=cwd,
-    )
+    return run_twin(*args, cwd=cwd)
 
 
 def test_train_calibrate_and_study_offline(tmp_path: Path, one_demo: Path) -> None:

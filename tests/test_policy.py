@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers import run_twin
 
 from policy.dino_act import (
     TINY,
@@ -141,10 +140,7 @@ def test_mismatched_or_corrupt_checkpoints_are_refused(
 
 
 def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: Path) -> None:
-    def twin(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True, timeout=600
-        )
+    twin = run_twin
 
     common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
     trained = twin(

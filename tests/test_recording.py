@@ -4,12 +4,11 @@ interruption safety."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_twin
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
@@ -91,12 +90,7 @@ def test_demo_cli_refuses_bad_names_in_one_line(tmp_path: Path) -> None:
         (["--scenario", "insecure_grasp"], "ambiguous"),
         (["--task", "needle_pickup", "--scenario", "ring_drop"], "exactly one of"),
     ]:
-        result = subprocess.run(
-            [sys.executable, "-m", "twin.cli", "demo", *args, "--out", str(tmp_path / "x")],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+        result = run_twin("demo", *args, "--out", str(tmp_path / "x"))
         assert result.returncode != 0
         assert message in result.stderr and "Traceback" not in result.stderr
         assert len(result.stderr.strip().splitlines()) == 1
