@@ -18,7 +18,7 @@ import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from lerobot.policies.act.configuration_act import ACTConfig
-from lerobot.policies.act.modeling_act import ACTPolicy
+from lerobot.policies.act.modeling_act import ACTPolicy, ACTTemporalEnsembler
 from lerobot.policies.act.processor_act import make_act_pre_post_processors
 from torch import nn
 
@@ -142,6 +142,18 @@ class LoadedPolicy:
     meta: dict
 
     def reset(self) -> None:
+        self.policy.reset()
+
+    def set_execution(self, temporal_ensemble_coeff: float | None, n_action_steps: int = 1) -> None:
+        """How predicted chunks become actions at run time: ACT's temporal ensembling with
+        `temporal_ensemble_coeff`, or (None) the first `n_action_steps` of each new chunk."""
+        config = self.policy.config
+        config.temporal_ensemble_coeff = temporal_ensemble_coeff
+        config.n_action_steps = 1 if temporal_ensemble_coeff is not None else n_action_steps
+        if temporal_ensemble_coeff is not None:
+            self.policy.temporal_ensembler = ACTTemporalEnsembler(
+                temporal_ensemble_coeff, config.chunk_size
+            )
         self.policy.reset()
 
     @torch.no_grad()

@@ -139,7 +139,12 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     checkpoint = args.checkpoint or default_checkpoint(args.task, encoder.identity)
     stamp = datetime.datetime.now().strftime("%Y-%m-%d/%H%M%S")
     out = args.out or Path("runs") / "eval" / args.task / stamp
-    metrics = eval_policy_run(args.task, checkpoint, args.episodes, args.seed, out, encoder)
+    execution = None
+    if args.ensemble is not None:
+        execution = (None if args.ensemble == "none" else float(args.ensemble), args.action_steps)
+    metrics = eval_policy_run(
+        args.task, checkpoint, args.episodes, args.seed, out, encoder, execution=execution
+    )
     print(
         f"{args.task}: success {metrics['success']}/{metrics['episodes']} "
         f"({100 * metrics['success_rate']:.0f}%) with encoder {encoder.identity}; "
@@ -333,6 +338,16 @@ def build_parser() -> argparse.ArgumentParser:
     eval_policy.add_argument("--seed", type=_non_negative_int, default=0)
     eval_policy.add_argument("--checkpoint", type=Path, help="policy folder (default: the task's)")
     eval_policy.add_argument("--out", type=Path, help="folder for metrics.json and videos")
+    eval_policy.add_argument(
+        "--ensemble",
+        help="temporal-ensembling coefficient, or 'none' to run chunks (default: the checkpoint's)",
+    )
+    eval_policy.add_argument(
+        "--action-steps",
+        type=_positive_int,
+        default=1,
+        help="with --ensemble none: steps per chunk",
+    )
     _add_encoder_options(eval_policy)
     eval_policy.set_defaults(handler=_cmd_eval_policy)
 

@@ -125,10 +125,14 @@ def eval_policy_run(
     out: Path,
     encoder: Encoder,
     videos: int = 2,
+    execution: tuple[float | None, int] | None = None,
 ) -> dict:
     """Closed-loop rollouts on nominal seeds `EVAL_SEED_OFFSET + seed + k`; writes
-    `metrics.json` and `episode_<k>.mp4` for the first `videos` episodes into `out`."""
+    `metrics.json` and `episode_<k>.mp4` for the first `videos` episodes into `out`.
+    `execution` overrides how chunks become actions (see `LoadedPolicy.set_execution`)."""
     loaded = load_policy(checkpoint, encoder.identity)
+    if execution is not None:
+        loaded.set_execution(*execution)
     controller = policy_controller(loaded, encoder)
     scenario = Scenario(f"{task}/nominal")
     out.mkdir(parents=True, exist_ok=True)
@@ -163,6 +167,8 @@ def eval_policy_run(
         "per_episode": results,
         "demonstrations": loaded.meta.get("episodes"),
         "training_seconds": loaded.meta.get("training_seconds"),
+        "temporal_ensemble_coeff": loaded.policy.config.temporal_ensemble_coeff,
+        "n_action_steps": loaded.policy.config.n_action_steps,
         "eval_seconds": round(time.time() - start, 1),
         "torch_threads": torch.get_num_threads(),
     }
