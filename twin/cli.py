@@ -80,7 +80,12 @@ def _cmd_list(args: argparse.Namespace) -> int:
     print("tasks and their failure modes (scenario = task/failure, or task for nominal):")
     for task in TASKS.names():
         print(f"  {task}: {', '.join(failure_names(task))}")
-    print("interventions: none yet")
+    from intervene.handoff import OPERATORS
+    from intervene.supervisor import INTERVENTIONS
+    from twin import operators  # noqa: F401  (registers the scripted-expert operator)
+
+    print(f"interventions: {', '.join(INTERVENTIONS)}")
+    print(f"hand-off operators: {', '.join(sorted(OPERATORS))}")
     return 0
 
 
