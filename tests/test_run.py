@@ -68,7 +68,7 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
     config = json.loads((out / "config.json").read_text())
     assert config["scenario"] == "needle_pickup/needle_drop" and config["seed"] == 2
     rows = list(csv.DictReader((out / "scores.csv").open()))
-    assert len(rows) == 60 and set(rows[0]) == {"step", "mode", "wm-nc_fixed", "wm-nc_wrist"}
+    assert len(rows) >= 60 and set(rows[0]) == {"step", "mode", "wm-nc_fixed", "wm-nc_wrist"}
     assert metrics["encoder"].startswith("dinov2_tiny[random-init]@")
     assert metrics["failure_onset_step"] is None or metrics["failure_onset_step"] >= 21
     if metrics["alarm_step"] is not None and intervention != "none":
@@ -120,3 +120,29 @@ def test_run_refuses_bad_arguments_in_one_line(
     result = twin(tmp_path, "run", *args)
     assert result.returncode == 2 and message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_study_online_writes_its_table(workdir: Path) -> None:
+    result = twin(
+        workdir,
+        "study",
+        "online",
+        "--task",
+        "needle_pickup",
+        "--intervene",
+        "pause",
+        "--per-mode",
+        "1",
+        "--nominal",
+        "1",
+        "--controller",
+        "expert",
+        "--encoder",
+        "dinov2_tiny",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    tables = list((workdir / "runs" / "study_online").rglob("table.csv"))
+    rows = list(csv.DictReader(tables[0].open()))
+    assert [r["scenario"] for r in rows][:2] == ["nominal", "blood_occlusion"] and len(rows) == 7
+    assert (tables[0].parent / "ttd.png").stat().st_size > 0

@@ -247,6 +247,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study_online(args: argparse.Namespace) -> int:
+    from twin.online_study import online_study
+    from twin.runner import RunConfig, build_parts
+
+    interventions = [name.strip() for name in args.intervene.split(",") if name.strip()]
+    for name in interventions:
+        if name not in ("none", "pause", "retract", "handoff"):
+            raise ValueError(f"unknown intervention {name!r}; valid: none, pause, retract, handoff")
+    base = RunConfig(
+        scenario=f"{args.task}/nominal",
+        policy=args.controller,
+        view=args.view,
+        encoder=args.encoder,
+        encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
+    )
+    root = online_study(args.task, interventions, args.per_mode, args.nominal, build_parts, base)
+    print((root / "table.md").read_text())
+    print(f"table.md, table.csv and ttd.png in {root}")
+    return 0
+
+
 def _add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None:
     """The options every `twin train` command shares, encoder options included."""
     parser.add_argument("--task", type=_task, required=True)
@@ -398,6 +419,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="training size of the ablation's world models (tiny: tests)",
     )
     offline.set_defaults(handler=_cmd_study_offline)
+
+    online = study.add_parser("online", help="failure modes and nominal seeds under interventions")
+    online.add_argument("--task", type=_task, required=True)
+    online.add_argument("--intervene", default="pause,retract,handoff", help="comma-separated")
+    online.add_argument("--per-mode", type=_positive_int, default=10, help="episodes per mode")
+    online.add_argument("--nominal", type=_positive_int, default=10, help="nominal episodes")
+    online.add_argument("--controller", choices=("act", "expert"), default="act", help="who drives")
+    online.add_argument("--view", choices=("wrist", "fixed", "any"), default="wrist")
+    _add_encoder_options(online)
+    online.set_defaults(handler=_cmd_study_online)
     return parser
 
 

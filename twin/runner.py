@@ -46,6 +46,8 @@ PSM_LIMITS = JointLimits(
     JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS
 )
 VIEW_CHOICES = ("wrist", "fixed", "any")
+HANDOFF_EXTRA_STEPS = 60
+"""The operator gets 6 s beyond the policy's episode limit to finish the task."""
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,8 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
             )
         return score
 
-    while not scenario.done:
+    limit = scenario.task.max_steps
+    while scenario.steps < limit:
         step = scenario.steps
         obs = scenario.observe()
         tokens = parts.encoder.encode_views([obs[OBS_IMAGE_FIXED], obs[OBS_IMAGE_WRIST]])
@@ -148,6 +151,7 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
             if operator is None:
                 operator = make_operator(config.operator, scenario=scenario)
                 operator.take_over()
+                limit = scenario.task.max_steps + HANDOFF_EXTRA_STEPS
             action = operator.act(obs)
             scenario.step(action)
         elif supervisor.mode is Mode.INTERVENING:
