@@ -111,6 +111,7 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     operator = None
     action = np.append(psm.setpoint_js().position, psm.jaw.setpoint_js().position)
     rest_step = None
+    alarm_view: dict[str, str | None] = {"view": None}
 
     def monitor_step(step: int, tokens, action: np.ndarray) -> dict[str, float | None]:  # type: ignore[no-untyped-def]
         start = time.perf_counter()
@@ -128,6 +129,8 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
         ]
         if alarmed:
             v = alarmed[0]
+            if supervisor.mode is Mode.NOMINAL:
+                alarm_view["view"] = v
             supervisor.report(
                 step, True, f"{config.scorer} {v} score {score[v]:.3g} > {limits[v]:.3g}"
             )
@@ -179,7 +182,7 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     flags = scenario.evaluate()
     metrics = _metrics(
         config, parts, scenario, supervisor, flags, latencies, tip_path, setpoints, rest_step
-    )
+    ) | {"alarm_view": alarm_view["view"]}
     _write(out, config, parts, metrics, rows, frames, limits)
     scenario.close()
     return metrics
@@ -239,9 +242,6 @@ def _metrics(
         "failure_onset_step": onset,
         "alarm_step": alarm,
         "alarm_reason": supervisor.alarm_reason,
-        "alarm_view": (supervisor.alarm_reason or "").split(" ")[1]
-        if alarm is not None and not (supervisor.alarm_reason or "").startswith("watchdog")
-        else None,
         "time_to_detection_steps": ttd,
         "time_to_detection_s": None if ttd is None else round(ttd * CONTROL_PERIOD, 3),
         "consequence_step": consequence,
