@@ -82,7 +82,7 @@ def test_tiny_vae_reduces_its_loss_and_uses_its_channels() -> None:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
     assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
     assert float(utilisation_loss(torch.randn(100, 8))) < 0.05
     collapsed = torch.cat([torch.randn(100, 1) * 10, torch.randn(100, 7) * 0.01], dim=1)
@@ -101,7 +101,7 @@ def test_tiny_world_model_reduces_its_loss() -> None:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
     assert set(parts) == {"fm", "aux"}
     assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
 
