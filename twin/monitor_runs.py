@@ -8,7 +8,6 @@ another scorer or threshold does not re-simulate.
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -33,6 +32,7 @@ from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_S
 from twin.encoder import Encoder
 from twin.features import encode_dataset
 from twin.policy_runs import default_checkpoint, default_demos, ensure_demos, open_dataset, slug
+from twin.tables import write_tables
 
 ALPHA = 0.05
 CALIBRATION_SEEDS, NOMINAL_SEEDS, FAILURE_SEEDS = 200_000, 300_000, 400_000
@@ -380,9 +380,7 @@ def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tri
         for v in CAMERA_NAMES
     ]
     rows.append(fdr_row)
-    with (root / "table.csv").open("w", newline="") as f:
-        csv.writer(f).writerows([header, *rows])
-    lines = [
+    title = [
         f"# Offline failure detection: {task}",
         "",
         f"Encoder: {encoder.identity}"
@@ -393,12 +391,8 @@ def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tri
         ),
         f"Calibration: {len(cal)} successful rollouts (of {tried[0]} run), alpha = {alpha}; "
         f"held-out successes: {len(held)} (of {tried[1]} run).",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + "---|" * len(header),
-        *("| " + " | ".join(row) + " |" for row in rows),
     ]
-    (root / "table.md").write_text("\n".join(lines) + "\n")
+    write_tables(root / "table", title, header, rows)
 
 
 def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict) -> None:  # type: ignore[no-untyped-def]
@@ -509,17 +503,11 @@ def ablation_run(
                 *(f"{rate(held, v):.1f}%" for v in CAMERA_NAMES),
             ]
         )
-    with (setup.root / f"ablation_{kind}.csv").open("w", newline="") as f:
-        csv.writer(f).writerows([header, *rows])
-    lines = [
+    title = [
         f"# Ablation ({kind}) of WM-NC: {setup.task}",
         "",
         f"Encoder: {setup.encoder.identity}; {len(cal)} calibration, {len(held)} held-out "
         f"successes, {len(failed)} failed rollouts; alpha = {alpha}.",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + "---|" * len(header),
-        *("| " + " | ".join(row) + " |" for row in rows),
     ]
-    (setup.root / f"ablation_{kind}.md").write_text("\n".join(lines) + "\n")
+    write_tables(setup.root / f"ablation_{kind}", title, header, rows)
     return setup.root

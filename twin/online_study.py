@@ -7,7 +7,6 @@ Episodes go to `runs/study_online/<task>/<encoder identity>/<intervention>/<scen
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from tqdm import tqdm
 from scenarios.scenario import failure_names
 from twin.policy_runs import slug
 from twin.runner import RunConfig, RunParts, run_episode
+from twin.tables import write_tables
 
 ONLINE_SEEDS = 500_000
 
@@ -80,22 +80,14 @@ def online_study(
                 }
             )
     root.mkdir(parents=True, exist_ok=True)
-    with (root / "table.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
     header = list(rows[0])
-    lines = [
+    title = [
         f"# Online intervention study: {task}",
         "",
         f"Encoder: {parts.encoder.identity}; policy: {base.policy}; alarm view: {base.view}; "
         f"scorer: {base.scorer}.",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + "---|" * len(header),
-        *("| " + " | ".join(str(r[h]) for h in header) + " |" for r in rows),
     ]
-    (root / "table.md").write_text("\n".join(lines) + "\n")
+    write_tables(root / "table", title, header, [[r[h] for h in header] for r in rows])
     _plot(root / "ttd.png", ttds)
     return root
 
