@@ -2,7 +2,9 @@
 # Each creates .venv on first use (scripts/bootstrap.sh).
 VENV := .venv
 BIN := $(VENV)/bin
-ARGS ?= --scenario ring_drop --intervene pause
+# The scripted expert drives until the DINOv2-ACT policy succeeds often enough to calibrate on
+# (see the README); drop `--policy expert` for the policy-driven run.
+ARGS ?= --scenario ring_drop --intervene pause --policy expert
 
 .PHONY: setup run test test-slow lint bench
 setup:
