@@ -25,7 +25,7 @@ from monitor.train import demo_latents, window_ends
 from twin.encoder import Encoder
 from twin.features import encode_dataset
 from twin.monitor_runs import default_monitor
-from twin.policy_runs import default_demos, open_dataset
+from twin.policy_runs import default_demos, demo_actions, open_dataset
 
 
 def ranks(x: np.ndarray) -> np.ndarray:
@@ -49,9 +49,8 @@ def main() -> None:
     models = load_models(default_monitor(args.task, encoder.identity), encoder.identity)
     dataset = open_dataset(default_demos(args.task))
     cache = encode_dataset(dataset, encoder)
-    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
-    actions = torch.from_numpy(np.asarray(columns["action"], dtype=np.float32))
-    episodes = np.asarray(columns["episode_index"]).ravel()
+    demo_action_array, episodes = demo_actions(dataset)
+    actions = torch.from_numpy(demo_action_array)
     latents = demo_latents(models.vaes, dict(cache.views))
     L, K = models.history, models.horizon
     ends = window_ends(episodes, L, K) + K  # endpoint index

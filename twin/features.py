@@ -22,9 +22,13 @@ from twin.encoder import Encoder, check_identity
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
 
 
+def slug(text: str) -> str:
+    """`text` (an encoder identity, a scenario) made safe as a folder name."""
+    return re.sub(r"[^A-Za-z0-9_.@-]+", "_", text)
+
+
 def cache_dir(dataset_root: Path, identity: str) -> Path:
-    slug = re.sub(r"[^A-Za-z0-9_.@-]+", "_", identity)
-    return Path(dataset_root) / "features" / slug
+    return Path(dataset_root) / "features" / slug(identity)
 
 
 @dataclass(frozen=True)

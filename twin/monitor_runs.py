@@ -30,8 +30,14 @@ from scenarios import Scenario
 from scenarios.scenario import failure_names
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import Encoder
-from twin.features import encode_dataset
-from twin.policy_runs import default_checkpoint, default_demos, ensure_demos, open_dataset, slug
+from twin.features import encode_dataset, slug
+from twin.policy_runs import (
+    default_checkpoint,
+    default_demos,
+    demo_actions,
+    ensure_demos,
+    open_dataset,
+)
 from twin.tables import write_tables
 
 ALPHA = 0.05
@@ -57,12 +63,8 @@ def train_monitor_run(
     ensure_demos(task, demos, episodes)
     dataset = open_dataset(demos)
     cache = encode_dataset(dataset, encoder)
-    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
-    data = MonitorData(
-        features=dict(cache.views),
-        actions=np.asarray(columns["action"], dtype=np.float32),
-        episodes=np.asarray(columns["episode_index"]).ravel(),
-    )
+    actions, episodes = demo_actions(dataset)
+    data = MonitorData(features=dict(cache.views), actions=actions, episodes=episodes)
     wm = wm or WorldModelConfig()
     out = out or default_monitor(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
@@ -464,9 +466,8 @@ def ablation_run(
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     dataset = open_dataset(Path(meta["demonstrations"]))
     cache = encode_dataset(dataset, setup.encoder)
-    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
-    actions = torch.from_numpy(np.asarray(columns["action"], dtype=np.float32))
-    episodes = np.asarray(columns["episode_index"]).ravel()
+    demo_action_array, episodes = demo_actions(dataset)
+    actions = torch.from_numpy(demo_action_array)
     latents = demo_latents(models.vaes, dict(cache.views))
     base = models.world_model.config
     variants = (

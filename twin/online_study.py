@@ -14,7 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from scenarios.scenario import failure_names
-from twin.policy_runs import slug
+from twin.features import slug
 from twin.runner import RunConfig, RunParts, run_episode
 from twin.tables import write_tables
 

@@ -8,7 +8,6 @@ Default folders: demonstrations in `data/demos/<task>_nominal`, checkpoints in
 from __future__ import annotations
 
 import json
-import re
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -21,16 +20,12 @@ from policy.train import Demonstrations, TrainConfig, run_training
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
-from twin.features import encode_dataset
+from twin.features import encode_dataset, slug
 from twin.recording import SIDECAR, Episode, record, rollout
 from twin.video import side_by_side, write_mp4
 
 EVAL_SEED_OFFSET = 100_000
 """Evaluation seeds start here, far from the demonstration seeds (which start at 0)."""
-
-
-def slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.@-]+", "_", text)
 
 
 def default_demos(task: str) -> Path:
@@ -57,6 +52,14 @@ def ensure_demos(task: str, root: Path, episodes: int) -> int:
         print(f"recording {episodes - have} demonstrations of {task} into {root} (~10 s each) ...")
         record(f"{task}/nominal", root, episodes - have)
     return max(have, episodes)
+
+
+def demo_actions(dataset) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """Actions `(N, 7)` float32 and episode indices `(N,)` of a recorded dataset."""
+    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
+    return np.asarray(columns["action"], dtype=np.float32), np.asarray(
+        columns["episode_index"]
+    ).ravel()
 
 
 def load_demonstrations(root: Path, encoder: Encoder) -> Demonstrations:
