@@ -2,9 +2,8 @@
 # Each creates .venv on first use (scripts/bootstrap.sh).
 VENV := .venv
 BIN := $(VENV)/bin
-# The scripted expert drives until the DINOv2-ACT policy succeeds often enough to calibrate on
-# (see the README); drop `--policy expert` for the policy-driven run.
-ARGS ?= --scenario ring_drop --intervene pause --policy expert
+# The headline run: the DINOv2-ACT policy drives (add `--policy expert` for the scripted expert).
+ARGS ?= --scenario ring_drop --intervene pause
 
 .PHONY: setup run test test-slow lint bench
 setup:

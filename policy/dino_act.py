@@ -41,7 +41,9 @@ class PolicySize:
     n_decoder_layers: int = 1
     latent_dim: int = 32
     kl_weight: float = 10.0
-    dropout: float = 0.1
+    dropout: float = 0.0
+    """lerobot's default is 0.1; on the CPU its random masks cost 30% of a training step, which
+    buys more steps instead (the 200 demonstrations are the regulariser)."""
     temporal_ensemble_coeff: float | None = 0.01
     """ACT's temporal ensembling (None: execute chunks open loop, `chunk_size` steps each)."""
     token_pool: int = 2

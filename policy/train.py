@@ -19,7 +19,7 @@ from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 class TrainConfig:
     """Optimisation settings; the model size is `PolicySize`."""
 
-    steps: int = 3000
+    steps: int = 6000
     batch_size: int = 16
     lr: float = 1e-4
     weight_decay: float = 1e-4

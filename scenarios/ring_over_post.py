@@ -75,15 +75,22 @@ class RingOverPost(Task):
         position, _ = pb.getBasePositionAndOrientation(self.post, physicsClientId=self.world.client)
         return np.asarray(position) - [0.0, 0.0, POST_HEIGHT / 2]
 
+    def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position of the rim point on the side away from the post (on the tube's
+        centre line) and the rim's tangent there."""
+        ring = self.object_position()
+        away = ring[:2] - self.post_position()[:2]
+        away /= np.linalg.norm(away)
+        rim = np.array([*(ring[:2] + RING_RADIUS * away), ring[2]])
+        return rim, np.array([-away[1], away[0], 0.0])
+
     def expert(self, rng: np.random.Generator) -> WaypointExpert:
         psm = self.world.psm
-        ring = self.object_position()
         post = self.post_position()
-        away = ring[:2] - post[:2]
-        away /= np.linalg.norm(away)
-        offset = RING_RADIUS * away  # rim point, relative to the ring's centre
-        rim = np.array([*(ring[:2] + offset), ring[2]]) + np.append(rng.normal(0.0, 0.0004, 2), 0.0)
-        rotation = top_down_grasp_rotation(np.array([-away[1], away[0]]), psm.measured_cp()[:3, 0])
+        rim, tangent = self.grasp_point()
+        offset = rim[:2] - self.object_position()[:2]  # rim point, relative to the ring's centre
+        rim = rim + np.append(rng.normal(0.0, 0.0004, 2), 0.0)
+        rotation = top_down_grasp_rotation(tangent[:2], psm.measured_cp()[:3, 0])
         depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))
         speed = float(rng.uniform(0.85, 1.15))
         grasp_z = rim[2] + depth

@@ -1,4 +1,5 @@
-"""Shared fixtures: a fresh seeded world per test."""
+"""Shared fixtures: a fresh seeded world per test, a recorded demonstration, the tiny encoder and
+a folder with a tiny trained and calibrated monitor."""
 
 from __future__ import annotations
 
@@ -36,3 +37,21 @@ def tiny_encoder():  # type: ignore[no-untyped-def]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return Encoder("dinov2_tiny")
+
+
+@pytest.fixture(scope="session")
+def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path) -> Path:
+    """A folder where `twin train monitor` (tiny size, on `one_demo`) and `twin calibrate`
+    (expert, one rollout, alpha 0.5) have written their artifacts at the default paths, for the
+    needle-pickup task and the tiny encoder. Shared: copy it before writing into it."""
+    from helpers import run_twin
+
+    cwd = tmp_path_factory.mktemp("monitored")
+    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
+    demos = ["--demos", str(one_demo), "--episodes", "1", "--size", "tiny"]
+    trained = run_twin("train", "monitor", *common, *demos, cwd=cwd)
+    assert trained.returncode == 0, trained.stderr[-3000:]
+    calibration = ["--controller", "expert", "--alpha", "0.5", "--episodes", "1"]
+    calibrated = run_twin("calibrate", *common, *calibration, cwd=cwd)
+    assert calibrated.returncode == 0, calibrated.stderr[-3000:]
+    return cwd

@@ -1,10 +1,12 @@
-"""`twin train monitor`, `twin calibrate` and `twin study offline` end to end at tiny size, with
-the scripted expert driving (a tiny policy would not succeed often enough to calibrate)."""
+"""`twin train monitor`, `twin calibrate` (both run by the `tiny_monitored` fixture) and `twin study
+offline` end to end at tiny size, with the scripted expert driving (a tiny policy would not succeed
+often enough to calibrate)."""
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -15,24 +17,9 @@ def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
     return run_twin(*args, cwd=cwd)
 
 
-def test_train_calibrate_and_study_offline(tmp_path: Path, one_demo: Path) -> None:
-    monitor = tmp_path / "monitor"
-    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
-    trained = twin(
-        tmp_path,
-        "train",
-        "monitor",
-        *common,
-        "--demos",
-        str(one_demo),
-        "--episodes",
-        "1",
-        "--size",
-        "tiny",
-        "--out",
-        str(monitor),
-    )
-    assert trained.returncode == 0, trained.stderr[-3000:]
+def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path) -> None:
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    (monitor,) = (tmp_path / "artifacts" / "monitor" / "needle_pickup").iterdir()
     config = json.loads((monitor / "monitor.json").read_text())
     assert config["encoder"].startswith("dinov2_tiny[random-init]@")
     assert config["world_model"]["history"] == 4 and config["world_model"]["horizon"] == 4
@@ -40,16 +27,14 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, one_demo: Path) -> No
         json.loads(line)["stage"] for line in (monitor / "train_log.jsonl").read_text().splitlines()
     }
     assert stages == {"vae/fixed", "vae/wrist", "world model", "logpzo", "rnd"}
-
-    parts = [*common, "--monitor", str(monitor), "--controller", "expert", "--alpha", "0.5"]
-    calibrated = twin(tmp_path, "calibrate", *parts, "--episodes", "1")
-    assert calibrated.returncode == 0, calibrated.stderr[-3000:]
     thresholds = json.loads((monitor / "thresholds_expert.json").read_text())["thresholds"]
     assert set(thresholds) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
     rollouts = sorted((tmp_path / "runs" / "study").rglob("*.npz"))
-    assert len(rollouts) == 1
+    assert len(rollouts) == 1  # the calibration rollout
     stamp = rollouts[0].stat().st_mtime_ns
 
+    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
+    parts = [*common, "--controller", "expert", "--alpha", "0.5"]
     study = twin(
         tmp_path,
         "study",

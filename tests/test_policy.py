@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from policy.dino_act import (
     new_policy,
     save_policy,
 )
-from policy.train import Demonstrations, TrainConfig, run_training, stats_of
+from policy.train import Demonstrations, TrainConfig, TrainResult, run_training, stats_of
 from twin.encoder import Encoder
 from twin.features import cache_dir, encode_dataset
 from twin.policy_runs import load_demonstrations, open_dataset
@@ -49,6 +50,31 @@ def test_cached_features_equal_features_computed_afresh(
         torch.testing.assert_close(cached, fresh, atol=2e-3, rtol=2e-3)  # float16 storage
     again = encode_dataset(dataset, tiny_encoder)  # reuses the cache
     assert again.root == cache.root
+
+
+def test_appended_episodes_are_encoded_alone(
+    one_demo: Path, tiny_encoder: Encoder, tmp_path: Path
+) -> None:
+    from twin.recording import record
+
+    root = tmp_path / "grown"
+    shutil.copytree(one_demo, root)
+    before = encode_dataset(open_dataset(root), tiny_encoder).views["wrist"][:].copy()
+    record("needle_pickup", root, 1)
+    encoded: list[int] = []
+    hook = tiny_encoder.register_forward_hook(lambda _m, args, _o: encoded.append(len(args[0])))
+    try:
+        dataset = open_dataset(root)
+        grown = encode_dataset(dataset, tiny_encoder)
+    finally:
+        hook.remove()
+    assert sum(encoded) == 2 * 60  # both views of the new episode only
+    assert grown.views["wrist"].shape[0] == 120
+    np.testing.assert_array_equal(grown.views["wrist"][:60], before)
+    frame = dataset[90]
+    fresh = tiny_encoder(frame["observation.images.wrist"][None])[0]
+    cached = torch.from_numpy(grown.views["wrist"][90].astype(np.float32))
+    torch.testing.assert_close(cached, fresh, atol=2e-3, rtol=2e-3)
 
 
 def test_chunks_pad_past_the_episode_end(demos: Demonstrations) -> None:
@@ -90,17 +116,18 @@ def test_training_steps_reduce_the_loss(demos: Demonstrations) -> None:
     assert np.mean(result.losses[-5:]) < np.mean(result.losses[:5])
 
 
+def train_and_save(folder: Path, demos: Demonstrations, identity: str) -> TrainResult:
+    """Two tiny training steps, saved as a checkpoint made with encoder `identity`."""
+    result = run_training(demos, TINY, TrainConfig(steps=2, batch_size=4))
+    meta = {"encoder": identity}
+    save_policy(folder, result.policy, result.preprocessor, result.postprocessor, meta)
+    return result
+
+
 def test_a_checkpoint_round_trips(
     tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
 ) -> None:
-    result = run_training(demos, TINY, TrainConfig(steps=2, batch_size=4))
-    save_policy(
-        tmp_path,
-        result.policy,
-        result.preprocessor,
-        result.postprocessor,
-        {"encoder": tiny_encoder.identity},
-    )
+    result = train_and_save(tmp_path, demos, tiny_encoder.identity)
     loaded = load_policy(tmp_path, tiny_encoder.identity)
     fixed = torch.from_numpy(np.asarray(demos.fixed[5], dtype=np.float32))
     wrist = torch.from_numpy(np.asarray(demos.wrist[5], dtype=np.float32))
@@ -122,14 +149,7 @@ def test_a_checkpoint_round_trips(
 def test_mismatched_or_corrupt_checkpoints_are_refused(
     tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
 ) -> None:
-    result = run_training(demos, TINY, TrainConfig(steps=1, batch_size=4))
-    save_policy(
-        tmp_path,
-        result.policy,
-        result.preprocessor,
-        result.postprocessor,
-        {"encoder": tiny_encoder.identity},
-    )
+    train_and_save(tmp_path, demos, tiny_encoder.identity)
     with pytest.raises(ValueError, match="made with encoder dinov2_tiny.*now is dinov2_vits14"):
         load_policy(tmp_path, "dinov2_vits14[random-init]@000000000000")
     (tmp_path / "model.safetensors").write_bytes(b"\x00" * 64)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -16,27 +17,10 @@ def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture(scope="module")
-def workdir(tmp_path_factory: pytest.TempPathFactory, one_demo: Path) -> Path:
-    """Tiny monitor and expert thresholds at the default artifact paths of a fresh folder."""
-    cwd = tmp_path_factory.mktemp("run")
-    common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
-    trained = twin(
-        cwd,
-        "train",
-        "monitor",
-        *common,
-        "--demos",
-        str(one_demo),
-        "--episodes",
-        "1",
-        "--size",
-        "tiny",
-    )
-    assert trained.returncode == 0, trained.stderr[-3000:]
-    calibrated = twin(
-        cwd, "calibrate", *common, "--controller", "expert", "--alpha", "0.5", "--episodes", "1"
-    )
-    assert calibrated.returncode == 0, calibrated.stderr[-3000:]
+def workdir(tmp_path_factory: pytest.TempPathFactory, tiny_monitored: Path) -> Path:
+    """A copy of the folder with the tiny monitor and expert thresholds."""
+    cwd = tmp_path_factory.mktemp("run") / "work"
+    shutil.copytree(tiny_monitored, cwd)
     return cwd
 
 

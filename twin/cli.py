@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import NoReturn
 
 import twin
+from twin.constants import DEMONSTRATIONS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -272,7 +273,9 @@ def _add_training_options(parser: argparse.ArgumentParser, out_help: str) -> Non
     """The options every `twin train` command shares, encoder options included."""
     parser.add_argument("--task", type=_task, required=True)
     parser.add_argument("--demos", type=Path, help="demonstrations (recorded if missing)")
-    parser.add_argument("--episodes", type=_positive_int, default=50, help="demonstrations")
+    parser.add_argument(
+        "--episodes", type=_positive_int, default=DEMONSTRATIONS, help="demonstrations"
+    )
     parser.add_argument(
         "--size",
         choices=("default", "tiny"),

@@ -1,8 +1,9 @@
 """Feature caches: a recorded dataset's frames encoded once, stored next to it.
 
 `DATASET/features/<encoder identity>/` holds `fixed.npy` and `wrist.npy` (float16 patch tokens,
-`(N, 16, 16, C)`, frame order of the dataset) and `meta.json` (identity, frame count). Training
-and the studies read the cache; a cache made with another encoder identity is never used.
+`(N, 16, 16, C)`, frame order of the dataset) and `meta.json` (identity, frame count, the
+recorded episode seeds). Training and the studies read the cache; a cache made with another
+encoder identity is never used. Episodes appended to the dataset later are encoded on their own.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from tqdm import tqdm
 
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder, check_identity
+from twin.recording import SIDECAR
 
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
 
@@ -44,23 +46,48 @@ class FeatureCache:
         return int(next(iter(self.views.values())).shape[0])
 
 
-def load_cache(dataset_root: Path, identity: str, num_frames: int) -> FeatureCache | None:
-    """The cache for `identity` if it is complete for `num_frames` frames, else None."""
-    root = cache_dir(dataset_root, identity)
-    meta_path = root / "meta.json"
+def _recorded_seeds(dataset_root: Path) -> list[int] | None:
+    sidecar = Path(dataset_root) / SIDECAR
+    return json.loads(sidecar.read_text())["seeds"] if sidecar.exists() else None
+
+
+def _cache_meta(dataset_root: Path, identity: str) -> dict | None:
+    meta_path = cache_dir(dataset_root, identity) / "meta.json"
     if not meta_path.exists():
         return None
     meta = json.loads(meta_path.read_text())
-    check_identity(meta["identity"], identity, f"feature cache {root}")
-    if meta["num_frames"] != num_frames:
+    check_identity(meta["identity"], identity, f"feature cache {meta_path.parent}")
+    return meta
+
+
+def _open(root: Path) -> dict[str, np.ndarray]:
+    return {name: np.load(root / f"{name}.npy", mmap_mode="r") for name in CAMERA_NAMES}
+
+
+def load_cache(dataset_root: Path, identity: str, num_frames: int) -> FeatureCache | None:
+    """The cache for `identity` if it is complete for `num_frames` frames, else None."""
+    meta = _cache_meta(dataset_root, identity)
+    if meta is None or meta["num_frames"] != num_frames:
         return None
-    views = {name: np.load(root / f"{name}.npy", mmap_mode="r") for name in CAMERA_NAMES}
-    return FeatureCache(root, identity, views)
+    root = cache_dir(dataset_root, identity)
+    return FeatureCache(root, identity, _open(root))
+
+
+def _reusable_frames(dataset_root: Path, identity: str, num_frames: int) -> int:
+    """Frames of an older cache that a grown dataset still starts with: episodes are only ever
+    appended, so a cache whose episode seeds begin the dataset's seeds covers its first frames."""
+    meta = _cache_meta(dataset_root, identity)
+    seeds = _recorded_seeds(dataset_root)
+    if meta is None or seeds is None or meta["num_frames"] >= num_frames:
+        return 0
+    old = meta.get("seeds")
+    return int(meta["num_frames"]) if old is not None and seeds[: len(old)] == old else 0
 
 
 def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCache:  # type: ignore[no-untyped-def]
     """Encode every frame of a `LeRobotDataset` (both views, one batched call per chunk of
-    frames), or reuse its cache; returns the cache."""
+    frames), or reuse its cache; after episodes were appended only the new frames are
+    encoded. Returns the cache."""
     root_dataset = Path(dataset.root)
     n = dataset.num_frames
     cached = load_cache(root_dataset, encoder.identity, n)
@@ -68,13 +95,18 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
         return cached
     root = cache_dir(root_dataset, encoder.identity)
     root.mkdir(parents=True, exist_ok=True)
+    reuse = _reusable_frames(root_dataset, encoder.identity, n)
     shape = (n, *encoder.grid, encoder.dim)
     arrays = {
-        name: np.lib.format.open_memmap(root / f"{name}.npy", "w+", np.float16, shape)
+        name: np.lib.format.open_memmap(root / f"{name}.partial.npy", "w+", np.float16, shape)
         for name in CAMERA_NAMES
     }
+    if reuse:
+        for name, old in _open(root).items():
+            arrays[name][:reuse] = old[:reuse]
     table = dataset.hf_dataset
-    for start in tqdm(range(0, n, batch_size), desc="encoding frames", unit="batch"):
+    batches = range(reuse, n, batch_size)
+    for start in tqdm(batches, desc="encoding frames", unit="batch"):
         rows = table[start : start + batch_size]
         views = [
             torch.stack([torch.as_tensor(img) for img in rows[VIEW_KEYS[name]]])
@@ -84,9 +116,9 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
         tokens = encoder(torch.cat(views))  # (2 * count, 16, 16, C)
         for i, name in enumerate(CAMERA_NAMES):
             arrays[name][start : start + count] = tokens[i * count : (i + 1) * count].numpy()
-    for array in arrays.values():
+    for name, array in arrays.items():
         array.flush()
-    (root / "meta.json").write_text(json.dumps({"identity": encoder.identity, "num_frames": n}))
-    return FeatureCache(
-        root, encoder.identity, {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in arrays}
-    )
+        (root / f"{name}.partial.npy").replace(root / f"{name}.npy")
+    meta = {"identity": encoder.identity, "num_frames": n, "seeds": _recorded_seeds(root_dataset)}
+    (root / "meta.json").write_text(json.dumps(meta))
+    return FeatureCache(root, encoder.identity, _open(root))

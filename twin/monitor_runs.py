@@ -8,6 +8,7 @@ another scorer or threshold does not re-simulate.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
 from monitor.artifacts import load_models, save_models
 from monitor.calibration import conformal_threshold
 from monitor.online import OnlineMonitor
@@ -256,6 +258,20 @@ def thresholds_from(calibration: list[Rollout], alpha: float) -> dict[str, dict[
 CONTROLLERS = ("act", "expert")
 
 
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+
+
+def rollout_key(policy_dir: Path | None, monitor_dir: Path) -> str:
+    """The folder name for rollouts of one driver under one monitor: `expert` or
+    `act@<policy weights digest>`, then `monitor@<weights digest>`, so that rollouts of
+    retrained weights are never mistaken for the old ones."""
+    driver = (
+        "expert" if policy_dir is None else f"act@{_file_digest(policy_dir / 'model.safetensors')}"
+    )
+    return f"{driver}_monitor@{_file_digest(monitor_dir / MONITOR_WEIGHTS)}"
+
+
 @dataclass
 class StudySetup:
     """The pieces a calibration or a study runs with, and the folder its rollouts go to."""
@@ -280,13 +296,13 @@ class StudySetup:
             raise ValueError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
         policy = None
         if controller == "act":
-            policy = load_policy(
-                policy_dir or default_checkpoint(task, encoder.identity), encoder.identity
-            )
+            policy_dir = policy_dir or default_checkpoint(task, encoder.identity)
+            policy = load_policy(policy_dir, encoder.identity)
         monitor_dir = monitor_dir or default_monitor(task, encoder.identity)
         models: MonitorModels = load_models(monitor_dir, encoder.identity)
         monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
-        root = Path("runs") / "study" / task / slug(encoder.identity) / controller
+        key = rollout_key(policy_dir if policy else None, monitor_dir)
+        root = Path("runs") / "study" / task / slug(encoder.identity) / key
         return StudySetup(task, encoder, Controller(policy), monitor, monitor_dir, root, controller)
 
     def collect(self, scenario: str, first_seed: int, count: int, success: bool, attempts: int):  # type: ignore[no-untyped-def]

@@ -1,8 +1,9 @@
 """`twin study online`: the failure modes and nominal seeds of a task under each intervention,
 one `twin run` episode each, summarised per failure mode.
 
-Episodes go to `runs/study_online/<task>/<encoder identity>/<intervention>/<scenario>/<seed>/`
-(full run folders); an episode whose `metrics.json` exists is not run again.
+Episodes go to `runs/study_online/<task>/<encoder identity>/<rollout key>/<intervention>/
+<scenario>/<seed>/` (full run folders; the key names the driver and the weights, see
+`twin.monitor_runs.rollout_key`); an episode whose `metrics.json` exists is not run again.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from tqdm import tqdm
 
 from scenarios.scenario import failure_names
 from twin.features import slug
+from twin.monitor_runs import rollout_key
 from twin.runner import RunConfig, RunParts, run_episode
 from twin.tables import write_tables
 
@@ -48,7 +50,9 @@ def online_study(
             **{**base.__dict__, "scenario": f"{task}/nominal", "intervene": intervention}
         )
         parts = parts_for(config0)
-        root = Path("runs") / "study_online" / task / slug(parts.encoder.identity)
+        policy_dir = Path(parts.artifacts["policy"]) if parts.controller.policy else None
+        key = rollout_key(policy_dir, Path(parts.artifacts["monitor"]))
+        root = Path("runs") / "study_online" / task / slug(parts.encoder.identity) / key
         for k, mode in enumerate(["nominal", *failure_names(task)]):
             count = nominal if mode == "nominal" else per_mode
             results: list[dict] = []

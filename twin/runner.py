@@ -30,6 +30,7 @@ from twin.constants import (
     ACCELERATION_LIMITS,
     CAMERA_NAMES,
     CONTROL_PERIOD,
+    DEMONSTRATIONS,
     JERK_LIMITS,
     JOINT_LOWER,
     JOINT_UPPER,
@@ -377,7 +378,7 @@ def summary(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def build_parts(config: RunConfig, demonstrations: int = 50) -> RunParts:
+def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (demonstrations, policy, monitor, calibration), each announced with its rough duration."""
     from monitor.artifacts import load_models
@@ -401,7 +402,8 @@ def build_parts(config: RunConfig, demonstrations: int = 50) -> RunParts:
     if config.policy == "act" and not (policy_dir / "twin_policy.json").exists():
         print(
             f"building the DINOv2-ACT policy for {task} into {policy_dir}: {demonstrations} "
-            "demonstrations, feature cache, 3000 training steps (about 30 minutes on 2 cores) ...",
+            f"demonstrations, feature cache, {TrainConfig().steps} training steps (about 35 "
+            "minutes of training on 2 cores) ...",
             flush=True,
         )
         train_policy_run(
@@ -416,7 +418,7 @@ def build_parts(config: RunConfig, demonstrations: int = 50) -> RunParts:
     if not (monitor_dir / "monitor.json").exists():
         print(
             f"building the FoMo-FD monitor for {task} into {monitor_dir}: VAEs, world model, "
-            "logpZO, RND (about 15 minutes) ...",
+            "logpZO, RND (about 30 minutes) ...",
             flush=True,
         )
         train_monitor_run(
@@ -431,7 +433,7 @@ def build_parts(config: RunConfig, demonstrations: int = 50) -> RunParts:
     if not thresholds_file.exists():
         print(
             f"calibrating the thresholds on 19 successful {config.policy} rollouts of {task} "
-            "(about 10 minutes) ...",
+            "(10-15 minutes) ...",
             flush=True,
         )
         calibrate_run(StudySetup.build(task, encoder, config.policy, None, None), 19)

@@ -1,0 +1,147 @@
+"""Where the policy puts the jaws when it closes them: the grasp-point error of DINOv2-ACT.
+
+    .venv/bin/python benchmarks/policy_grasp_error.py --task ring_over_post [--episodes 10]
+        [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10]
+
+Open loop, on held-out expert demonstrations (recorded into --holdout first if missing, seeds
+from 50000): the tool-tip position of the action the policy predicts for the expert's closing
+step, from the chunk it predicts at frame 0 (the arm still at its start pose, so only the views
+tell where the object is) and at 5 steps before closing (the arm already on its way), against the
+expert's. Closed loop, on the evaluation seeds of `twin eval policy`: the horizontal distance of
+the tool tip from the task's grasp point when the policy first commands the jaw closed, and the
+tip's height above it (`tip height`; the expert closes 4.3-5.7 mm above it) and the angle between
+the jaws' closing plane and the object's tangent there (`jaw yaw error`; the expert's is 0).
+Prints markdown tables, errors in mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policy.dino_act import LoadedPolicy, load_policy
+from policy.train import Demonstrations
+from scenarios import Scenario
+from scenarios.grasp import CLOSE_BELOW
+from twin.encoder import Encoder
+from twin.kinematics import Kinematics
+from twin.policy_runs import (
+    EVAL_SEED_OFFSET,
+    default_checkpoint,
+    load_demonstrations,
+    policy_controller,
+)
+from twin.recording import record
+
+HOLDOUT_SEEDS = 50_000
+LEAD = 5
+
+
+def tip(kinematics: Kinematics, action: np.ndarray) -> np.ndarray:
+    return kinematics.fk(np.asarray(action[:6], dtype=np.float64))[:3, 3]
+
+
+def open_loop(loaded: LoadedPolicy, demos: Demonstrations, kinematics: Kinematics) -> dict:
+    """Median tip error (mm) at the expert's closing step, predicted from frame 0 and from
+    `LEAD` steps before closing."""
+    chunk_size = loaded.policy.config.chunk_size
+    errors: dict[str, list[float]] = {"frame 0": [], f"{LEAD} steps before closing": []}
+    for episode in np.unique(demos.episodes):
+        frames = np.flatnonzero(demos.episodes == episode)
+        close = int(np.argmax(demos.actions[frames, 6] < CLOSE_BELOW))
+        for name, start in zip(errors, (0, close - LEAD), strict=True):
+            if not 0 <= close - start < chunk_size:
+                continue
+            batch = loaded.preprocessor(demos.batch(np.array([frames[start]]), chunk_size))  # type: ignore[operator]
+            with torch.no_grad():
+                chunk = loaded.postprocessor(loaded.policy.predict_action_chunk(batch))  # type: ignore[operator]
+            predicted = chunk.numpy()[0, close - start]
+            expert = demos.actions[frames[close]]
+            error = tip(kinematics, predicted) - tip(kinematics, expert)
+            errors[name].append(float(np.linalg.norm(error)) * 1e3)
+    return errors
+
+
+def closed_loop(loaded: LoadedPolicy, encoder: Encoder, task: str, episodes: int) -> list[dict]:
+    act = policy_controller(loaded, encoder)
+    scenario = Scenario(f"{task}/nominal")
+    rows = []
+    try:
+        for k in range(episodes):
+            seed = EVAL_SEED_OFFSET + k
+            scenario.reset(seed)
+            loaded.reset()
+            point, tangent = scenario.task.grasp_point()
+            row: dict = {"seed": seed, "step": None, "xy": np.nan, "height": np.nan, "yaw": np.nan}
+            while not scenario.done:
+                action = act(scenario, scenario.observe())
+                if row["step"] is None and action[6] < CLOSE_BELOW:
+                    pose = scenario.world.psm.measured_cp()
+                    offset = pose[:3, 3] - point
+                    along = abs(float(np.dot(pose[:3, 0], tangent))) / np.linalg.norm(tangent)
+                    row.update(
+                        step=scenario.steps,
+                        xy=float(np.linalg.norm(offset[:2])) * 1e3,
+                        height=float(offset[2]) * 1e3,
+                        yaw=float(np.degrees(np.arccos(min(along, 1.0)))),
+                    )
+                scenario.step(action)
+            row.update(scenario.evaluate())
+            rows.append(row)
+    finally:
+        scenario.close()
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="ring_over_post")
+    parser.add_argument("--checkpoint", type=Path, help="policy folder (default: the task's)")
+    parser.add_argument("--episodes", type=int, default=10, help="closed-loop episodes")
+    parser.add_argument("--holdout", type=Path, help="held-out demonstrations (default: runs/)")
+    parser.add_argument("--holdout-episodes", type=int, default=10)
+    args = parser.parse_args()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        encoder = Encoder()
+    loaded = load_policy(
+        args.checkpoint or default_checkpoint(args.task, encoder.identity), encoder.identity
+    )
+    holdout = args.holdout or Path("runs") / "holdout" / f"{args.task}_nominal"
+    if not (holdout / "meta" / "info.json").exists():
+        record(f"{args.task}/nominal", holdout, args.holdout_episodes, seed=HOLDOUT_SEEDS)
+    kinematics = Kinematics()
+    errors = open_loop(loaded, load_demonstrations(holdout, encoder), kinematics)
+    rows = closed_loop(loaded, encoder, args.task, args.episodes)
+
+    threads = torch.get_num_threads()
+    print(f"\n{args.task}, encoder {encoder.identity}, {platform.node()}, {threads} threads")
+    print(f"policy trained on {loaded.meta.get('episodes')} demonstrations\n")
+    print("| open loop: predicted from | held-out episodes | median tip error at closing (mm) |")
+    print("|---|---|---|")
+    for name, values in errors.items():
+        print(f"| {name} | {len(values)} | {np.median(values):.1f} |")
+    columns = ["seed", "closes at step", "xy error (mm)", "tip height (mm)"]
+    columns += ["jaw yaw error (deg)", "grasped", "success"]
+    print("\n| " + " | ".join(columns) + " |")
+    print("|---|---|---|---|---|---|---|")
+    for row in rows:
+        print(
+            f"| {row['seed']} | {row['step']} | {row['xy']:.1f} | {row['height']:.1f} | "
+            f"{row['yaw']:.0f} | "
+            f"{row['grasped']} | {row['success']} |"
+        )
+    xy = [row["xy"] for row in rows]
+    success = sum(row["success"] for row in rows)
+    print(
+        f"\nclosed loop: median xy error {np.nanmedian(xy):.1f} mm, success {success}/{len(rows)}"
+    )
+
+
+if __name__ == "__main__":
+    main()
