@@ -133,8 +133,7 @@ def main() -> None:
     for row in rows:
         print(
             f"| {row['seed']} | {row['step']} | {row['xy']:.1f} | {row['height']:.1f} | "
-            f"{row['yaw']:.0f} | "
-            f"{row['grasped']} | {row['success']} |"
+            f"{row['yaw']:.0f} | {row['grasped']} | {row['success']} |"
         )
     xy = [row["xy"] for row in rows]
     success = sum(row["success"] for row in rows)

@@ -64,20 +64,10 @@ def _open(root: Path) -> dict[str, np.ndarray]:
     return {name: np.load(root / f"{name}.npy", mmap_mode="r") for name in CAMERA_NAMES}
 
 
-def load_cache(dataset_root: Path, identity: str, num_frames: int) -> FeatureCache | None:
-    """The cache for `identity` if it is complete for `num_frames` frames, else None."""
-    meta = _cache_meta(dataset_root, identity)
-    if meta is None or meta["num_frames"] != num_frames:
-        return None
-    root = cache_dir(dataset_root, identity)
-    return FeatureCache(root, identity, _open(root))
-
-
-def _reusable_frames(dataset_root: Path, identity: str, num_frames: int) -> int:
-    """Frames of an older cache that a grown dataset still starts with: episodes are only ever
-    appended, so a cache whose episode seeds begin the dataset's seeds covers its first frames."""
-    meta = _cache_meta(dataset_root, identity)
-    seeds = _recorded_seeds(dataset_root)
+def _reusable_frames(meta: dict | None, seeds: list[int] | None, num_frames: int) -> int:
+    """Frames of an older cache (`meta`) that a grown dataset (recorded `seeds`) still starts
+    with: episodes are only ever appended, so a cache whose episode seeds begin the dataset's
+    seeds covers its first frames."""
     if meta is None or seeds is None or meta["num_frames"] >= num_frames:
         return 0
     old = meta.get("seeds")
@@ -90,12 +80,13 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
     encoded. Returns the cache."""
     root_dataset = Path(dataset.root)
     n = dataset.num_frames
-    cached = load_cache(root_dataset, encoder.identity, n)
-    if cached is not None:
-        return cached
     root = cache_dir(root_dataset, encoder.identity)
+    meta = _cache_meta(root_dataset, encoder.identity)
+    if meta is not None and meta["num_frames"] == n:
+        return FeatureCache(root, encoder.identity, _open(root))
     root.mkdir(parents=True, exist_ok=True)
-    reuse = _reusable_frames(root_dataset, encoder.identity, n)
+    seeds = _recorded_seeds(root_dataset)
+    reuse = _reusable_frames(meta, seeds, n)
     shape = (n, *encoder.grid, encoder.dim)
     arrays = {
         name: np.lib.format.open_memmap(root / f"{name}.partial.npy", "w+", np.float16, shape)
@@ -119,6 +110,6 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
     for name, array in arrays.items():
         array.flush()
         (root / f"{name}.partial.npy").replace(root / f"{name}.npy")
-    meta = {"identity": encoder.identity, "num_frames": n, "seeds": _recorded_seeds(root_dataset)}
+    meta = {"identity": encoder.identity, "num_frames": n, "seeds": seeds}
     (root / "meta.json").write_text(json.dumps(meta))
     return FeatureCache(root, encoder.identity, _open(root))
