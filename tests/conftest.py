@@ -51,6 +51,8 @@ def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path) -> 
     demos = ["--demos", str(one_demo), "--episodes", "1", "--size", "tiny"]
     trained = run_twin("train", "monitor", *common, *demos, cwd=cwd)
     assert trained.returncode == 0, trained.stderr[-3000:]
+    written = sorted(str(p.relative_to(cwd)) for p in cwd.rglob("*"))
+    assert any(p.endswith("monitor.json") for p in written), (trained.stdout, written)
     calibration = ["--controller", "expert", "--alpha", "0.5", "--episodes", "1"]
     calibrated = run_twin("calibrate", *common, *calibration, cwd=cwd)
     assert calibrated.returncode == 0, calibrated.stderr[-3000:]
