@@ -40,20 +40,26 @@ def tiny_encoder():  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture(scope="session")
-def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path) -> Path:
+def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path, tiny_encoder) -> Path:  # type: ignore[no-untyped-def]
     """A folder where `twin train monitor` (tiny size, on `one_demo`) and `twin calibrate`
     (expert, one rollout, alpha 0.5) have written their artifacts at the default paths, for the
     needle-pickup task and the tiny encoder. Shared: copy it before writing into it."""
     from helpers import run_twin
 
+    from twin.features import encode_dataset
+    from twin.monitor_runs import default_monitor
+    from twin.policy_runs import open_dataset
+
+    encode_dataset(open_dataset(one_demo), tiny_encoder)  # the cache the other tests read
     cwd = tmp_path_factory.mktemp("monitored")
+    monitor = cwd / default_monitor("needle_pickup", tiny_encoder.identity)
     common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
     demos = ["--demos", str(one_demo), "--episodes", "1", "--size", "tiny"]
-    trained = run_twin("train", "monitor", *common, *demos, cwd=cwd)
+    trained = run_twin("train", "monitor", *common, *demos, "--out", str(monitor), cwd=cwd)
     assert trained.returncode == 0, trained.stderr[-3000:]
     written = sorted(str(p.relative_to(cwd)) for p in cwd.rglob("*"))
-    assert any(p.endswith("monitor.json") for p in written), (trained.stdout, written)
+    assert (monitor / "monitor.json").exists(), (trained.stdout, written)
     calibration = ["--controller", "expert", "--alpha", "0.5", "--episodes", "1"]
-    calibrated = run_twin("calibrate", *common, *calibration, cwd=cwd)
-    assert calibrated.returncode == 0, calibrated.stderr[-3000:]
+    calibrated = run_twin("calibrate", *common, *calibration, "--monitor", str(monitor), cwd=cwd)
+    assert calibrated.returncode == 0, (calibrated.stderr[-3000:], written)
     return cwd

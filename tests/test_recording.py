@@ -51,6 +51,18 @@ def test_recording_again_appends_new_seeds(demos: Path) -> None:
     assert load(demos).num_episodes == 3
 
 
+def test_recording_with_two_processes_writes_the_same_episodes(demos: Path, tmp_path: Path) -> None:
+    result = record("needle_pickup", tmp_path / "parallel", 2, seed=0, workers=2)
+    assert (result.kept, result.attempted) == (2, 2)
+    parallel, serial = load(tmp_path / "parallel"), load(demos)
+    n = parallel.num_frames
+    columns = [OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE, ACTION, "seed"]
+    got = parallel.hf_dataset.select_columns(columns).with_format("numpy")[:]
+    want = serial.hf_dataset.select(range(n)).select_columns(columns).with_format("numpy")[:]
+    for column in columns:
+        np.testing.assert_array_equal(np.stack(got[column]), np.stack(want[column]))
+
+
 def test_another_task_cannot_be_appended(demos: Path) -> None:
     with pytest.raises(ValueError, match="cannot append"):
         record("ring_over_post", demos, 1)

@@ -91,13 +91,14 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from twin.recording import record
+    from twin.recording import default_workers, record
 
     if (args.task is None) == (args.scenario is None):
         raise ValueError("give exactly one of --task and --scenario")
     name = args.scenario or f"{args.task}/nominal"
     out = args.out or Path("data") / "demos" / name.replace("/", "_")
-    result = record(name, out, args.episodes, seed=args.seed, keep=args.keep)
+    workers = args.workers or default_workers()
+    result = record(name, out, args.episodes, seed=args.seed, keep=args.keep, workers=workers)
     print(
         f"kept {result.kept} of {result.attempted} episodes of {name}; {result.root} now holds "
         f"{result.total_episodes}"
@@ -345,6 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--keep",
         choices=("success", "failure", "all"),
         help="outcomes to keep (default: success, or failure with an injected failure)",
+    )
+    demo.add_argument(
+        "--workers",
+        type=_positive_int,
+        help="simulator processes (default: one per CPU core)",
     )
     demo.set_defaults(handler=_cmd_demo)
 

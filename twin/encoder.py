@@ -151,7 +151,8 @@ class Encoder(torch.nn.Module):
     """A frozen ViT returning patch tokens; call it on `(B, 3, H, W)` views, get `(B, h, w, C)`.
 
     `identity` names the encoder and its weights, e.g. `dinov2_vits14[lvd142m]@1a2b3c4d5e6f` or
-    `dinov2_vits14[random-init]@...`; `pretrained` is False for the seeded initialisation.
+    `dinov2_vits14[random-init]@...`; `pretrained` is False for the seeded initialisation;
+    `Encoder(e.name, e.weights)` builds the same encoder again (in another process).
     """
 
     def __init__(
@@ -166,6 +167,7 @@ class Encoder(torch.nn.Module):
             torch.manual_seed(INIT_SEED)
             self.vit = spec.build()
         weights = weights or os.environ.get(WEIGHTS_ENV) or None
+        self.name, self.weights = name, None if weights is None else Path(weights)
         if weights is not None:
             load_weights(self.vit, Path(weights))
             source = f"file:{Path(weights).name}"

@@ -21,7 +21,7 @@ from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
-from twin.recording import SIDECAR, Episode, record, rollout
+from twin.recording import SIDECAR, Episode, default_workers, record, rollout
 from twin.video import side_by_side, write_mp4
 
 EVAL_SEED_OFFSET = 100_000
@@ -49,8 +49,13 @@ def ensure_demos(task: str, root: Path, episodes: int) -> int:
         len(json.loads((root / SIDECAR).read_text())["seeds"]) if (root / SIDECAR).exists() else 0
     )
     if have < episodes:
-        print(f"recording {episodes - have} demonstrations of {task} into {root} (~10 s each) ...")
-        record(f"{task}/nominal", root, episodes - have)
+        workers = default_workers()
+        print(
+            f"recording {episodes - have} demonstrations of {task} into {root} (~10 s each on "
+            f"one core; {workers} processes) ...",
+            flush=True,
+        )
+        record(f"{task}/nominal", root, episodes - have, workers=workers)
     return max(have, episodes)
 
 

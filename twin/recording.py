@@ -6,16 +6,23 @@ studies need: the episode's `seed`, `failure_onset` (control step, -1 for none),
 failure is `failure_active` at that frame, and the episode's final `success`.
 
 Episodes are buffered in memory and written whole when they end, so an interruption loses at most
-the episode in progress; `twin_recording.json` beside the dataset lists the seeds recorded so far,
-and recording into an existing folder appends.
+the episodes in progress; `twin_recording.json` beside the dataset lists the seeds recorded so far,
+and recording into an existing folder appends. With `workers > 1` the episodes are rolled out by
+that many processes (one simulator each) and written in seed order by this one, so the dataset is
+the same as a one-process recording of the same seeds.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable
+import multiprocessing
+import os
+from collections import deque
+from collections.abc import Callable, Generator, Iterable
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
+from itertools import count, islice
 from pathlib import Path
 
 import datasets
@@ -180,6 +187,56 @@ def _lerobot():  # type: ignore[no-untyped-def]
 KEEP_CHOICES = ("success", "failure", "all")
 
 
+def default_workers() -> int:
+    """Recording processes by default: one per CPU core."""
+    return os.cpu_count() or 1
+
+
+_worker: tuple[Scenario, Policy] | None = None
+
+
+def _start_worker(scenario_name: str, policy: Policy) -> None:
+    import torch
+
+    global _worker
+    torch.set_num_threads(1)
+    _worker = (Scenario(scenario_name), policy)
+
+
+def _worker_rollout(seed: int) -> Episode:
+    assert _worker is not None, "recording worker not started"
+    return rollout(_worker[0], seed, _worker[1])
+
+
+def _rollouts(
+    scenario: Scenario, seeds: Iterable[int], policy: Policy, workers: int
+) -> Generator[Episode, None, None]:
+    """The episodes of `seeds`, in order; with `workers > 1` rolled out ahead by that many
+    processes (`policy` must then be picklable, e.g. a module-level function)."""
+    if workers <= 1:
+        for seed in seeds:
+            yield rollout(scenario, seed, policy)
+        return
+    context = multiprocessing.get_context("spawn")
+    pending: deque[Future[Episode]] = deque()
+    todo = iter(seeds)
+    start = (str(scenario.name), policy)
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_start_worker, initargs=start
+    ) as pool:
+        try:
+            for seed in islice(todo, 2 * workers):
+                pending.append(pool.submit(_worker_rollout, seed))
+            while pending:
+                episode = pending.popleft().result()
+                for seed in islice(todo, 1):
+                    pending.append(pool.submit(_worker_rollout, seed))
+                yield episode
+        finally:
+            for future in pending:
+                future.cancel()
+
+
 def record(
     scenario_name: str,
     root: Path,
@@ -189,13 +246,14 @@ def record(
     keep: str | None = None,
     policy: Policy = expert_policy,
     max_attempts_factor: int = 3,
+    workers: int = 1,
 ) -> RecordingResult:
     """Record `episodes` kept episodes of `scenario_name` into `root`.
 
     Seeds are tried upwards from `seed` (default: one past the largest seed already recorded),
     skipping recorded ones. `keep` chooses which outcomes are saved: `success` (the default for
     nominal scenarios), `failure` (the default with an injected failure: rollouts that really
-    failed) or `all`.
+    failed) or `all`. `workers` processes roll the episodes out (see the module docstring).
     """
     scenario = Scenario(scenario_name)
     if keep is None:
@@ -204,24 +262,25 @@ def record(
         raise ValueError(f"unknown keep {keep!r}; valid: {', '.join(KEEP_CHOICES)}")
     recorder = Recorder(root, str(scenario.name), scenario.task_cls.instruction)
     done = set(recorder.seeds)
-    next_seed = seed if seed is not None else (max(done) + 1 if done else 0)
+    first = seed if seed is not None else (max(done) + 1 if done else 0)
+    candidates = (s for s in count(first) if s not in done)
+    episode_stream = _rollouts(
+        scenario, islice(candidates, max_attempts_factor * episodes), policy, workers
+    )
     kept = attempted = 0
     try:
         with tqdm(total=episodes, desc=f"recording {scenario.name}", unit="episode") as bar:
-            while kept < episodes and attempted < max_attempts_factor * episodes:
-                if next_seed in done:
-                    next_seed += 1
-                    continue
-                episode = rollout(scenario, next_seed, policy)
+            for episode in episode_stream:
                 attempted += 1
-                next_seed += 1
-                success = episode.flags["success"]
-                if keep == "all" or (keep == "success") == success:
+                if keep == "all" or (keep == "success") == episode.flags["success"]:
                     recorder.add(episode)
                     kept += 1
                     bar.update(1)
                 bar.set_postfix(attempted=attempted)
+                if kept >= episodes:
+                    break
     finally:
+        episode_stream.close()
         recorder.close()
         scenario.close()
     return RecordingResult(root, kept, attempted, len(recorder.seeds))

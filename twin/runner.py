@@ -380,63 +380,16 @@ def summary(metrics: dict) -> str:
 
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
-    (demonstrations, policy, monitor, calibration), each announced with its rough duration."""
+    (`twin.builds`)."""
     from monitor.artifacts import load_models
-    from monitor.train import MonitorTrainConfig
-    from policy.dino_act import PolicySize, load_policy
-    from policy.train import TrainConfig
+    from policy.dino_act import load_policy
     from scenarios import resolve
-    from twin.monitor_runs import (
-        StudySetup,
-        calibrate_run,
-        default_monitor,
-        thresholds_path,
-        train_monitor_run,
-    )
-    from twin.policy_runs import default_checkpoint, train_policy_run
+    from twin.builds import build_missing
 
     task = resolve(config.scenario).task
     encoder = Encoder(config.encoder, weights=config.encoder_weights)
-    policy_dir = default_checkpoint(task, encoder.identity)
-    monitor_dir = default_monitor(task, encoder.identity)
-    if config.policy == "act" and not (policy_dir / "twin_policy.json").exists():
-        print(
-            f"building the DINOv2-ACT policy for {task} into {policy_dir}: {demonstrations} "
-            f"demonstrations, feature cache, {TrainConfig().steps} training steps (about 35 "
-            "minutes of training on 2 cores) ...",
-            flush=True,
-        )
-        train_policy_run(
-            task,
-            demos=None,
-            episodes=demonstrations,
-            out=policy_dir,
-            encoder=encoder,
-            size=PolicySize(),
-            config=TrainConfig(),
-        )
-    if not (monitor_dir / "monitor.json").exists():
-        print(
-            f"building the FoMo-FD monitor for {task} into {monitor_dir}: VAEs, world model, "
-            "logpZO, RND (about 30 minutes) ...",
-            flush=True,
-        )
-        train_monitor_run(
-            task,
-            demos=None,
-            episodes=demonstrations,
-            out=monitor_dir,
-            encoder=encoder,
-            train=MonitorTrainConfig(),
-        )
-    thresholds_file = thresholds_path(monitor_dir, config.policy)
-    if not thresholds_file.exists():
-        print(
-            f"calibrating the thresholds on 19 successful {config.policy} rollouts of {task} "
-            "(10-15 minutes) ...",
-            flush=True,
-        )
-        calibrate_run(StudySetup.build(task, encoder, config.policy, None, None), 19)
+    built = build_missing(task, encoder, config.policy, demonstrations)
+    policy_dir, monitor_dir, thresholds_file = built.policy_dir, built.monitor_dir, built.thresholds
     policy = load_policy(policy_dir, encoder.identity) if config.policy == "act" else None
     models = load_models(monitor_dir, encoder.identity)
     thresholds = json.loads(thresholds_file.read_text())["thresholds"]

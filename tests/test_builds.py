@@ -1,0 +1,39 @@
+"""`twin run`'s first build: with both missing, the policy and the monitor train side by side
+(the monitor in a second process) from the task's demonstrations."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from monitor.train import MonitorTrainConfig
+from monitor.world_model import WorldModelConfig
+from policy.dino_act import TINY
+from policy.train import TrainConfig
+from twin.builds import BuildSizes, build_models
+from twin.encoder import Encoder
+from twin.policy_runs import default_demos
+
+TINY_BUILD = BuildSizes(
+    policy=TINY,
+    policy_train=TrainConfig(steps=3, batch_size=4),
+    monitor_train=MonitorTrainConfig(3, 3, 3, 3, batch_size=4),
+    world_model=WorldModelConfig(hidden=16, depth=1, heads=2),
+)
+
+
+def test_policy_and_monitor_train_side_by_side(
+    one_demo: Path, tiny_encoder: Encoder, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    shutil.copytree(one_demo, default_demos("needle_pickup"))
+    built = build_models("needle_pickup", tiny_encoder, "act", 1, TINY_BUILD)
+    policy = json.loads((built.policy_dir / "twin_policy.json").read_text())
+    monitor = json.loads((built.monitor_dir / "monitor.json").read_text())
+    assert policy["encoder"] == monitor["encoder"] == tiny_encoder.identity
+    assert monitor["train"]["vae_steps"] == 3
+    assert "world model" in (built.monitor_dir / "progress.log").read_text()
+    assert not built.thresholds.exists()

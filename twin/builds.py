@@ -1,0 +1,184 @@
+"""What `twin run` builds for a task on first use, each stage announced with its rough duration:
+the expert demonstrations (recorded by one process per core), their feature cache, the DINOv2-ACT
+policy and the FoMo-FD monitor, and the calibration of the thresholds.
+
+When both the policy and the monitor are missing they train side by side: the policy in this
+process, the monitor in a second one, each on half the cores (two small models train faster side
+by side on one core each than one after the other on two). The monitor's progress bars then go to
+`<monitor folder>/progress.log`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from monitor.train import MonitorTrainConfig
+from monitor.world_model import WorldModelConfig
+from policy.dino_act import PolicySize
+from policy.train import TrainConfig
+from twin.encoder import Encoder
+from twin.features import encode_dataset
+from twin.monitor_runs import (
+    StudySetup,
+    calibrate_run,
+    default_monitor,
+    thresholds_path,
+    train_monitor_run,
+)
+from twin.policy_runs import (
+    default_checkpoint,
+    default_demos,
+    ensure_demos,
+    open_dataset,
+    train_policy_run,
+)
+
+
+@dataclass(frozen=True)
+class TaskArtifacts:
+    """Where a task's built artifacts are (the policy folder is unused with the expert)."""
+
+    policy_dir: Path
+    monitor_dir: Path
+    thresholds: Path
+
+
+@dataclass(frozen=True)
+class BuildSizes:
+    """Model sizes and training lengths of a build (the defaults; tests pass tiny ones)."""
+
+    policy: PolicySize = PolicySize()
+    policy_train: TrainConfig = TrainConfig()
+    monitor_train: MonitorTrainConfig = MonitorTrainConfig()
+    world_model: WorldModelConfig = WorldModelConfig()
+
+
+def _train_monitor(
+    task: str, episodes: int, out: Path, encoder: Encoder, sizes: BuildSizes
+) -> None:
+    train_monitor_run(
+        task,
+        demos=None,
+        episodes=episodes,
+        out=out,
+        encoder=encoder,
+        train=sizes.monitor_train,
+        wm=sizes.world_model,
+    )
+
+
+def _train_monitor_in_worker(
+    task: str,
+    episodes: int,
+    out: Path,
+    encoder: tuple[str, Path | None],
+    sizes: BuildSizes,
+    threads: int,
+) -> None:
+    """`_train_monitor` in a worker process on `threads` threads, its bars in progress.log."""
+    torch.set_num_threads(threads)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the parent has already warned about the encoder
+        model = Encoder(encoder[0], weights=encoder[1])
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "progress.log", "w") as log, contextlib.redirect_stderr(log):
+        _train_monitor(task, episodes, out, model, sizes)
+
+
+def _train_policy(task: str, episodes: int, out: Path, encoder: Encoder, sizes: BuildSizes) -> None:
+    train_policy_run(
+        task,
+        demos=None,
+        episodes=episodes,
+        out=out,
+        encoder=encoder,
+        size=sizes.policy,
+        config=sizes.policy_train,
+    )
+
+
+def _train_side_by_side(
+    task: str, episodes: int, encoder: Encoder, artifacts: TaskArtifacts, sizes: BuildSizes
+) -> None:
+    threads = max(1, (os.cpu_count() or 2) // 2)
+    print(
+        f"training the DINOv2-ACT policy ({sizes.policy_train.steps} steps, into "
+        f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
+        f"model, logpZO, RND, into {artifacts.monitor_dir}; its progress in progress.log there) "
+        f"side by side, {threads} thread(s) each: about 40 minutes on 2 cores ...",
+        flush=True,
+    )
+    context = multiprocessing.get_context("spawn")
+    spec = (encoder.name, encoder.weights)
+    with ProcessPoolExecutor(1, mp_context=context) as pool:
+        monitor = pool.submit(
+            _train_monitor_in_worker, task, episodes, artifacts.monitor_dir, spec, sizes, threads
+        )
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            _train_policy(task, episodes, artifacts.policy_dir, encoder, sizes)
+        finally:
+            torch.set_num_threads(before)
+        monitor.result()
+
+
+def build_models(
+    task: str,
+    encoder: Encoder,
+    driver: str,
+    demonstrations: int,
+    sizes: BuildSizes = BuildSizes(),
+) -> TaskArtifacts:
+    """Record, encode and train what is missing for `task` with `driver` (`act` or `expert`) at
+    the default folders; returns the folders (the thresholds file may not exist yet)."""
+    monitor_dir = default_monitor(task, encoder.identity)
+    artifacts = TaskArtifacts(
+        default_checkpoint(task, encoder.identity),
+        monitor_dir,
+        thresholds_path(monitor_dir, driver),
+    )
+    need_policy = driver == "act" and not (artifacts.policy_dir / "twin_policy.json").exists()
+    need_monitor = not (monitor_dir / "monitor.json").exists()
+    if need_policy or need_monitor:
+        demos = default_demos(task)
+        ensure_demos(task, demos, demonstrations)
+        encode_dataset(open_dataset(demos), encoder)
+    if need_policy and need_monitor and (os.cpu_count() or 1) >= 2:
+        _train_side_by_side(task, demonstrations, encoder, artifacts, sizes)
+    elif need_policy:
+        print(
+            f"training the DINOv2-ACT policy for {task} into {artifacts.policy_dir}: "
+            f"{sizes.policy_train.steps} steps (about 30 minutes on 2 cores) ...",
+            flush=True,
+        )
+        _train_policy(task, demonstrations, artifacts.policy_dir, encoder, sizes)
+    elif need_monitor:
+        print(
+            f"training the FoMo-FD monitor for {task} into {monitor_dir}: VAEs, world model, "
+            "logpZO, RND (about 30 minutes on 2 cores) ...",
+            flush=True,
+        )
+        _train_monitor(task, demonstrations, monitor_dir, encoder, sizes)
+    return artifacts
+
+
+def build_missing(task: str, encoder: Encoder, driver: str, demonstrations: int) -> TaskArtifacts:
+    """`build_models`, then the calibration of the thresholds if it is missing."""
+    artifacts = build_models(task, encoder, driver, demonstrations)
+    if not artifacts.thresholds.exists():
+        print(
+            f"calibrating the thresholds on 19 successful {driver} rollouts of {task} "
+            "(10-15 minutes) ...",
+            flush=True,
+        )
+        calibrate_run(StudySetup.build(task, encoder, driver, None, None), 19)
+    return artifacts
