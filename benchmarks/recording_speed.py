@@ -16,7 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from twin.recording import default_workers, record
+from twin.parallel import default_workers
+from twin.recording import record
 
 
 def main() -> None:

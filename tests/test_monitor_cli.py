@@ -10,7 +10,11 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
+import pytest
 from helpers import run_twin
+
+from twin.encoder import Encoder
 
 
 def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
@@ -99,3 +103,27 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         refused.returncode == 1
         and "made with encoder dinov2_tiny" in refused.stderr.splitlines()[-1]
     )
+
+
+def test_rollouts_in_two_processes_equal_rollouts_in_one(
+    tmp_path: Path, tiny_monitored: Path, tiny_encoder: Encoder, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dataclasses import replace
+
+    from twin.monitor_runs import StudySetup
+
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    monkeypatch.chdir(tmp_path)
+    setup = StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+    runs = {}
+    for workers in (1, 2):
+        with replace(setup, root=tmp_path / f"workers{workers}", workers=workers) as one:
+            runs[workers], attempted = one.collect("needle_drop", 5, 2, False, 2)
+        assert attempted == 2 and len(runs[workers]) == 2
+        assert len(list((tmp_path / f"workers{workers}").rglob("*.npz"))) == 2
+    for a, b in zip(runs[1], runs[2], strict=True):
+        assert (a.seed, a.success, a.failure_onset) == (b.seed, b.success, b.failure_onset)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        for scorer in a.scores:
+            for view in a.scores[scorer]:
+                np.testing.assert_array_equal(a.scores[scorer][view], b.scores[scorer][view])

@@ -180,5 +180,6 @@ def build_missing(task: str, encoder: Encoder, driver: str, demonstrations: int)
             "(10-15 minutes) ...",
             flush=True,
         )
-        calibrate_run(StudySetup.build(task, encoder, driver, None, None), 19)
+        with StudySetup.build(task, encoder, driver, None, None) as setup:
+            calibrate_run(setup, 19)
     return artifacts

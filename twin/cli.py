@@ -91,7 +91,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from twin.recording import default_workers, record
+    from twin.parallel import default_workers
+    from twin.recording import record
 
     if (args.task is None) == (args.scenario is None):
         raise ValueError("give exactly one of --task and --scenario")
@@ -192,13 +193,16 @@ def _cmd_train_monitor(args: argparse.Namespace) -> int:
 def _study_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from twin.monitor_runs import StudySetup
 
-    return StudySetup.build(args.task, _encoder(args), args.controller, args.policy, args.monitor)
+    setup = StudySetup.build(args.task, _encoder(args), args.controller, args.policy, args.monitor)
+    setup.workers = args.workers or setup.workers
+    return setup
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from twin.monitor_runs import calibrate_run
 
-    out = calibrate_run(_study_setup(args), args.episodes, args.alpha)
+    with _study_setup(args) as setup:
+        out = calibrate_run(setup, args.episodes, args.alpha)
     print(f"thresholds for {args.task} written to {out}")
     return 0
 
@@ -206,16 +210,16 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 def _cmd_study_offline(args: argparse.Namespace) -> int:
     from twin.monitor_runs import study_offline_run
 
-    setup = _study_setup(args)
-    root = study_offline_run(setup, args.per_mode, args.nominal, args.calibration, args.alpha)
-    if args.ablate:
-        from twin.monitor_runs import ablation_run
+    with _study_setup(args) as setup:
+        root = study_offline_run(setup, args.per_mode, args.nominal, args.calibration, args.alpha)
+        if args.ablate:
+            from twin.monitor_runs import ablation_run
 
-        train, _ = _monitor_sizes(args.size)
-        ablation_run(
-            setup, args.ablate, args.per_mode, args.nominal, args.calibration, args.alpha, train
-        )
-        print((root / f"ablation_{args.ablate}.md").read_text())
+            train, _ = _monitor_sizes(args.size)
+            ablation_run(
+                setup, args.ablate, args.per_mode, args.nominal, args.calibration, args.alpha, train
+            )
+            print((root / f"ablation_{args.ablate}.md").read_text())
     print((root / "table.md").read_text())
     print(f"table.md, table.csv and wrist_traces.png in {root}")
     return 0
@@ -401,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
             help="who drives the rollouts (default: the DINOv2-ACT policy)",
         )
         parser.add_argument("--alpha", type=float, default=0.05, help="conformal miscoverage level")
+        parser.add_argument(
+            "--workers", type=_positive_int, help="rollout processes (default: one per CPU core)"
+        )
         _add_encoder_options(parser)
 
     calibrate = sub.add_parser("calibrate", help="conformal thresholds from successful rollouts")

@@ -11,7 +11,10 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass
+import warnings
+from collections.abc import Generator, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +36,7 @@ from scenarios.scenario import failure_names
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
+from twin.parallel import default_workers, ordered_map, spawn_pool
 from twin.policy_runs import (
     default_checkpoint,
     default_demos,
@@ -207,45 +211,6 @@ def policy_rollout(
     )
 
 
-def collect(
-    name: str,
-    first_seed: int,
-    count: int,
-    want_success: bool,
-    root: Path,
-    policy: LoadedPolicy,
-    encoder: Encoder,
-    monitor: OnlineMonitor,
-    max_attempts: int,
-) -> tuple[list[Rollout], int]:
-    """Rollouts of `name` with the wanted outcome until `count`, reusing saved ones; returns them
-    and how many seeds were tried."""
-    scenario = Scenario(name)
-    kept: list[Rollout] = []
-    attempted = 0
-    folder = root / "rollouts" / name.replace("/", "__")
-    try:
-        with tqdm(total=count, desc=f"rollouts {name}", unit="rollout") as bar:
-            for seed in range(first_seed, first_seed + max_attempts):
-                if len(kept) >= count:
-                    break
-                path = folder / f"{seed}.npz"
-                rollout = (
-                    Rollout.load(path)
-                    if path.exists()
-                    else policy_rollout(scenario, seed, policy, encoder, monitor)
-                )
-                if not path.exists():
-                    rollout.save(path)
-                attempted += 1
-                if rollout.success == want_success:
-                    kept.append(rollout)
-                    bar.update(1)
-    finally:
-        scenario.close()
-    return kept, attempted
-
-
 def thresholds_from(calibration: list[Rollout], alpha: float) -> dict[str, dict[str, float]]:
     return {
         s: {
@@ -283,6 +248,9 @@ class StudySetup:
     monitor_dir: Path
     root: Path
     controller_name: str
+    policy_dir: Path | None
+    workers: int = field(default_factory=default_workers)
+    _pool: ProcessPoolExecutor | None = field(default=None, repr=False)
 
     @staticmethod
     def build(
@@ -303,20 +271,139 @@ class StudySetup:
         monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
         key = rollout_key(policy_dir if policy else None, monitor_dir)
         root = Path("runs") / "study" / task / slug(encoder.identity) / key
-        return StudySetup(task, encoder, Controller(policy), monitor, monitor_dir, root, controller)
-
-    def collect(self, scenario: str, first_seed: int, count: int, success: bool, attempts: int):  # type: ignore[no-untyped-def]
-        return collect(
-            f"{self.task}/{scenario}",
-            first_seed,
-            count,
-            success,
-            self.root,
-            self.controller,
-            self.encoder,
-            self.monitor,
-            attempts,
+        return StudySetup(
+            task,
+            encoder,
+            Controller(policy),
+            monitor,
+            monitor_dir,
+            root,
+            controller,
+            policy_dir if policy else None,
         )
+
+    def collect(
+        self,
+        scenario: str,
+        first_seed: int,
+        count: int,
+        want_success: bool,
+        attempts: int,
+    ) -> tuple[list[Rollout], int]:
+        """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
+        `attempts` seeds from `first_seed` and reusing saved ones; returns them and how many
+        seeds were tried. Missing rollouts run in `self.workers` processes (kept until
+        `close()`), each on one thread, so that they do not depend on how many run at once."""
+        name = f"{self.task}/{scenario}"
+        folder = self.root / "rollouts" / name.replace("/", "__")
+        seeds = range(first_seed, first_seed + attempts)
+        missing = ((name, seed) for seed in seeds if not (folder / f"{seed}.npz").exists())
+        fresh = (
+            ordered_map(self._workers(), _study_rollout, missing, 2 * self.workers)
+            if self.workers > 1
+            else self._rollouts_here(name, missing)
+        )
+        kept: list[Rollout] = []
+        attempted = 0
+        try:
+            with tqdm(total=count, desc=f"rollouts {name}", unit="rollout") as bar:
+                for seed in seeds:
+                    if len(kept) >= count:
+                        break
+                    path = folder / f"{seed}.npz"
+                    if path.exists():
+                        rollout = Rollout.load(path)
+                    else:
+                        rollout = next(fresh)
+                        assert rollout.seed == seed, (rollout.seed, seed)
+                        rollout.save(path)
+                    attempted += 1
+                    if rollout.success == want_success:
+                        kept.append(rollout)
+                        bar.update(1)
+        finally:
+            fresh.close()
+        return kept, attempted
+
+    def spec(self) -> StudySpec:
+        return StudySpec(
+            self.task,
+            (self.encoder.name, self.encoder.weights),
+            self.controller_name,
+            self.policy_dir,
+            self.monitor_dir,
+        )
+
+    def _workers(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = spawn_pool(self.workers, _start_study_worker, (self.spec(),))
+        return self._pool
+
+    def close(self) -> None:
+        """Stop the worker processes, if any were started."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> StudySetup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _rollouts_here(
+        self, name: str, items: Iterable[tuple[str, int]]
+    ) -> Generator[Rollout, None, None]:
+        scenario = Scenario(name)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            for _, seed in items:
+                yield policy_rollout(scenario, seed, self.controller, self.encoder, self.monitor)
+        finally:
+            torch.set_num_threads(threads)
+            scenario.close()
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """What a worker process needs to build the same `StudySetup` (plain, picklable data)."""
+
+    task: str
+    encoder: tuple[str, Path | None]
+    controller: str
+    policy_dir: Path | None
+    monitor_dir: Path
+
+    def build(self) -> StudySetup:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the parent process has already warned
+            encoder = Encoder(self.encoder[0], weights=self.encoder[1])
+        return StudySetup.build(
+            self.task, encoder, self.controller, self.policy_dir, self.monitor_dir
+        )
+
+
+_worker_setup: StudySetup | None = None
+_worker_scenarios: dict[str, Scenario] = {}
+
+
+def _start_study_worker(spec: StudySpec) -> None:
+    global _worker_setup
+    torch.set_num_threads(1)
+    _worker_setup = replace(spec.build(), workers=1)
+
+
+def _study_rollout(item: tuple[str, int]) -> Rollout:
+    """One rollout `(scenario name, seed)` in a worker process."""
+    assert _worker_setup is not None, "study worker not started"
+    name, seed = item
+    if name not in _worker_scenarios:
+        _worker_scenarios[name] = Scenario(name)
+    setup = _worker_setup
+    return policy_rollout(
+        _worker_scenarios[name], seed, setup.controller, setup.encoder, setup.monitor
+    )
 
 
 def thresholds_path(monitor_dir: Path, controller: str) -> Path:
@@ -466,7 +553,6 @@ def ablation_run(
     with WM-NC. Writes `ablation_<kind>.md` and `.csv` into the study folder."""
     if kind not in ABLATIONS:
         raise ValueError(f"unknown ablation {kind!r}; valid: {', '.join(ABLATIONS)}")
-    from dataclasses import replace
 
     from monitor.train import demo_latents, train_world_model
     from monitor.world_model import CONDITIONING_MODES

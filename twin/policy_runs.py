@@ -21,7 +21,8 @@ from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
-from twin.recording import SIDECAR, Episode, default_workers, record, rollout
+from twin.parallel import default_workers
+from twin.recording import SIDECAR, Episode, record, rollout
 from twin.video import side_by_side, write_mp4
 
 EVAL_SEED_OFFSET = 100_000

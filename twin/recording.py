@@ -16,11 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
-import os
-from collections import deque
 from collections.abc import Callable, Generator, Iterable
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from itertools import count, islice
 from pathlib import Path
@@ -39,6 +35,7 @@ from twin.constants import (
     OBS_IMAGE_WRIST,
     OBS_STATE,
 )
+from twin.parallel import ordered_map, spawn_pool
 
 SIDECAR = "twin_recording.json"
 FPS = round(1.0 / CONTROL_PERIOD)
@@ -187,11 +184,6 @@ def _lerobot():  # type: ignore[no-untyped-def]
 KEEP_CHOICES = ("success", "failure", "all")
 
 
-def default_workers() -> int:
-    """Recording processes by default: one per CPU core."""
-    return os.cpu_count() or 1
-
-
 _worker: tuple[Scenario, Policy] | None = None
 
 
@@ -217,24 +209,8 @@ def _rollouts(
         for seed in seeds:
             yield rollout(scenario, seed, policy)
         return
-    context = multiprocessing.get_context("spawn")
-    pending: deque[Future[Episode]] = deque()
-    todo = iter(seeds)
-    start = (str(scenario.name), policy)
-    with ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_start_worker, initargs=start
-    ) as pool:
-        try:
-            for seed in islice(todo, 2 * workers):
-                pending.append(pool.submit(_worker_rollout, seed))
-            while pending:
-                episode = pending.popleft().result()
-                for seed in islice(todo, 1):
-                    pending.append(pool.submit(_worker_rollout, seed))
-                yield episode
-        finally:
-            for future in pending:
-                future.cancel()
+    with spawn_pool(workers, _start_worker, (str(scenario.name), policy)) as pool:
+        yield from ordered_map(pool, _worker_rollout, seeds, 2 * workers)
 
 
 def record(

@@ -1,0 +1,50 @@
+"""Rolling episodes out in several processes while keeping their order: recordings and study
+rollouts are written in seed order whatever the number of processes, so they do not depend on it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections import deque
+from collections.abc import Callable, Generator, Iterable
+from concurrent.futures import Future, ProcessPoolExecutor
+from itertools import islice
+from typing import Any
+
+
+def default_workers() -> int:
+    """Processes by default: one per CPU core."""
+    return os.cpu_count() or 1
+
+
+def spawn_pool(
+    workers: int, initializer: Callable[..., None], initargs: tuple[Any, ...]
+) -> ProcessPoolExecutor:
+    """`workers` fresh (spawned) processes, each started with `initializer(*initargs)` (both
+    picklable: a module-level function and plain data)."""
+    context = multiprocessing.get_context("spawn")
+    return ProcessPoolExecutor(
+        workers, mp_context=context, initializer=initializer, initargs=initargs
+    )
+
+
+def ordered_map[Item, Result](
+    pool: ProcessPoolExecutor, fn: Callable[[Item], Result], items: Iterable[Item], ahead: int
+) -> Generator[Result, None, None]:
+    """`fn(item)` for each item (`fn` module-level), computed in `pool` with at most `ahead`
+    items in flight and yielded in the items' order; closing the generator cancels the items
+    not started."""
+    pending: deque[Future[Result]] = deque()
+    todo = iter(items)
+    try:
+        for item in islice(todo, ahead):
+            pending.append(pool.submit(fn, item))
+        while pending:
+            result = pending.popleft().result()
+            for item in islice(todo, 1):
+                pending.append(pool.submit(fn, item))
+            yield result
+    finally:
+        for future in pending:
+            future.cancel()
