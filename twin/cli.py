@@ -268,7 +268,9 @@ def _cmd_study_online(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
     )
-    root = online_study(args.task, interventions, args.per_mode, args.nominal, build_parts, base)
+    root = online_study(
+        args.task, interventions, args.per_mode, args.nominal, build_parts, base, args.workers
+    )
     print((root / "table.md").read_text())
     print(f"table.md, table.csv and ttd.png in {root}")
     return 0
@@ -443,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--nominal", type=_positive_int, default=10, help="nominal episodes")
     online.add_argument("--controller", choices=("act", "expert"), default="act", help="who drives")
     online.add_argument("--view", choices=("wrist", "fixed", "any"), default="wrist")
+    online.add_argument(
+        "--workers", type=_positive_int, help="episode processes (default: one per CPU core)"
+    )
     _add_encoder_options(online)
     online.set_defaults(handler=_cmd_study_online)
     return parser

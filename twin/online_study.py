@@ -4,30 +4,72 @@ one `twin run` episode each, summarised per failure mode.
 Episodes go to `runs/study_online/<task>/<encoder identity>/<rollout key>/<intervention>/
 <scenario>/<seed>/` (full run folders; the key names the driver and the weights, see
 `twin.monitor_runs.rollout_key`); an episode whose `metrics.json` exists is not run again.
+Missing episodes run in `workers` processes (default: one per CPU core), each on one torch
+thread, so that an episode does not depend on how many run at once.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from scenarios.scenario import failure_names
 from twin.features import slug
 from twin.monitor_runs import rollout_key
+from twin.parallel import default_workers, ordered_map, spawn_pool
 from twin.runner import RunConfig, RunParts, run_episode
 from twin.tables import write_tables
 
 ONLINE_SEEDS = 500_000
 
+Episode = tuple[RunConfig, Path]
+"""One study episode: its run config and its run folder."""
 
-def _episode(config: RunConfig, parts: RunParts, folder: Path) -> dict:
-    path = folder / "metrics.json"
-    if path.exists():
-        return json.loads(path.read_text())
-    return run_episode(config, parts, folder)
+_worker_parts: RunParts | None = None
+
+
+def _start_worker(base: RunConfig) -> None:
+    from twin.runner import build_parts
+
+    global _worker_parts
+    torch.set_num_threads(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the parent process has already warned
+        _worker_parts = build_parts(base)
+
+
+def _worker_episode(episode: Episode) -> None:
+    assert _worker_parts is not None, "online-study worker not started"
+    run_episode(episode[0], _worker_parts, episode[1])
+
+
+def _run_missing(episodes: list[Episode], parts: RunParts, base: RunConfig, workers: int) -> None:
+    """Run the episodes whose folder has no `metrics.json` yet."""
+    missing = [e for e in episodes if not (e[1] / "metrics.json").exists()]
+    if not missing:
+        return
+    bar = tqdm(total=len(missing), desc="online study episodes", unit="episode")
+    if workers > 1:
+        with spawn_pool(workers, _start_worker, (base,)) as pool:
+            for _ in ordered_map(pool, _worker_episode, missing, 2 * workers):
+                bar.update(1)
+    else:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            for config, folder in missing:
+                run_episode(config, parts, folder)
+                bar.update(1)
+        finally:
+            torch.set_num_threads(threads)
+    bar.close()
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -39,50 +81,54 @@ def online_study(
     interventions: list[str],
     per_mode: int,
     nominal: int,
-    parts_for,
-    base: RunConfig,  # type: ignore[no-untyped-def]
+    parts_for: Callable[[RunConfig], RunParts],
+    base: RunConfig,
+    workers: int | None = None,
 ) -> Path:
     """Run the study; `parts_for(config)` gives the loaded parts. Writes `table.md`, `table.csv`
     and `ttd.png` into the study folder and returns it."""
-    rows, ttds = [], {}
+    parts = parts_for(base)
+    policy_dir = Path(parts.artifacts["policy"]) if parts.controller.policy else None
+    key = rollout_key(policy_dir, Path(parts.artifacts["monitor"]))
+    root = Path("runs") / "study_online" / task / slug(parts.encoder.identity) / key
+    modes = ["nominal", *failure_names(task)]
+    plan: dict[tuple[str, str], list[Episode]] = {}
     for intervention in interventions:
-        config0 = RunConfig(
-            **{**base.__dict__, "scenario": f"{task}/nominal", "intervene": intervention}
-        )
-        parts = parts_for(config0)
-        policy_dir = Path(parts.artifacts["policy"]) if parts.controller.policy else None
-        key = rollout_key(policy_dir, Path(parts.artifacts["monitor"]))
-        root = Path("runs") / "study_online" / task / slug(parts.encoder.identity) / key
-        for k, mode in enumerate(["nominal", *failure_names(task)]):
+        for k, mode in enumerate(modes):
             count = nominal if mode == "nominal" else per_mode
-            results: list[dict] = []
-            for i in tqdm(range(count), desc=f"{intervention} {mode}", unit="episode"):
-                seed = ONLINE_SEEDS + 10_000 * k + i
-                config = RunConfig(
-                    **{**config0.__dict__, "scenario": f"{task}/{mode}", "seed": seed}
+            seeds = [ONLINE_SEEDS + 10_000 * k + i for i in range(count)]
+            plan[(intervention, mode)] = [
+                (
+                    replace(base, scenario=f"{task}/{mode}", intervene=intervention, seed=seed),
+                    root / intervention / mode / str(seed),
                 )
-                results.append(_episode(config, parts, root / intervention / mode / str(seed)))
-            detected = [r for r in results if r["detected"]]
-            ttd = [r["time_to_detection_s"] for r in detected]
-            ttds[(intervention, mode)] = ttd
-            lead = [r["lead_time_s"] for r in detected if r["lead_time_s"] is not None]
-            recovered = [r["recovered"] for r in results if r["recovered"] is not None]
-            rows.append(
-                {
-                    "intervention": intervention,
-                    "scenario": mode,
-                    "episodes": len(results),
-                    "failed without recovery": sum(not r["task_success"] for r in results),
-                    "detection rate": "-"
-                    if mode == "nominal"
-                    else f"{len(detected)}/{len(results)}",
-                    "false interventions": f"{sum(r['false_alarm'] for r in results)}/{count}",
-                    "median TTD s": _fmt(_percentile(ttd, 50)),
-                    "p90 TTD s": _fmt(_percentile(ttd, 90)),
-                    "median lead time s": _fmt(_percentile(lead, 50)),
-                    "recovery rate": f"{sum(recovered)}/{len(recovered)}" if recovered else "-",
-                }
-            )
+                for seed in seeds
+            ]
+    _run_missing(
+        [e for group in plan.values() for e in group], parts, base, workers or default_workers()
+    )
+    rows, ttds = [], {}
+    for (intervention, mode), episodes in plan.items():
+        results = [json.loads((folder / "metrics.json").read_text()) for _, folder in episodes]
+        detected = [r for r in results if r["detected"]]
+        ttd = [r["time_to_detection_s"] for r in detected]
+        ttds[(intervention, mode)] = ttd
+        lead = [r["lead_time_s"] for r in detected if r["lead_time_s"] is not None]
+        recovered = [r["recovered"] for r in results if r["recovered"] is not None]
+        rows.append(
+            {
+                "intervention": intervention,
+                "scenario": mode,
+                "episodes": len(results),
+                "failed without recovery": sum(not r["task_success"] for r in results),
+                "detection rate": "-" if mode == "nominal" else f"{len(detected)}/{len(results)}",
+                "false interventions": f"{sum(r['false_alarm'] for r in results)}/{len(results)}",
+                "median TTD s": _fmt(_percentile(ttd, 50)),
+                "p90 TTD s": _fmt(_percentile(ttd, 90)),
+                "median lead time s": _fmt(_percentile(lead, 50)),
+                "recovery rate": f"{sum(recovered)}/{len(recovered)}" if recovered else "-",
+            }
+        )
     root.mkdir(parents=True, exist_ok=True)
     header = list(rows[0])
     title = [
