@@ -113,7 +113,7 @@ def _train_side_by_side(
         f"training the DINOv2-ACT policy ({sizes.policy_train.steps} steps, into "
         f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
         f"model, logpZO, RND, into {artifacts.monitor_dir}; its progress in progress.log there) "
-        f"side by side, {threads} thread(s) each: about 40 minutes on 2 cores ...",
+        f"side by side, {threads} thread(s) each: about 50 minutes on 2 cores ...",
         flush=True,
     )
     context = multiprocessing.get_context("spawn")
