@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
-import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from twin.monitor_runs import (
     thresholds_path,
     train_monitor_run,
 )
+from twin.parallel import torch_threads
 from twin.policy_runs import (
     default_checkpoint,
     default_demos,
@@ -85,9 +85,7 @@ def _train_monitor_in_worker(
 ) -> None:
     """`_train_monitor` in a worker process on `threads` threads, its bars in progress.log."""
     torch.set_num_threads(threads)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the parent has already warned about the encoder
-        model = Encoder(encoder[0], weights=encoder[1])
+    model = Encoder.from_spec(encoder)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "progress.log", "w") as log, contextlib.redirect_stderr(log):
         _train_monitor(task, episodes, out, model, sizes)
@@ -116,18 +114,23 @@ def _train_side_by_side(
         f"side by side, {threads} thread(s) each: about 50 minutes on 2 cores ...",
         flush=True,
     )
+    # both trainings read the demonstrations and their cache: make them once, before they start
+    demos = default_demos(task)
+    ensure_demos(task, demos, episodes)
+    encode_dataset(open_dataset(demos), encoder)
     context = multiprocessing.get_context("spawn")
-    spec = (encoder.name, encoder.weights)
     with ProcessPoolExecutor(1, mp_context=context) as pool:
         monitor = pool.submit(
-            _train_monitor_in_worker, task, episodes, artifacts.monitor_dir, spec, sizes, threads
+            _train_monitor_in_worker,
+            task,
+            episodes,
+            artifacts.monitor_dir,
+            encoder.spec,
+            sizes,
+            threads,
         )
-        before = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
+        with torch_threads(threads):
             _train_policy(task, episodes, artifacts.policy_dir, encoder, sizes)
-        finally:
-            torch.set_num_threads(before)
         monitor.result()
 
 
@@ -148,10 +151,6 @@ def build_models(
     )
     need_policy = driver == "act" and not (artifacts.policy_dir / "twin_policy.json").exists()
     need_monitor = not (monitor_dir / "monitor.json").exists()
-    if need_policy or need_monitor:
-        demos = default_demos(task)
-        ensure_demos(task, demos, demonstrations)
-        encode_dataset(open_dataset(demos), encoder)
     if need_policy and need_monitor and (os.cpu_count() or 1) >= 2:
         _train_side_by_side(task, demonstrations, encoder, artifacts, sizes)
     elif need_policy:

@@ -152,7 +152,7 @@ class Encoder(torch.nn.Module):
 
     `identity` names the encoder and its weights, e.g. `dinov2_vits14[lvd142m]@1a2b3c4d5e6f` or
     `dinov2_vits14[random-init]@...`; `pretrained` is False for the seeded initialisation;
-    `Encoder(e.name, e.weights)` builds the same encoder again (in another process).
+    `Encoder.from_spec(e.spec)` builds the same encoder again (in another process).
     """
 
     def __init__(
@@ -194,6 +194,19 @@ class Encoder(torch.nn.Module):
         self.dim: int = int(self.vit.embed_dim)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+
+    @property
+    def spec(self) -> tuple[str, Path | None]:
+        """`(name, weights file)`: plain data to build the same encoder elsewhere."""
+        return self.name, self.weights
+
+    @staticmethod
+    def from_spec(spec: tuple[str, Path | None]) -> Encoder:
+        """The encoder of `spec`, without repeating the start-up warning (the process that
+        made the spec has given it)."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return Encoder(spec[0], weights=spec[1])
 
     @torch.inference_mode()
     def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:

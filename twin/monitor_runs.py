@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-import warnings
 from collections.abc import Generator, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -36,7 +35,7 @@ from scenarios.scenario import failure_names
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
-from twin.parallel import default_workers, ordered_map, spawn_pool
+from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
 from twin.policy_runs import (
     default_checkpoint,
     default_demos,
@@ -328,7 +327,7 @@ class StudySetup:
     def spec(self) -> StudySpec:
         return StudySpec(
             self.task,
-            (self.encoder.name, self.encoder.weights),
+            self.encoder.spec,
             self.controller_name,
             self.policy_dir,
             self.monitor_dir,
@@ -355,13 +354,14 @@ class StudySetup:
         self, name: str, items: Iterable[tuple[str, int]]
     ) -> Generator[Rollout, None, None]:
         scenario = Scenario(name)
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
         try:
             for _, seed in items:
-                yield policy_rollout(scenario, seed, self.controller, self.encoder, self.monitor)
+                with torch_threads(1):
+                    rollout = policy_rollout(
+                        scenario, seed, self.controller, self.encoder, self.monitor
+                    )
+                yield rollout
         finally:
-            torch.set_num_threads(threads)
             scenario.close()
 
 
@@ -376,9 +376,7 @@ class StudySpec:
     monitor_dir: Path
 
     def build(self) -> StudySetup:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the parent process has already warned
-            encoder = Encoder(self.encoder[0], weights=self.encoder[1])
+        encoder = Encoder.from_spec(self.encoder)
         return StudySetup.build(
             self.task, encoder, self.controller, self.policy_dir, self.monitor_dir
         )

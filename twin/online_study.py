@@ -23,7 +23,7 @@ from tqdm import tqdm
 from scenarios.scenario import failure_names
 from twin.features import slug
 from twin.monitor_runs import rollout_key
-from twin.parallel import default_workers, ordered_map, spawn_pool
+from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
 from twin.runner import RunConfig, RunParts, run_episode
 from twin.tables import write_tables
 
@@ -55,21 +55,16 @@ def _run_missing(episodes: list[Episode], parts: RunParts, base: RunConfig, work
     missing = [e for e in episodes if not (e[1] / "metrics.json").exists()]
     if not missing:
         return
-    bar = tqdm(total=len(missing), desc="online study episodes", unit="episode")
-    if workers > 1:
-        with spawn_pool(workers, _start_worker, (base,)) as pool:
-            for _ in ordered_map(pool, _worker_episode, missing, 2 * workers):
-                bar.update(1)
-    else:
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            for config, folder in missing:
-                run_episode(config, parts, folder)
-                bar.update(1)
-        finally:
-            torch.set_num_threads(threads)
-    bar.close()
+    with tqdm(total=len(missing), desc="online study episodes", unit="episode") as bar:
+        if workers > 1:
+            with spawn_pool(workers, _start_worker, (base,)) as pool:
+                for _ in ordered_map(pool, _worker_episode, missing, 2 * workers):
+                    bar.update(1)
+        else:
+            with torch_threads(1):
+                for config, folder in missing:
+                    run_episode(config, parts, folder)
+                    bar.update(1)
 
 
 def _percentile(values: list[float], q: float) -> float | None:

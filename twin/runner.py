@@ -389,14 +389,13 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     task = resolve(config.scenario).task
     encoder = Encoder(config.encoder, weights=config.encoder_weights)
     built = build_missing(task, encoder, config.policy, demonstrations)
-    policy_dir, monitor_dir, thresholds_file = built.policy_dir, built.monitor_dir, built.thresholds
-    policy = load_policy(policy_dir, encoder.identity) if config.policy == "act" else None
-    models = load_models(monitor_dir, encoder.identity)
-    thresholds = json.loads(thresholds_file.read_text())["thresholds"]
+    policy = load_policy(built.policy_dir, encoder.identity) if config.policy == "act" else None
+    models = load_models(built.monitor_dir, encoder.identity)
+    thresholds = json.loads(built.thresholds.read_text())["thresholds"]
     monitor = OnlineMonitor(models, [config.scorer], solver=SolverConfig())
     artifacts = {
-        "policy": str(policy_dir) if policy else "scripted expert",
-        "monitor": str(monitor_dir),
-        "thresholds": str(thresholds_file),
+        "policy": str(built.policy_dir) if policy else "scripted expert",
+        "monitor": str(built.monitor_dir),
+        "thresholds": str(built.thresholds),
     }
     return RunParts(encoder, Controller(policy), monitor, thresholds, artifacts)
