@@ -24,7 +24,7 @@ from policy.dino_act import (
 from policy.train import Demonstrations, TrainConfig, TrainResult, run_training, stats_of
 from twin.encoder import Encoder
 from twin.features import cache_dir, encode_dataset
-from twin.policy_runs import load_demonstrations, open_dataset
+from twin.policy_runs import EvalSpec, eval_policy_run, load_demonstrations, open_dataset
 
 
 @pytest.fixture(scope="module")
@@ -157,6 +157,20 @@ def test_mismatched_or_corrupt_checkpoints_are_refused(
         load_policy(tmp_path, tiny_encoder.identity)
     with pytest.raises(CheckpointError, match="not a dvrk-twin policy checkpoint"):
         load_policy(tmp_path / "nothing", tiny_encoder.identity)
+
+
+def test_evaluation_in_two_processes_equals_evaluation_in_one(
+    tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
+) -> None:
+    train_and_save(tmp_path / "policy", demos, tiny_encoder.identity)
+    spec = EvalSpec("needle_pickup", tmp_path / "policy", tiny_encoder.spec)
+    one = eval_policy_run(spec, 2, 0, tmp_path / "one", tiny_encoder, videos=2, workers=1)
+    two = eval_policy_run(spec, 2, 0, tmp_path / "two", tiny_encoder, videos=2, workers=2)
+    assert one["seeds"] == two["seeds"] == [100_000, 100_001]
+    assert one["per_episode"] == two["per_episode"] and two["workers"] == 2
+    for k in range(2):  # the same frames: the same rollouts
+        video = f"episode_{k}.mp4"
+        assert (tmp_path / "one" / video).read_bytes() == (tmp_path / "two" / video).read_bytes()
 
 
 def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: Path) -> None:

@@ -124,7 +124,8 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from twin.policy_runs import train_policy_run
 
     encoder = _encoder(args)
-    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, seed=args.seed)
+    given = {"steps": args.steps, "batch_size": args.batch_size, "seed": args.seed}
+    config = TrainConfig(**{k: v for k, v in given.items() if v is not None})
     out = train_policy_run(
         args.task,
         demos=args.demos,
@@ -141,7 +142,8 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
 def _cmd_eval_policy(args: argparse.Namespace) -> int:
     import datetime
 
-    from twin.policy_runs import default_checkpoint, eval_policy_run
+    from twin.parallel import default_workers
+    from twin.policy_runs import EvalSpec, default_checkpoint, eval_policy_run
 
     encoder = _encoder(args)
     checkpoint = args.checkpoint or default_checkpoint(args.task, encoder.identity)
@@ -150,8 +152,9 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     execution = None
     if args.ensemble is not None:
         execution = (None if args.ensemble == "none" else float(args.ensemble), args.action_steps)
+    spec = EvalSpec(args.task, checkpoint, encoder.spec, execution)
     metrics = eval_policy_run(
-        args.task, checkpoint, args.episodes, args.seed, out, encoder, execution=execution
+        spec, args.episodes, args.seed, out, encoder, workers=args.workers or default_workers()
     )
     print(
         f"{args.task}: success {metrics['success']}/{metrics['episodes']} "
@@ -365,8 +368,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train_policy = train.add_parser("policy", help="train DINOv2-ACT on expert demonstrations")
     _add_training_options(train_policy, "checkpoint folder")
-    train_policy.add_argument("--steps", type=_positive_int, default=3000, help="training steps")
-    train_policy.add_argument("--batch-size", type=_positive_int, default=16)
+    train_policy.add_argument(
+        "--steps", type=_positive_int, help="training steps (default: the first build's)"
+    )
+    train_policy.add_argument("--batch-size", type=_positive_int, help="(default: the build's)")
     train_policy.add_argument("--seed", type=_non_negative_int, default=0)
     train_policy.set_defaults(handler=_cmd_train_policy)
 
@@ -388,6 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=1,
         help="with --ensemble none: steps per chunk",
+    )
+    eval_policy.add_argument(
+        "--workers", type=_positive_int, help="rollout processes (default: one per CPU core)"
     )
     _add_encoder_options(eval_policy)
     eval_policy.set_defaults(handler=_cmd_eval_policy)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +21,7 @@ from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
-from twin.parallel import default_workers
+from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
 from twin.recording import SIDECAR, Episode, record, rollout
 from twin.video import side_by_side, write_mp4
 
@@ -126,47 +126,96 @@ def policy_controller(loaded: LoadedPolicy, encoder: Encoder):  # type: ignore[n
     return act
 
 
+@dataclass(frozen=True)
+class EvalSpec:
+    """What an evaluation process needs (plain, picklable data): the policy checkpoint, the
+    encoder spec and how chunks become actions (see `LoadedPolicy.set_execution`)."""
+
+    task: str
+    checkpoint: Path
+    encoder: tuple[str, Path | None]
+    execution: tuple[float | None, int] | None = None
+
+
+class Evaluator:
+    """The loaded policy on the task's nominal scenario; `episode(seed)` rolls one out."""
+
+    def __init__(self, spec: EvalSpec, encoder: Encoder | None = None) -> None:
+        self.encoder = encoder or Encoder.from_spec(spec.encoder)
+        self.loaded = load_policy(spec.checkpoint, self.encoder.identity)
+        if spec.execution is not None:
+            self.loaded.set_execution(*spec.execution)
+        self.controller = policy_controller(self.loaded, self.encoder)
+        self.scenario = Scenario(f"{spec.task}/nominal")
+
+    def episode(self, seed: int, video: bool) -> tuple[dict[str, bool], list[np.ndarray] | None]:
+        """The outcome flags of seed `seed` and, with `video`, its side-by-side frames."""
+        self.loaded.reset()
+        with torch_threads(1):
+            episode: Episode = rollout(self.scenario, seed, self.controller)
+        frames = None
+        if video:
+            frames = [
+                side_by_side(obs[f"observation.images.{v}"] for v in CAMERA_NAMES)
+                for obs, _ in episode.frames
+            ]
+        return episode.flags, frames
+
+
+_evaluator: Evaluator | None = None
+
+
+def _start_eval_worker(spec: EvalSpec) -> None:
+    global _evaluator
+    torch.set_num_threads(1)
+    _evaluator = Evaluator(spec)
+
+
+def _eval_episode(item: tuple[int, bool]) -> tuple[dict[str, bool], list[np.ndarray] | None]:
+    assert _evaluator is not None, "evaluation worker not started"
+    return _evaluator.episode(*item)
+
+
 def eval_policy_run(
-    task: str,
-    checkpoint: Path,
+    spec: EvalSpec,
     episodes: int,
     seed: int,
     out: Path,
     encoder: Encoder,
     videos: int = 2,
-    execution: tuple[float | None, int] | None = None,
+    workers: int = 1,
 ) -> dict:
-    """Closed-loop rollouts on nominal seeds `EVAL_SEED_OFFSET + seed + k`; writes
-    `metrics.json` and `episode_<k>.mp4` for the first `videos` episodes into `out`.
-    `execution` overrides how chunks become actions (see `LoadedPolicy.set_execution`)."""
-    loaded = load_policy(checkpoint, encoder.identity)
-    if execution is not None:
-        loaded.set_execution(*execution)
-    controller = policy_controller(loaded, encoder)
-    scenario = Scenario(f"{task}/nominal")
+    """Closed-loop rollouts on nominal seeds `EVAL_SEED_OFFSET + seed + k` in `workers`
+    processes (one torch thread each, so the outcome does not depend on `workers`); writes
+    `metrics.json` and `episode_<k>.mp4` for the first `videos` episodes into `out`."""
+    from tqdm import tqdm
+
+    here = Evaluator(spec, encoder)  # refuses a mismatched checkpoint before any process starts
+    items = [(EVAL_SEED_OFFSET + seed + k, k < videos) for k in range(episodes)]
     out.mkdir(parents=True, exist_ok=True)
     results = []
     start = time.time()
-    from tqdm import tqdm
-
+    pool = spawn_pool(workers, _start_eval_worker, (spec,)) if workers > 1 else None
+    outcomes = (
+        ordered_map(pool, _eval_episode, items, 2 * workers)
+        if pool is not None
+        else (here.episode(*item) for item in items)
+    )
     try:
-        for k in tqdm(range(episodes), desc=f"evaluating on {task}", unit="episode"):
-            episode_seed = EVAL_SEED_OFFSET + seed + k
-            loaded.reset()
-            episode: Episode = rollout(scenario, episode_seed, controller)
-            results.append({"seed": episode_seed, **episode.flags})
-            if k < videos:
-                frames = [
-                    side_by_side(obs[f"observation.images.{v}"] for v in CAMERA_NAMES)
-                    for obs, _ in episode.frames
-                ]
+        bar = tqdm(outcomes, total=episodes, desc=f"evaluating on {spec.task}", unit="episode")
+        for k, ((episode_seed, _), (flags, frames)) in enumerate(zip(items, bar, strict=True)):
+            results.append({"seed": episode_seed, **flags})
+            if frames is not None:
                 write_mp4(out / f"episode_{k}.mp4", frames, fps=10)
     finally:
-        scenario.close()
+        here.scenario.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     success = sum(r["success"] for r in results)
+    config = here.loaded.policy.config
     metrics = {
-        "task": task,
-        "checkpoint": str(checkpoint),
+        "task": spec.task,
+        "checkpoint": str(spec.checkpoint),
         "encoder": encoder.identity,
         "encoder_pretrained": encoder.pretrained,
         "episodes": episodes,
@@ -174,12 +223,12 @@ def eval_policy_run(
         "success_rate": success / max(episodes, 1),
         "seeds": [r["seed"] for r in results],
         "per_episode": results,
-        "demonstrations": loaded.meta.get("episodes"),
-        "training_seconds": loaded.meta.get("training_seconds"),
-        "temporal_ensemble_coeff": loaded.policy.config.temporal_ensemble_coeff,
-        "n_action_steps": loaded.policy.config.n_action_steps,
+        "demonstrations": here.loaded.meta.get("episodes"),
+        "training_seconds": here.loaded.meta.get("training_seconds"),
+        "temporal_ensemble_coeff": config.temporal_ensemble_coeff,
+        "n_action_steps": config.n_action_steps,
         "eval_seconds": round(time.time() - start, 1),
-        "torch_threads": torch.get_num_threads(),
+        "workers": workers,
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
