@@ -25,6 +25,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 10.0
     seed: int = 0
+    bf16: bool = True
+    """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32): 2.1-2.3x faster
+    steps on this machine's AMX cores (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.lr <= 0:
@@ -94,6 +97,7 @@ class TrainResult:
     postprocessor: object
     losses: list[float]
     seconds: float
+    step_seconds: list[float]
 
 
 def run_training(
@@ -110,19 +114,23 @@ def run_training(
         policy.get_optim_params(), lr=config.lr, weight_decay=config.weight_decay
     )
     losses: list[float] = []
+    step_seconds: list[float] = []
     start = time.time()
     log = log_path.open("w") if log_path else None
     try:
         bar = tqdm(range(config.steps), desc="training policy", unit="step")
         for step in bar:
+            began = time.perf_counter()
             indices = rng.integers(0, len(demos.states), size=config.batch_size)
             batch = preprocessor(demos.batch(indices, size.chunk_size))  # type: ignore[operator]
-            loss, parts = policy.forward(batch)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+                loss, parts = policy.forward(batch)
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
             optimizer.step()
             losses.append(float(loss.detach()))
+            step_seconds.append(time.perf_counter() - began)
             bar.set_postfix(loss=f"{losses[-1]:.3f}")
             if log:
                 log.write(json.dumps({"step": step, "loss": losses[-1], **parts}) + "\n")
@@ -130,4 +138,5 @@ def run_training(
         if log:
             log.close()
     policy.eval()
-    return TrainResult(policy, preprocessor, postprocessor, losses, time.time() - start)
+    seconds = time.time() - start
+    return TrainResult(policy, preprocessor, postprocessor, losses, seconds, step_seconds)
