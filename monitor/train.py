@@ -49,6 +49,7 @@ def _fit(
     lr: float,
     loss_fn: Callable[[], tuple[torch.Tensor, dict[str, float]]],
     log: Path | None,
+    on_step: Callable[[], None] | None,
 ) -> list[float]:
     optimizer = torch.optim.AdamW(parameters, lr=lr, weight_decay=1e-4)
     losses: list[float] = []
@@ -56,6 +57,8 @@ def _fit(
     try:
         bar = tqdm(range(steps), desc=f"training {name}", unit="step")
         for step in bar:
+            if on_step:
+                on_step()
             loss, parts = loss_fn()
             optimizer.zero_grad()
             loss.backward()
@@ -96,6 +99,7 @@ def train_world_model(
     train: MonitorTrainConfig,
     rng: np.random.Generator,
     log: Path | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> tuple[FlowWorldModel, list[float]]:
     """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`."""
     world_model = FlowWorldModel(wm_config)
@@ -128,6 +132,7 @@ def train_world_model(
         train.lr,
         wm_loss,
         log,
+        on_step,
     )
     world_model.eval().requires_grad_(False)
     return world_model, curve
@@ -157,8 +162,10 @@ def train_monitor(
     rnd_config: RNDConfig,
     train: MonitorTrainConfig,
     log: Path | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> tuple[MonitorModels, dict[str, list[float]]]:
-    """All four stages; returns the frozen models and the loss curves per stage."""
+    """All four stages; returns the frozen models and the loss curves per stage; `on_step()` is
+    called before every training step."""
     torch.manual_seed(train.seed)
     rng = np.random.default_rng(train.seed)
     n = len(data.actions)
@@ -177,7 +184,7 @@ def train_monitor(
             return vae.loss(_frames(features, rng.integers(0, n, train.batch_size)))
 
         curves[f"vae/{view}"] = _fit(
-            f"vae/{view}", list(vae.parameters()), train.vae_steps, 1e-3, vae_loss, log
+            f"vae/{view}", list(vae.parameters()), train.vae_steps, 1e-3, vae_loss, log, on_step
         )
         vae.eval().requires_grad_(False)
         with torch.no_grad():
@@ -193,7 +200,7 @@ def train_monitor(
 
     actions = torch.from_numpy(np.asarray(data.actions, dtype=np.float32))
     world_model, curves["world_model"] = train_world_model(
-        latents, actions, data.episodes, wm_config, train, rng, log
+        latents, actions, data.episodes, wm_config, train, rng, log, on_step
     )
 
     logpzo_config = WorldModelConfig(
@@ -221,7 +228,7 @@ def train_monitor(
         return total, parts
 
     curves["logpzo"] = _fit(
-        "logpzo", list(logpzo.parameters()), train.logpzo_steps, train.lr, logpzo_loss, log
+        "logpzo", list(logpzo.parameters()), train.logpzo_steps, train.lr, logpzo_loss, log, on_step
     )
 
     rnds = {view: RND(rnd_config) for view in wm_config.views}
@@ -236,7 +243,7 @@ def train_monitor(
         return total, parts
 
     params = [p for model in rnds.values() for p in model.predictor.parameters()]
-    curves["rnd"] = _fit("rnd", params, train.rnd_steps, 1e-3, rnd_loss, log)
+    curves["rnd"] = _fit("rnd", params, train.rnd_steps, 1e-3, rnd_loss, log, on_step)
     models = MonitorModels(vaes, world_model, logpzo, rnds, encoder).eval()
     for module in (*vaes.values(), world_model, logpzo, *rnds.values()):
         module.requires_grad_(False)

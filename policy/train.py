@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -101,9 +102,14 @@ class TrainResult:
 
 
 def run_training(
-    demos: Demonstrations, size: PolicySize, config: TrainConfig, log_path: Path | None = None
+    demos: Demonstrations,
+    size: PolicySize,
+    config: TrainConfig,
+    log_path: Path | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> TrainResult:
-    """Train a fresh DINOv2-ACT on `demos`; writes one JSON line per step to `log_path`."""
+    """Train a fresh DINOv2-ACT on `demos`; writes one JSON line per step to `log_path` and
+    calls `on_step()` before every step."""
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     policy, preprocessor, postprocessor = new_policy(
@@ -120,6 +126,8 @@ def run_training(
     try:
         bar = tqdm(range(config.steps), desc="training policy", unit="step")
         for step in bar:
+            if on_step:
+                on_step()
             began = time.perf_counter()
             indices = rng.integers(0, len(demos.states), size=config.batch_size)
             batch = preprocessor(demos.batch(indices, size.chunk_size))  # type: ignore[operator]

@@ -37,3 +37,22 @@ def test_policy_and_monitor_train_side_by_side(
     assert monitor["train"]["vae_steps"] == 3
     assert "world model" in (built.monitor_dir / "progress.log").read_text()
     assert not built.thresholds.exists()
+
+
+def test_a_training_takes_the_cores_its_partner_freed() -> None:
+    import threading
+
+    import torch
+
+    from twin.parallel import ThreadsWhenDone, torch_threads
+
+    partner_done = threading.Event()
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        grow = ThreadsWhenDone(partner_done, 2)
+        grow()
+        assert torch.get_num_threads() == 1 and not grow.switched
+        partner_done.set()
+        grow()
+        assert torch.get_num_threads() == 2 and grow.switched
+    assert torch.get_num_threads() == before

@@ -4,8 +4,8 @@ policy and the FoMo-FD monitor, and the calibration of the thresholds.
 
 When both the policy and the monitor are missing they train side by side: the policy in this
 process, the monitor in a second one, each on half the cores (two small models train faster side
-by side on one core each than one after the other on two). The monitor's progress bars then go to
-`<monitor folder>/progress.log`.
+by side on one core each than one after the other on two); the one that finishes first hands its
+cores to the other. The monitor's progress bars then go to `<monitor folder>/progress.log`.
 """
 
 from __future__ import annotations
@@ -13,9 +13,11 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -32,7 +34,7 @@ from twin.monitor_runs import (
     thresholds_path,
     train_monitor_run,
 )
-from twin.parallel import torch_threads
+from twin.parallel import ThreadsWhenDone, torch_threads
 from twin.policy_runs import (
     default_checkpoint,
     default_demos,
@@ -62,7 +64,12 @@ class BuildSizes:
 
 
 def _train_monitor(
-    task: str, episodes: int, out: Path, encoder: Encoder, sizes: BuildSizes
+    task: str,
+    episodes: int,
+    out: Path,
+    encoder: Encoder,
+    sizes: BuildSizes,
+    on_step: Callable[[], None] | None = None,
 ) -> None:
     train_monitor_run(
         task,
@@ -72,7 +79,17 @@ def _train_monitor(
         encoder=encoder,
         train=sizes.monitor_train,
         wm=sizes.world_model,
+        on_step=on_step,
     )
+
+
+_events: tuple[Any, Any] | None = None
+"""In the monitor's worker process: (policy done, monitor done)."""
+
+
+def _keep_events(policy_done: Any, monitor_done: Any) -> None:
+    global _events
+    _events = (policy_done, monitor_done)
 
 
 def _train_monitor_in_worker(
@@ -81,17 +98,31 @@ def _train_monitor_in_worker(
     out: Path,
     encoder: tuple[str, Path | None],
     sizes: BuildSizes,
-    threads: int,
+    threads: tuple[int, int],
 ) -> None:
-    """`_train_monitor` in a worker process on `threads` threads, its bars in progress.log."""
-    torch.set_num_threads(threads)
-    model = Encoder.from_spec(encoder)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "progress.log", "w") as log, contextlib.redirect_stderr(log):
-        _train_monitor(task, episodes, out, model, sizes)
+    """`_train_monitor` in the worker process on `threads[0]` threads, on `threads[1]` once the
+    policy is done; its bars in progress.log; sets "monitor done" when it ends."""
+    assert _events is not None, "monitor worker started without its events"
+    policy_done, monitor_done = _events
+    try:
+        torch.set_num_threads(threads[0])
+        model = Encoder.from_spec(encoder)
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "progress.log", "w") as log, contextlib.redirect_stderr(log):
+            grow = ThreadsWhenDone(policy_done, threads[1])
+            _train_monitor(task, episodes, out, model, sizes, grow)
+    finally:
+        monitor_done.set()
 
 
-def _train_policy(task: str, episodes: int, out: Path, encoder: Encoder, sizes: BuildSizes) -> None:
+def _train_policy(
+    task: str,
+    episodes: int,
+    out: Path,
+    encoder: Encoder,
+    sizes: BuildSizes,
+    on_step: Callable[[], None] | None = None,
+) -> None:
     train_policy_run(
         task,
         demos=None,
@@ -100,13 +131,15 @@ def _train_policy(task: str, episodes: int, out: Path, encoder: Encoder, sizes: 
         encoder=encoder,
         size=sizes.policy,
         config=sizes.policy_train,
+        on_step=on_step,
     )
 
 
 def _train_side_by_side(
     task: str, episodes: int, encoder: Encoder, artifacts: TaskArtifacts, sizes: BuildSizes
 ) -> None:
-    threads = max(1, (os.cpu_count() or 2) // 2)
+    cores = os.cpu_count() or 2
+    threads = max(1, cores // 2)
     print(
         f"training the DINOv2-ACT policy ({sizes.policy_train.steps} steps, into "
         f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
@@ -119,7 +152,10 @@ def _train_side_by_side(
     ensure_demos(task, demos, episodes)
     encode_dataset(open_dataset(demos), encoder)
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(1, mp_context=context) as pool:
+    policy_done, monitor_done = context.Event(), context.Event()
+    with ProcessPoolExecutor(
+        1, mp_context=context, initializer=_keep_events, initargs=(policy_done, monitor_done)
+    ) as pool:
         monitor = pool.submit(
             _train_monitor_in_worker,
             task,
@@ -127,10 +163,14 @@ def _train_side_by_side(
             artifacts.monitor_dir,
             encoder.spec,
             sizes,
-            threads,
+            (threads, cores - threads),
         )
-        with torch_threads(threads):
-            _train_policy(task, episodes, artifacts.policy_dir, encoder, sizes)
+        try:
+            with torch_threads(threads):
+                grow = ThreadsWhenDone(monitor_done, cores - threads)
+                _train_policy(task, episodes, artifacts.policy_dir, encoder, sizes, grow)
+        finally:
+            policy_done.set()
         monitor.result()
 
 

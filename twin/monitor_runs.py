@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from collections.abc import Generator, Iterable
+from collections.abc import Callable, Generator, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -62,8 +62,10 @@ def train_monitor_run(
     encoder: Encoder,
     train: MonitorTrainConfig,
     wm: WorldModelConfig | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> Path:
-    """Train the VAEs, the world model, logpZO and RND on the task's demonstrations."""
+    """Train the VAEs, the world model, logpZO and RND on the task's demonstrations
+    (`on_step()` before every training step)."""
     demos = demos or default_demos(task)
     ensure_demos(task, demos, episodes)
     dataset = open_dataset(demos)
@@ -84,6 +86,7 @@ def train_monitor_run(
         RNDConfig(latent_shape=wm.latent_shape),
         train,
         log,
+        on_step,
     )
     meta = {
         "task": task,

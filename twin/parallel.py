@@ -32,6 +32,22 @@ def torch_threads(threads: int) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+class ThreadsWhenDone:
+    """A training-step hook for two trainings side by side: once `partner_done` (an `Event`) is
+    set, torch in this process runs on `threads` threads, taking the cores its partner freed.
+    The switch changes floating-point rounding only, never a random draw."""
+
+    def __init__(self, partner_done: Any, threads: int) -> None:
+        self.partner_done, self.threads, self.switched = partner_done, threads, False
+
+    def __call__(self) -> None:
+        if not self.switched and self.partner_done.is_set():
+            import torch
+
+            torch.set_num_threads(self.threads)
+            self.switched = True
+
+
 def spawn_pool(
     workers: int, initializer: Callable[..., None], initargs: tuple[Any, ...]
 ) -> ProcessPoolExecutor:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -92,14 +93,16 @@ def train_policy_run(
     encoder: Encoder,
     size: PolicySize,
     config: TrainConfig,
+    on_step: Callable[[], None] | None = None,
 ) -> Path:
-    """The whole `twin train policy`; returns the checkpoint folder."""
+    """The whole `twin train policy` (`on_step()` before every training step); returns the
+    checkpoint folder."""
     demos = demos or default_demos(task)
     count = ensure_demos(task, demos, episodes)
     data = load_demonstrations(demos, encoder)
     out = out or default_checkpoint(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
-    result = run_training(data, size, config, log_path=out / "train_log.jsonl")
+    result = run_training(data, size, config, out / "train_log.jsonl", on_step)
     meta = {
         "encoder": encoder.identity,
         "encoder_pretrained": encoder.pretrained,
