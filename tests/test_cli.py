@@ -63,3 +63,24 @@ def test_list_names_tasks_and_failure_modes() -> None:
     assert "needle_pickup: blood_occlusion, execution_mismatch" in result.stdout
     assert "interventions: none, pause, retract, handoff" in result.stdout
     assert "hand-off operators: scripted_expert" in result.stdout
+
+
+def test_run_json_keeps_the_first_builds_messages_off_stdout(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    import json
+
+    import twin.runner as runner
+    from twin.cli import main
+
+    def build_parts(config: object) -> object:  # stands in for a first build: it announces
+        print("recording 200 demonstrations ...")
+        return object()
+
+    monkeypatch.setattr(runner, "build_parts", build_parts)
+    monkeypatch.setattr(runner, "run_episode", lambda config, parts, out: {"detected": True})
+    out = str(tmp_path / "run")
+    code = main(["run", "--scenario", "ring_drop", "--intervene", "pause", "--json", "--out", out])
+    captured = capsys.readouterr()
+    assert code == 0 and json.loads(captured.out) == {"detected": True}
+    assert "recording 200 demonstrations" in captured.err

@@ -144,7 +144,7 @@ def _train_side_by_side(
         f"training the DINOv2-ACT policy ({sizes.policy_train.steps} steps, into "
         f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
         f"model, logpZO, RND, into {artifacts.monitor_dir}; its progress in progress.log there) "
-        f"side by side, {threads} thread(s) each: about 50 minutes on 2 cores ...",
+        f"side by side, {threads} thread(s) each: about 40 minutes on 2 cores ...",
         flush=True,
     )
     # both trainings read the demonstrations and their cache: make them once, before they start
@@ -216,7 +216,7 @@ def build_missing(task: str, encoder: Encoder, driver: str, demonstrations: int)
     if not artifacts.thresholds.exists():
         print(
             f"calibrating the thresholds on 19 successful {driver} rollouts of {task} "
-            "(10-15 minutes) ...",
+            "(15-20 minutes on 2 cores) ...",
             flush=True,
         )
         with StudySetup.build(task, encoder, driver, None, None) as setup:

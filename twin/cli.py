@@ -14,6 +14,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -245,9 +246,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
     )
-    parts = build_parts(config)
-    out = args.out or run_folder(config)
-    metrics = run_episode(config, parts, out)
+    # with --json stdout carries the metrics alone: the first build's announcements go to stderr
+    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+        parts = build_parts(config)
+        out = args.out or run_folder(config)
+        metrics = run_episode(config, parts, out)
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:

@@ -74,6 +74,11 @@ def _reusable_frames(meta: dict | None, seeds: list[int] | None, num_frames: int
     return int(meta["num_frames"]) if old is not None and seeds[: len(old)] == old else 0
 
 
+SECONDS_PER_FRAME = 0.075
+"""Both views of one frame through the default encoder on this project's 2-core machine (1.2 s
+per batch of 16 frames in the first build of 2026-12-14); for the announcement only."""
+
+
 def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCache:  # type: ignore[no-untyped-def]
     """Encode every frame of a `LeRobotDataset` (both views, one batched call per chunk of
     frames), or reuse its cache; after episodes were appended only the new frames are
@@ -97,6 +102,12 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
             arrays[name][:reuse] = old[:reuse]
     table = dataset.hf_dataset
     batches = range(reuse, n, batch_size)
+    print(
+        f"encoding {n - reuse} frames of {root_dataset} with {encoder.identity} into the feature "
+        f"cache (with dinov2_vits14 about {(n - reuse) * SECONDS_PER_FRAME / 60:.0f} minutes on 2 "
+        "cores) ...",
+        flush=True,
+    )
     for start in tqdm(batches, desc="encoding frames", unit="batch"):
         rows = table[start : start + batch_size]
         views = [
