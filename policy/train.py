@@ -27,7 +27,7 @@ class TrainConfig:
     grad_clip: float = 10.0
     seed: int = 0
     bf16: bool = True
-    """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32): 2.1-2.3x faster
+    """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32): 1.7x faster
     steps on this machine's AMX cores (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
