@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-from dataclasses import replace
 
 import numpy as np
 import torch
@@ -52,7 +51,7 @@ def main() -> None:
     print("|---|---|---|---|")
     base = None
     for bf16 in (False, True):
-        config = replace(TrainConfig(steps=args.steps + 5), bf16=bf16)
+        config = TrainConfig(steps=args.steps + 5, bf16=bf16)
         times = step_times(demos, config)
         median = float(np.median(times))
         base = base or median
