@@ -1,17 +1,20 @@
-"""Where the policy puts the jaws when it closes them: the grasp-point error of DINOv2-ACT.
+"""Where the policy puts the jaws when it closes them, and where it lets the object go: the grasp
+and placement errors of DINOv2-ACT.
 
     .venv/bin/python benchmarks/policy_grasp_error.py --task ring_over_post [--episodes 10]
-        [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10]
+        [--seed S] [--expert] [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10]
 
 Open loop, on held-out expert demonstrations (recorded into --holdout first if missing, seeds
 from 50000): the tool-tip position of the action the policy predicts for the expert's closing
 step, from the chunk it predicts at frame 0 (the arm still at its start pose, so only the views
 tell where the object is) and at 5 steps before closing (the arm already on its way), against the
-expert's. Closed loop, on the evaluation seeds of `twin eval policy`: the horizontal distance of
-the tool tip from the task's grasp point when the policy first commands the jaw closed, and the
-tip's height above it (`tip height`; the expert closes 4.3-5.7 mm above it) and the angle between
-the jaws' closing plane and the object's tangent there (`jaw yaw error`; the expert's is 0).
-Prints markdown tables, errors in mm.
+expert's. Closed loop, on the evaluation seeds of `twin eval policy --seed S`: the horizontal
+distance of the tool tip from the task's grasp point when the policy first commands the jaw
+closed, and the tip's height above it (`tip height`; the expert closes 4.3-5.7 mm above it) and
+the angle between the jaws' closing plane and the object's tangent there (`jaw yaw error`; the
+expert's is 0); for a task with a placement goal (`Task.goal_offset`), the object's horizontal
+distance from its goal and its height above it when the grasp first lets go (`--expert` measures
+the scripted expert the same way). Prints markdown tables, errors in mm.
 """
 
 from __future__ import annotations
@@ -67,19 +70,23 @@ def open_loop(loaded: LoadedPolicy, demos: Demonstrations, kinematics: Kinematic
     return errors
 
 
-def closed_loop(loaded: LoadedPolicy, encoder: Encoder, task: str, episodes: int) -> list[dict]:
-    act = policy_controller(loaded, encoder)
+def closed_loop(
+    loaded: LoadedPolicy, encoder: Encoder, task: str, seeds: range, expert: bool
+) -> list[dict]:
+    policy = policy_controller(loaded, encoder)
     scenario = Scenario(f"{task}/nominal")
     rows = []
     try:
-        for k in range(episodes):
-            seed = EVAL_SEED_OFFSET + k
+        for seed in seeds:
             scenario.reset(seed)
             loaded.reset()
             point, tangent = scenario.task.grasp_point()
             row: dict = {"seed": seed, "step": None, "xy": np.nan, "height": np.nan, "yaw": np.nan}
+            row.update(release=None, goal_xy=np.nan, goal_height=np.nan)
+            held = False
             while not scenario.done:
-                action = act(scenario, scenario.observe())
+                observation = scenario.observe()
+                action = scenario.expert_action() if expert else policy(scenario, observation)
                 if row["step"] is None and action[6] < CLOSE_BELOW:
                     pose = scenario.world.psm.measured_cp()
                     offset = pose[:3, 3] - point
@@ -91,6 +98,15 @@ def closed_loop(loaded: LoadedPolicy, encoder: Encoder, task: str, episodes: int
                         yaw=float(np.degrees(np.arccos(min(along, 1.0)))),
                     )
                 scenario.step(action)
+                let_go = held and not scenario.task.grasp.held
+                held = scenario.task.grasp.held
+                offset = scenario.task.goal_offset()
+                if let_go and row["release"] is None and offset is not None:
+                    row.update(
+                        release=scenario.steps,
+                        goal_xy=float(np.linalg.norm(offset[:2])) * 1e3,
+                        goal_height=float(offset[2]) * 1e3,
+                    )
             row.update(scenario.evaluate())
             rows.append(row)
     finally:
@@ -105,6 +121,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10, help="closed-loop episodes")
     parser.add_argument("--holdout", type=Path, help="held-out demonstrations (default: runs/)")
     parser.add_argument("--holdout-episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=0, help="as in twin eval policy")
+    parser.add_argument("--expert", action="store_true", help="closed loop: the expert drives")
     args = parser.parse_args()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -117,7 +135,8 @@ def main() -> None:
         record(f"{args.task}/nominal", holdout, args.holdout_episodes, seed=HOLDOUT_SEEDS)
     kinematics = Kinematics()
     errors = open_loop(loaded, load_demonstrations(holdout, encoder), kinematics)
-    rows = closed_loop(loaded, encoder, args.task, args.episodes)
+    seeds = range(EVAL_SEED_OFFSET + args.seed, EVAL_SEED_OFFSET + args.seed + args.episodes)
+    rows = closed_loop(loaded, encoder, args.task, seeds, args.expert)
 
     threads = torch.get_num_threads()
     print(f"\n{args.task}, encoder {encoder.identity}, {platform.node()}, {threads} threads")
@@ -127,18 +146,22 @@ def main() -> None:
     for name, values in errors.items():
         print(f"| {name} | {len(values)} | {np.median(values):.1f} |")
     columns = ["seed", "closes at step", "xy error (mm)", "tip height (mm)"]
-    columns += ["jaw yaw error (deg)", "grasped", "success"]
+    columns += ["jaw yaw error (deg)", "lets go at step", "from goal (mm)", "above goal (mm)"]
+    columns += ["grasped", "success"]
+    print(f"\nclosed loop, {'expert' if args.expert else 'policy'} driving")
     print("\n| " + " | ".join(columns) + " |")
-    print("|---|---|---|---|---|---|---|")
+    print("|" + "---|" * len(columns))
     for row in rows:
         print(
             f"| {row['seed']} | {row['step']} | {row['xy']:.1f} | {row['height']:.1f} | "
-            f"{row['yaw']:.0f} | {row['grasped']} | {row['success']} |"
+            f"{row['yaw']:.0f} | {row['release']} | {row['goal_xy']:.1f} | "
+            f"{row['goal_height']:.1f} | {row['grasped']} | {row['success']} |"
         )
-    xy = [row["xy"] for row in rows]
     success = sum(row["success"] for row in rows)
     print(
-        f"\nclosed loop: median xy error {np.nanmedian(xy):.1f} mm, success {success}/{len(rows)}"
+        f"\nclosed loop: median grasp xy error {np.nanmedian([r['xy'] for r in rows]):.1f} mm, "
+        f"median distance from the goal when letting go "
+        f"{np.nanmedian([r['goal_xy'] for r in rows]):.1f} mm, success {success}/{len(rows)}"
     )
 
 

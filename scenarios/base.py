@@ -53,6 +53,11 @@ class Task(ABC):
     def in_transport(self) -> bool:
         """True while the object is held and carried (lifted, not yet at its goal)."""
 
+    def goal_offset(self) -> np.ndarray | None:
+        """Where the object is relative to where the task wants it put down, `(3,)` m in world
+        axes; None for a task without a placement goal."""
+        return None
+
     def attach_object(self, body: int, support: int) -> None:
         """Make `body` the task's object: graspable by the jaws, which may sink into the soft
         `support` it lies on (finger-support collisions off)."""

@@ -113,7 +113,12 @@ class RingOverPost(Task):
         )
 
     def _ring_to_post(self) -> float:
-        return float(np.linalg.norm(self.object_position()[:2] - self.post_position()[:2]))
+        return float(np.linalg.norm(self.goal_offset()[:2]))
+
+    def goal_offset(self) -> np.ndarray:
+        """The ring's centre relative to its place lying flat on the board around the post."""
+        goal = np.array([*self.post_position()[:2], BOARD_TOP + RING_TUBE])
+        return self.object_position() - goal
 
     def evaluate(self) -> dict[str, bool]:
         released = not self.grasp.held

@@ -127,3 +127,18 @@ def test_rollouts_in_two_processes_equal_rollouts_in_one(
         for scorer in a.scores:
             for view in a.scores[scorer]:
                 np.testing.assert_array_equal(a.scores[scorer][view], b.scores[scorer][view])
+
+
+def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: Path) -> None:
+    from monitor.artifacts import WEIGHTS
+    from twin.monitor_runs import stale_thresholds, thresholds_path
+
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    (monitor,) = (tmp_path / "artifacts" / "monitor" / "needle_pickup").iterdir()
+    path = thresholds_path(monitor, "expert")
+    assert stale_thresholds(path, None, monitor) is None  # calibrated on these very weights
+    weights = monitor / WEIGHTS
+    weights.write_bytes(weights.read_bytes() + b"\0")  # as if the monitor had been retrained
+    reason = stale_thresholds(path, None, monitor)
+    assert reason is not None and reason.count("expert_monitor@") == 2
+    assert stale_thresholds(thresholds_path(monitor, "act"), None, monitor) == "none calibrated yet"

@@ -199,3 +199,14 @@ def test_ood_initial_condition_puts_the_needle_beyond_reach() -> None:
     step_until(s, lambda: s.done)
     assert s.failure_onset == 0
     assert not any(e.kind == "made" for e in s.task.grasp.events)
+
+
+def test_goal_offset_is_the_ring_from_its_place_on_the_post() -> None:
+    s = start("ring_over_post")
+    offset = s.task.goal_offset()
+    assert 0.026 - 0.001 <= np.linalg.norm(offset[:2]) <= 0.034 + 0.001  # lying beside the post
+    assert abs(offset[2]) < 0.001  # flat on the board
+    step_until(s, lambda: s.done)
+    assert s.evaluate()["success"]
+    assert np.linalg.norm(s.task.goal_offset()) < 0.002
+    assert start("needle_pickup").task.goal_offset() is None

@@ -31,6 +31,7 @@ from twin.monitor_runs import (
     StudySetup,
     calibrate_run,
     default_monitor,
+    stale_thresholds,
     thresholds_path,
     train_monitor_run,
 )
@@ -213,10 +214,12 @@ def build_models(
 def build_missing(task: str, encoder: Encoder, driver: str, demonstrations: int) -> TaskArtifacts:
     """`build_models`, then the calibration of the thresholds if it is missing."""
     artifacts = build_models(task, encoder, driver, demonstrations)
-    if not artifacts.thresholds.exists():
+    policy_dir = artifacts.policy_dir if driver == "act" else None
+    stale = stale_thresholds(artifacts.thresholds, policy_dir, artifacts.monitor_dir)
+    if stale:
         print(
-            f"calibrating the thresholds on 19 successful {driver} rollouts of {task} "
-            "(15-20 minutes on 2 cores) ...",
+            f"calibrating the thresholds ({stale}) on 19 successful {driver} rollouts of {task} "
+            "(15-20 minutes on 2 cores; saved rollouts of the same weights are reused) ...",
             flush=True,
         )
         with StudySetup.build(task, encoder, driver, None, None) as setup:

@@ -1,7 +1,8 @@
 """`twin train monitor`, `twin calibrate` and `twin study offline`.
 
-Folders: monitors in `artifacts/monitor/<task>/<encoder identity>/` (with `thresholds.json` once
-calibrated); studies in `runs/study/<task>/<encoder identity>/`, whose `rollouts/` keep every
+Folders: monitors in `artifacts/monitor/<task>/<encoder identity>/` (with
+`thresholds_<controller>.json` once calibrated); studies in
+`runs/study/<task>/<encoder identity>/`, whose `rollouts/` keep every
 rollout's latents, actions, per-step scores and outcome (`.npz`), so that scoring again with
 another scorer or threshold does not re-simulate.
 """
@@ -412,6 +413,19 @@ def thresholds_path(monitor_dir: Path, controller: str) -> Path:
     return monitor_dir / f"thresholds_{controller}.json"
 
 
+def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> str | None:
+    """Why the thresholds at `path` do not hold for the policy (None: the expert) and monitor
+    weights now in their folders, or None when they do: a policy or monitor retrained after
+    the calibration makes its thresholds meaningless."""
+    if not path.exists():
+        return "none calibrated yet"
+    calibrated = json.loads(path.read_text()).get("rollouts")
+    current = rollout_key(policy_dir, monitor_dir)
+    if calibrated != current:
+        return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
+    return None
+
+
 def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Path:
     """Thresholds from `episodes` successful rollouts, stored beside the monitor."""
     calibration, attempted = setup.collect(
@@ -426,6 +440,7 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
         "alpha": alpha,
         "episodes": episodes,
         "encoder": setup.encoder.identity,
+        "rollouts": setup.root.name,
         "thresholds": thresholds_from(calibration, alpha),
     }
     out.write_text(json.dumps(record, indent=2))
