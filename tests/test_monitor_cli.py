@@ -142,3 +142,7 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     reason = stale_thresholds(path, None, monitor)
     assert reason is not None and reason.count("expert_monitor@") == 2
     assert stale_thresholds(thresholds_path(monitor, "act"), None, monitor) == "none calibrated yet"
+    unrecorded = json.loads(path.read_text())
+    del unrecorded["rollouts"]  # a file written before thresholds recorded their rollouts
+    path.write_text(json.dumps(unrecorded))
+    assert "does not say which rollouts" in str(stale_thresholds(path, None, monitor))

@@ -421,6 +421,8 @@ def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> 
         return "none calibrated yet"
     calibrated = json.loads(path.read_text()).get("rollouts")
     current = rollout_key(policy_dir, monitor_dir)
+    if calibrated is None:
+        return f"{path} does not say which rollouts it was calibrated on"
     if calibrated != current:
         return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
     return None
