@@ -100,13 +100,14 @@ def closed_loop(
                 scenario.step(action)
                 let_go = held and not scenario.task.grasp.held
                 held = scenario.task.grasp.held
-                offset = scenario.task.goal_offset()
-                if let_go and row["release"] is None and offset is not None:
-                    row.update(
-                        release=scenario.steps,
-                        goal_xy=float(np.linalg.norm(offset[:2])) * 1e3,
-                        goal_height=float(offset[2]) * 1e3,
-                    )
+                if let_go and row["release"] is None:
+                    goal = scenario.task.goal_offset()
+                    if goal is not None:
+                        row.update(
+                            release=scenario.steps,
+                            goal_xy=float(np.linalg.norm(goal[:2])) * 1e3,
+                            goal_height=float(goal[2]) * 1e3,
+                        )
             row.update(scenario.evaluate())
             rows.append(row)
     finally:

@@ -212,7 +212,8 @@ def build_models(
 
 
 def build_missing(task: str, encoder: Encoder, driver: str, demonstrations: int) -> TaskArtifacts:
-    """`build_models`, then the calibration of the thresholds if it is missing."""
+    """`build_models`, then the calibration of the thresholds if it is missing or was made on
+    other weights (`stale_thresholds`)."""
     artifacts = build_models(task, encoder, driver, demonstrations)
     policy_dir = artifacts.policy_dir if driver == "act" else None
     stale = stale_thresholds(artifacts.thresholds, policy_dir, artifacts.monitor_dir)

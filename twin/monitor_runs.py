@@ -420,9 +420,9 @@ def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> 
     if not path.exists():
         return "none calibrated yet"
     calibrated = json.loads(path.read_text()).get("rollouts")
-    current = rollout_key(policy_dir, monitor_dir)
     if calibrated is None:
         return f"{path} does not say which rollouts it was calibrated on"
+    current = rollout_key(policy_dir, monitor_dir)
     if calibrated != current:
         return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
     return None
