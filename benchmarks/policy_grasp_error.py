@@ -4,17 +4,18 @@ and placement errors of DINOv2-ACT.
     .venv/bin/python benchmarks/policy_grasp_error.py --task ring_over_post [--episodes 10]
         [--seed S] [--expert] [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10]
 
-Open loop, on held-out expert demonstrations (recorded into --holdout first if missing, seeds
-from 50000): the tool-tip position of the action the policy predicts for the expert's closing
-step, from the chunk it predicts at frame 0 (the arm still at its start pose, so only the views
-tell where the object is) and at 5 steps before closing (the arm already on its way), against the
-expert's. Closed loop, on the evaluation seeds of `twin eval policy --seed S`: the horizontal
-distance of the tool tip from the task's grasp point when the policy first commands the jaw
-closed, and the tip's height above it (`tip height`; the expert closes 4.3-5.7 mm above it) and
-the angle between the jaws' closing plane and the object's tangent there (`jaw yaw error`; the
-expert's is 0); for a task with a placement goal (`Task.goal_offset`), the object's horizontal
-distance from its goal and its height above it when the grasp first lets go (`--expert` measures
-the scripted expert the same way). Prints markdown tables, errors in mm.
+Open loop, on held-out expert demonstrations (recorded into --holdout first if missing, seeds from
+50000): the tool-tip position of the action the policy predicts for the expert's closing step, from
+the chunk it predicts at frame 0 (the arm still at its start pose, so only the views tell where the
+object is) and at 5 steps before closing (the arm already on its way), against the expert's. Closed
+loop, on the evaluation seeds of `twin eval policy --seed S`: the horizontal distance of the tool
+tip from the task's nominal grasp point when the policy first commands the jaw closed (the ring's
+expert grasps anywhere within 2.4 mm along the rim of it, so up to 2.4 mm there is by design), and
+the tip's height above it (`tip height`; the expert closes 4.3-5.7 mm above it) and the angle
+between the jaws' closing plane and the object's tangent there (`jaw yaw error`; the expert's is
+0); for a task with a placement goal (`Task.goal_offset`), the object's horizontal distance from
+its goal and its height above it when the grasp first lets go (`--expert` measures the scripted
+expert the same way). Prints markdown tables, errors in mm.
 """
 
 from __future__ import annotations

@@ -24,6 +24,13 @@ BOARD_TOP = 2 * BOARD_HALF_EXTENTS[2]
 GRASP_DEPTH = 0.005
 CARRY_CLEARANCE = 0.008
 """Height of the ring's underside above the post's top while carried."""
+HOVER_CLEARANCE = 0.002
+"""Before lowering the ring onto the post the expert holds it this far above the post's top for a
+few steps, with the post close under the wrist camera."""
+GRASP_ARC = 0.35
+"""The expert grasps the rim up to this angle (rad, about 2.4 mm along the rim) either side of
+the point away from the post, so that demonstrations hold the ring in the jaw at varied offsets
+and show where to put the tool for each (a policy's grasp is never exactly the nominal one)."""
 ENCIRCLE_TOLERANCE = RING_RADIUS - RING_TUBE - POST_RADIUS + 0.0005
 """Largest distance of the ring's centre from the post's axis with the post through the hole."""
 RESTS_LOW = 0.012
@@ -36,10 +43,11 @@ class RingOverPost(Task):
 
     Task description: a ring (7 mm radius, 3 mm tube) lies flat on a board next to a vertical post
     (2.5 mm radius, 25 mm tall). The PSM grasps the ring's rim on the side away from the post,
-    lifts it above the post, carries it over the post, lowers it so the post passes through the
-    hole, releases it and withdraws.
+    lifts it above the post, carries it over the post, holds it just above the post's top, lowers
+    it so the post passes through the hole, holds it there, releases it and withdraws.
     Randomisations: the post's position (±6 mm in x and y); the ring's distance from the post
-    (26-34 mm) and direction (±40° around the post's -x side); the expert's grasp point (±0.4 mm),
+    (26-34 mm) and direction (±40° around the post's -x side); the expert's grasp point (anywhere
+    within ±20° of the rim point away from the post, plus 0.4 mm of noise, for which it corrects),
     grasp depth (±0.7 mm) and speeds (±15%).
     Success conditions: at the end the ring is released, the post passes through it (its centre
     within 3.5 mm of the post's axis) and it rests low on the post (centre at most 12 mm above
@@ -87,15 +95,22 @@ class RingOverPost(Task):
     def expert(self, rng: np.random.Generator) -> WaypointExpert:
         psm = self.world.psm
         post = self.post_position()
-        rim, tangent = self.grasp_point()
-        offset = rim[:2] - self.object_position()[:2]  # rim point, relative to the ring's centre
-        rim = rim + np.append(rng.normal(0.0, 0.0004, 2), 0.0)
-        rotation = top_down_grasp_rotation(tangent[:2], psm.measured_cp()[:3, 0])
+        centre = self.object_position()
+        nominal, _ = self.grasp_point()
+        away = nominal[:2] - centre[:2]
+        angle = float(np.arctan2(away[1], away[0]) + rng.uniform(-GRASP_ARC, GRASP_ARC))
+        radial = np.array([np.cos(angle), np.sin(angle)])
+        rim = np.array([*(centre[:2] + RING_RADIUS * radial), nominal[2]])
+        rim[:2] += rng.normal(0.0, 0.0004, 2)
+        offset = rim[:2] - centre[:2]  # where the ring's centre sits relative to the jaw
+        tangent = np.array([-radial[1], radial[0]])
+        rotation = top_down_grasp_rotation(tangent, psm.measured_cp()[:3, 0])
         depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))
         speed = float(rng.uniform(0.85, 1.15))
         grasp_z = rim[2] + depth
         carry_z = post[2] + POST_HEIGHT + CARRY_CLEARANCE + RING_TUBE + depth
         over = post[:2] + offset
+        hover_z = carry_z - CARRY_CLEARANCE + HOVER_CLEARANCE
         lower_z = BOARD_TOP + 0.006 + depth
         return WaypointExpert(
             psm,
@@ -105,7 +120,8 @@ class RingOverPost(Task):
                 Waypoint("close", pose(rotation, [*rim[:2], grasp_z]), -0.2, 0.02, dwell=3),
                 Waypoint("lift", pose(rotation, [*rim[:2], carry_z]), -0.2, 0.03 * speed),
                 Waypoint("carry", pose(rotation, [*over, carry_z]), -0.2, 0.03 * speed),
-                Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed),
+                Waypoint("hover", pose(rotation, [*over, hover_z]), -0.2, 0.02 * speed, dwell=3),
+                Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed, dwell=2),
                 Waypoint("release", pose(rotation, [*over, lower_z]), 1.0, 0.02, dwell=3),
                 Waypoint("withdraw", pose(rotation, [*over, carry_z]), 1.0, 0.03 * speed),
                 Waypoint("rest", pose(rotation, [*over, carry_z]), 1.0, 0.03, dwell=10**6),

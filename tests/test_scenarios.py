@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from scenarios import FAILURES, TASKS, Scenario, resolve
+from scenarios.objects import RING_RADIUS
+from scenarios.ring_over_post import GRASP_ARC
 from scenarios.scenario import scenario_names
 from twin.arm import CommandError
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
@@ -210,3 +212,19 @@ def test_goal_offset_is_the_ring_from_its_place_on_the_post() -> None:
     assert s.evaluate()["success"]
     assert np.linalg.norm(s.task.goal_offset()) < 0.002
     assert start("needle_pickup").task.goal_offset() is None
+
+
+def test_ring_expert_grasps_along_the_rim_and_places_for_its_own_grasp() -> None:
+    s = start("ring_over_post")
+    centre, post = s.task.object_position()[:2], s.task.post_position()[:2]
+    away = complex(*(centre - post))
+    angles = []
+    for seed in range(8):
+        expert = s.task.expert(np.random.default_rng(seed))
+        target = {w.name: w.pose[:3, 3] for w in expert.waypoints}
+        grasp = target["close"][:2] - centre
+        assert abs(np.linalg.norm(grasp) - RING_RADIUS) < 0.0015  # on the tube
+        # the ring's centre goes over the post, whichever point of the rim the jaw holds
+        np.testing.assert_allclose(target["lower"][:2] - post, grasp, atol=1e-12)
+        angles.append(np.angle(complex(*grasp) / away))  # from the point away from the post
+    assert np.abs(angles).max() <= GRASP_ARC + 0.01 and np.ptp(angles) > 0.3

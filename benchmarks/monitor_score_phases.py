@@ -1,0 +1,117 @@
+"""Where in a successful rollout the world-model scores are high, and why: WM-NC against the
+spread of the world model's own predictions, with the arm moving and at rest.
+
+    .venv/bin/python benchmarks/monitor_score_phases.py --rollouts DIR [--monitor DIR]
+        [--episodes 10] [--stride 3] [--samples 8]
+
+Reads saved study rollouts (`DIR/*.npz`, e.g. `runs/study/<task>/<encoder>/<key>/rollouts/
+<task>__nominal`), keeps the successful ones, and for every `--stride`-th window of each
+compares, per view and phase (from the commanded jaw at the window's endpoint: `reach` before
+the first close, `hold` while closed, `after release` once opened again: withdrawing and at
+rest): the saved WM-NC and WM-PE scores and the spread of the
+world model's prediction, `tr Cov / sigma^2` of `--samples` endpoints drawn by integrating the
+flow forward from independent noise (euler, 16 steps). WM-NC is an inverse-transport score: where
+the model is sure of the next latent (a small spread), a small error maps back to a large noise.
+Prints a markdown table (medians).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monitor.artifacts import load_models
+from monitor.ode import integrate
+from monitor.scoring import MonitorModels, Window, windows
+from scenarios.grasp import CLOSE_BELOW
+from twin.encoder import Encoder
+from twin.monitor_runs import Rollout, default_monitor
+
+
+def phases(jaw: np.ndarray) -> list[str]:
+    """The phase of every step `(T,)` from the commanded jaw angle `jaw` `(T,)`."""
+    closed = jaw < CLOSE_BELOW
+    first_close = int(np.argmax(closed)) if closed.any() else len(jaw)
+    return [
+        "reach" if t < first_close else "hold" if closed[t] else "after release"
+        for t in range(len(jaw))
+    ]
+
+
+def spread(models: MonitorModels, view: str, window: Window, samples: int) -> float:
+    """`tr Cov / sigma^2` of `samples` world-model predictions of the window's endpoint."""
+    model = models.world_model
+    sigma = model.config.sigma
+    repeat = Window(
+        window.history.expand(samples, *window.history.shape[1:]),
+        window.actions.expand(samples, *window.actions.shape[1:]),
+        window.endpoint.expand(samples, *window.endpoint.shape[1:]),
+    )
+    actions = repeat.actions if model.config.uses_actions else None
+    x0 = sigma * torch.randn_like(repeat.endpoint)
+    with torch.no_grad():
+        drawn = integrate(
+            lambda x, tau: model(view, x, tau, repeat.history, actions)[0], x0, 0.0, 1.0, 16
+        )
+    return float(drawn.var(0, unbiased=True).sum() / sigma**2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rollouts", type=Path, required=True)
+    parser.add_argument("--monitor", type=Path)
+    parser.add_argument("--task", default="ring_over_post")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--stride", type=int, default=3)
+    parser.add_argument("--samples", type=int, default=8)
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        encoder = Encoder()
+    monitor = args.monitor or default_monitor(args.task, encoder.identity)
+    models = load_models(monitor, encoder.identity).eval()
+    paths = sorted(args.rollouts.glob("*.npz"))
+    rollouts = [r for r in map(Rollout.load, paths) if r.success][: args.episodes]
+    if not rollouts:
+        raise SystemExit(f"no successful rollouts in {args.rollouts}")
+    L, K = models.history, models.horizon
+    rows: dict[tuple[str, str], dict[str, list[float]]] = {}
+    for rollout in rollouts:
+        actions = torch.from_numpy(rollout.actions).float()
+        phase_of = phases(rollout.actions[:, 6])
+        for end in range(L + K - 1, len(actions), args.stride):
+            phase = phase_of[end]
+            for view in models.views:
+                z = torch.from_numpy(rollout.latents[view])
+                window = windows(z, actions, L, K, torch.tensor([end]))
+                row = rows.setdefault((view, phase), {"nc": [], "pe": [], "spread": []})
+                row["nc"].append(float(rollout.scores["wm-nc"][view][end]))
+                row["pe"].append(float(rollout.scores["wm-pe"][view][end]))
+                row["spread"].append(spread(models, view, window, args.samples))
+    sigma2 = models.world_model.config.sigma**2
+    print(f"machine: {platform.node()}, torch threads {torch.get_num_threads()}")
+    print(f"encoder {encoder.identity}; monitor {monitor}")
+    print(f"{len(rollouts)} successful rollouts from {args.rollouts}\n")
+    print(
+        "| view | phase | windows | WM-NC | WM-PE | prediction spread tr Cov / sigma^2 | "
+        "WM-PE / sigma^2 over the spread |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    order = ["reach", "hold", "after release"]
+    for (view, phase), row in sorted(rows.items(), key=lambda k: (k[0][0], order.index(k[0][1]))):
+        ratio = np.array(row["pe"]) / sigma2 / np.array(row["spread"])
+        print(
+            f"| {view} | {phase} | {len(row['nc'])} | {np.median(row['nc']):.0f} | "
+            f"{np.median(row['pe']):.0f} | {np.median(row['spread']):.1f} | "
+            f"{np.median(ratio):.1f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
