@@ -1,5 +1,5 @@
 """Where in a successful rollout the world-model scores are high, and why: WM-NC against the
-spread of the world model's own predictions, with the arm moving and at rest.
+spread of the world model's own predictions, per phase of the task.
 
     .venv/bin/python benchmarks/monitor_score_phases.py --rollouts DIR [--monitor DIR]
         [--episodes 10] [--stride 3] [--samples 8]
@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from monitor.artifacts import load_models
 from monitor.ode import integrate
-from monitor.scoring import MonitorModels, Window, windows
+from monitor.scoring import WMPE, MonitorModels, SolverConfig, Window, windows
 from scenarios.grasp import CLOSE_BELOW
 from twin.encoder import Encoder
 from twin.monitor_runs import Rollout, default_monitor
@@ -43,21 +44,14 @@ def phases(jaw: np.ndarray) -> list[str]:
     ]
 
 
-def spread(models: MonitorModels, view: str, window: Window, samples: int) -> float:
-    """`tr Cov / sigma^2` of `samples` world-model predictions of the window's endpoint."""
-    model = models.world_model
-    sigma = model.config.sigma
-    repeat = Window(
-        window.history.expand(samples, *window.history.shape[1:]),
-        window.actions.expand(samples, *window.actions.shape[1:]),
-        window.endpoint.expand(samples, *window.endpoint.shape[1:]),
-    )
-    actions = repeat.actions if model.config.uses_actions else None
-    x0 = sigma * torch.randn_like(repeat.endpoint)
+def spread(models: MonitorModels, view: str, repeated: Window) -> float:
+    """`tr Cov / sigma^2` of world-model predictions of one window's endpoint, one from each copy
+    of the window in `repeated` `(S, ...)`."""
+    sigma = models.world_model.config.sigma
+    field = WMPE(models, SolverConfig()).field(view, repeated)
+    x0 = sigma * torch.randn_like(repeated.endpoint)
     with torch.no_grad():
-        drawn = integrate(
-            lambda x, tau: model(view, x, tau, repeat.history, actions)[0], x0, 0.0, 1.0, 16
-        )
+        drawn = integrate(field, x0, 0.0, 1.0, 16)
     return float(drawn.var(0, unbiased=True).sum() / sigma**2)
 
 
@@ -70,6 +64,8 @@ def main() -> None:
     parser.add_argument("--stride", type=int, default=3)
     parser.add_argument("--samples", type=int, default=8)
     args = parser.parse_args()
+    if min(args.episodes, args.stride, args.samples) < 1 or args.samples < 2:
+        parser.error("--episodes and --stride must be >= 1, --samples >= 2")
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -82,18 +78,18 @@ def main() -> None:
         raise SystemExit(f"no successful rollouts in {args.rollouts}")
     L, K = models.history, models.horizon
     rows: dict[tuple[str, str], dict[str, list[float]]] = {}
-    for rollout in rollouts:
+    for rollout in tqdm(rollouts, desc="scoring phases", unit="rollout"):
         actions = torch.from_numpy(rollout.actions).float()
         phase_of = phases(rollout.actions[:, 6])
+        latents = {view: torch.from_numpy(rollout.latents[view]) for view in models.views}
         for end in range(L + K - 1, len(actions), args.stride):
-            phase = phase_of[end]
+            repeated_end = torch.full((args.samples,), end)
             for view in models.views:
-                z = torch.from_numpy(rollout.latents[view])
-                window = windows(z, actions, L, K, torch.tensor([end]))
-                row = rows.setdefault((view, phase), {"nc": [], "pe": [], "spread": []})
+                repeated = windows(latents[view], actions, L, K, repeated_end)
+                row = rows.setdefault((view, phase_of[end]), {"nc": [], "pe": [], "spread": []})
                 row["nc"].append(float(rollout.scores["wm-nc"][view][end]))
                 row["pe"].append(float(rollout.scores["wm-pe"][view][end]))
-                row["spread"].append(spread(models, view, window, args.samples))
+                row["spread"].append(spread(models, view, repeated))
     sigma2 = models.world_model.config.sigma**2
     print(f"machine: {platform.node()}, torch threads {torch.get_num_threads()}")
     print(f"encoder {encoder.identity}; monitor {monitor}")
