@@ -2,20 +2,25 @@
 and placement errors of DINOv2-ACT.
 
     .venv/bin/python benchmarks/policy_grasp_error.py --task ring_over_post [--episodes 10]
-        [--seed S] [--expert] [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10]
+        [--seed S] [--expert] [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10] [--trace]
 
 Open loop, on held-out expert demonstrations (recorded into --holdout first if missing, seeds from
 50000): the tool-tip position of the action the policy predicts for the expert's closing step, from
 the chunk it predicts at frame 0 (the arm still at its start pose, so only the views tell where the
 object is) and at 5 steps before closing (the arm already on its way), against the expert's. Closed
-loop, on the evaluation seeds of `twin eval policy --seed S`: the horizontal distance of the tool
-tip from the task's nominal grasp point when the policy first commands the jaw closed (the ring's
-expert grasps anywhere within 2.4 mm along the rim of it, so up to 2.4 mm there is by design), and
-the tip's height above it (`tip height`; the expert closes 4.3-5.7 mm above it) and the angle
+loop, on the evaluation seeds of `twin eval policy --seed S` (one torch thread, as there, so the
+outcomes are the evaluation's): the horizontal distance of the tool tip from the task's nominal
+grasp point when the policy first commands the jaw closed (the ring's expert grasps anywhere within
+2.4 mm along the rim of it, so up to 2.4 mm there is by design), its part across the rim (signed,
+outwards positive; a finger lands on the object when it is too large), the tip's height above the
+point (`tip height`; the expert closes 4.3-5.7 mm above it) and the angle
 between the jaws' closing plane and the object's tangent there (`jaw yaw error`; the expert's is
 0); for a task with a placement goal (`Task.goal_offset`), the object's horizontal distance from
 its goal and its height above it when the grasp first lets go (`--expert` measures the scripted
-expert the same way). Prints markdown tables, errors in mm.
+expert the same way). `--trace` adds every step of every closed-loop episode: jaw command, held,
+the tip's distance from the grasp point and height above it, the object's distance from its goal
+and height above it. `--holdout-episodes 0` leaves the open-loop part out. Prints markdown tables,
+errors in mm.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from scenarios import Scenario
 from scenarios.grasp import CLOSE_BELOW
 from twin.encoder import Encoder
 from twin.kinematics import Kinematics
+from twin.parallel import torch_threads
 from twin.policy_runs import (
     EVAL_SEED_OFFSET,
     default_checkpoint,
@@ -74,6 +80,8 @@ def open_loop(loaded: LoadedPolicy, demos: Demonstrations, kinematics: Kinematic
 def closed_loop(
     loaded: LoadedPolicy, encoder: Encoder, task: str, seeds: range, expert: bool
 ) -> list[dict]:
+    """One row per seed: where the jaw first closed and where the object was let go, the
+    outcome flags, and the per-step trace (`row["trace"]`: tuples as in `TRACE_COLUMNS`)."""
     policy = policy_controller(loaded, encoder)
     scenario = Scenario(f"{task}/nominal")
     rows = []
@@ -82,38 +90,78 @@ def closed_loop(
             scenario.reset(seed)
             loaded.reset()
             point, tangent = scenario.task.grasp_point()
-            row: dict = {"seed": seed, "step": None, "xy": np.nan, "height": np.nan, "yaw": np.nan}
-            row.update(release=None, goal_xy=np.nan, goal_height=np.nan)
+            outwards = np.cross(tangent, [0.0, 0.0, 1.0]) / np.linalg.norm(tangent)
+            if np.dot(outwards[:2], point[:2] - scenario.task.object_position()[:2]) < 0:
+                outwards = -outwards
+            row: dict = {"seed": seed, "step": None, "xy": np.nan, "across": np.nan}
+            row.update(height=np.nan, yaw=np.nan, release=None, goal_xy=np.nan, goal_height=np.nan)
+            row["trace"] = []
             held = False
             while not scenario.done:
                 observation = scenario.observe()
-                action = scenario.expert_action() if expert else policy(scenario, observation)
+                with torch_threads(1):
+                    action = scenario.expert_action() if expert else policy(scenario, observation)
+                pose = scenario.world.psm.measured_cp()
+                offset = pose[:3, 3] - point
                 if row["step"] is None and action[6] < CLOSE_BELOW:
-                    pose = scenario.world.psm.measured_cp()
-                    offset = pose[:3, 3] - point
                     along = abs(float(np.dot(pose[:3, 0], tangent))) / np.linalg.norm(tangent)
                     row.update(
                         step=scenario.steps,
                         xy=float(np.linalg.norm(offset[:2])) * 1e3,
+                        across=float(np.dot(offset, outwards)) * 1e3,
                         height=float(offset[2]) * 1e3,
                         yaw=float(np.degrees(np.arccos(min(along, 1.0)))),
                     )
                 scenario.step(action)
                 let_go = held and not scenario.task.grasp.held
                 held = scenario.task.grasp.held
-                if let_go and row["release"] is None:
-                    goal = scenario.task.goal_offset()
-                    if goal is not None:
-                        row.update(
-                            release=scenario.steps,
-                            goal_xy=float(np.linalg.norm(goal[:2])) * 1e3,
-                            goal_height=float(goal[2]) * 1e3,
-                        )
+                goal = scenario.task.goal_offset()
+                if let_go and row["release"] is None and goal is not None:
+                    row.update(
+                        release=scenario.steps,
+                        goal_xy=float(np.linalg.norm(goal[:2])) * 1e3,
+                        goal_height=float(goal[2]) * 1e3,
+                    )
+                goal = np.full(3, np.nan) if goal is None else goal * 1e3
+                tip_now = (scenario.world.psm.measured_cp()[:3, 3] - point) * 1e3
+                row["trace"].append(
+                    (
+                        scenario.steps,
+                        float(action[6]),
+                        held,
+                        float(np.linalg.norm(tip_now[:2])),
+                        float(tip_now[2]),
+                        float(np.linalg.norm(goal[:2])),
+                        float(goal[2]),
+                    )
+                )
             row.update(scenario.evaluate())
             rows.append(row)
     finally:
         scenario.close()
     return rows
+
+
+TRACE_COLUMNS = [
+    "step",
+    "jaw command (rad)",
+    "held",
+    "tip from grasp point (mm)",
+    "tip above it (mm)",
+    "object from goal (mm)",
+    "object above goal (mm)",
+]
+
+
+def print_trace(row: dict) -> None:
+    print(f"\nseed {row['seed']}: after every step\n")
+    print("| " + " | ".join(TRACE_COLUMNS) + " |")
+    print("|" + "---|" * len(TRACE_COLUMNS))
+    for step, jaw, held, tip_xy, tip_z, goal_xy, goal_z in row["trace"]:
+        print(
+            f"| {step} | {jaw:.2f} | {held} | {tip_xy:.1f} | {tip_z:.1f} | {goal_xy:.1f} | "
+            f"{goal_z:.1f} |"
+        )
 
 
 def main() -> None:
@@ -125,6 +173,7 @@ def main() -> None:
     parser.add_argument("--holdout-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0, help="as in twin eval policy")
     parser.add_argument("--expert", action="store_true", help="closed loop: the expert drives")
+    parser.add_argument("--trace", action="store_true", help="print every closed-loop step")
     args = parser.parse_args()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -132,22 +181,26 @@ def main() -> None:
     loaded = load_policy(
         args.checkpoint or default_checkpoint(args.task, encoder.identity), encoder.identity
     )
-    holdout = args.holdout or Path("runs") / "holdout" / f"{args.task}_nominal"
-    if not (holdout / "meta" / "info.json").exists():
-        record(f"{args.task}/nominal", holdout, args.holdout_episodes, seed=HOLDOUT_SEEDS)
-    kinematics = Kinematics()
-    errors = open_loop(loaded, load_demonstrations(holdout, encoder), kinematics)
+    errors: dict[str, list[float]] = {}
+    if args.holdout_episodes > 0:
+        holdout = args.holdout or Path("runs") / "holdout" / f"{args.task}_nominal"
+        if not (holdout / "meta" / "info.json").exists():
+            record(f"{args.task}/nominal", holdout, args.holdout_episodes, seed=HOLDOUT_SEEDS)
+        errors = open_loop(loaded, load_demonstrations(holdout, encoder), Kinematics())
     seeds = range(EVAL_SEED_OFFSET + args.seed, EVAL_SEED_OFFSET + args.seed + args.episodes)
     rows = closed_loop(loaded, encoder, args.task, seeds, args.expert)
 
     threads = torch.get_num_threads()
     print(f"\n{args.task}, encoder {encoder.identity}, {platform.node()}, {threads} threads")
     print(f"policy trained on {loaded.meta.get('episodes')} demonstrations\n")
-    print("| open loop: predicted from | held-out episodes | median tip error at closing (mm) |")
-    print("|---|---|---|")
-    for name, values in errors.items():
-        print(f"| {name} | {len(values)} | {np.median(values):.1f} |")
-    columns = ["seed", "closes at step", "xy error (mm)", "tip height (mm)"]
+    if errors:
+        print(
+            "| open loop: predicted from | held-out episodes | median tip error at closing (mm) |"
+        )
+        print("|---|---|---|")
+        for name, values in errors.items():
+            print(f"| {name} | {len(values)} | {np.median(values):.1f} |")
+    columns = ["seed", "closes at step", "xy error (mm)", "across the rim (mm)", "tip height (mm)"]
     columns += ["jaw yaw error (deg)", "lets go at step", "from goal (mm)", "above goal (mm)"]
     columns += ["grasped", "success"]
     print(f"\nclosed loop, {'expert' if args.expert else 'policy'} driving")
@@ -155,10 +208,14 @@ def main() -> None:
     print("|" + "---|" * len(columns))
     for row in rows:
         print(
-            f"| {row['seed']} | {row['step']} | {row['xy']:.1f} | {row['height']:.1f} | "
+            f"| {row['seed']} | {row['step']} | {row['xy']:.1f} | {row['across']:.1f} | "
+            f"{row['height']:.1f} | "
             f"{row['yaw']:.0f} | {row['release']} | {row['goal_xy']:.1f} | "
             f"{row['goal_height']:.1f} | {row['grasped']} | {row['success']} |"
         )
+    if args.trace:
+        for row in rows:
+            print_trace(row)
     success = sum(row["success"] for row in rows)
     print(
         f"\nclosed loop: median grasp xy error {np.nanmedian([r['xy'] for r in rows]):.1f} mm, "
