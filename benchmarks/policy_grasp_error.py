@@ -47,6 +47,7 @@ from twin.policy_runs import (
     policy_controller,
 )
 from twin.recording import record
+from twin.tables import markdown_table
 
 HOLDOUT_SEEDS = 50_000
 LEAD = 5
@@ -101,9 +102,9 @@ def closed_loop(
                 observation = scenario.observe()
                 with torch_threads(1):
                     action = scenario.expert_action() if expert else policy(scenario, observation)
-                pose = scenario.world.psm.measured_cp()
-                offset = pose[:3, 3] - point
                 if row["step"] is None and action[6] < CLOSE_BELOW:
+                    pose = scenario.world.psm.measured_cp()
+                    offset = pose[:3, 3] - point
                     along = abs(float(np.dot(pose[:3, 0], tangent))) / np.linalg.norm(tangent)
                     row.update(
                         step=scenario.steps,
@@ -155,13 +156,11 @@ TRACE_COLUMNS = [
 
 def print_trace(row: dict) -> None:
     print(f"\nseed {row['seed']}: after every step\n")
-    print("| " + " | ".join(TRACE_COLUMNS) + " |")
-    print("|" + "---|" * len(TRACE_COLUMNS))
-    for step, jaw, held, tip_xy, tip_z, goal_xy, goal_z in row["trace"]:
-        print(
-            f"| {step} | {jaw:.2f} | {held} | {tip_xy:.1f} | {tip_z:.1f} | {goal_xy:.1f} | "
-            f"{goal_z:.1f} |"
-        )
+    cells = [
+        (step, f"{jaw:.2f}", held, *(f"{mm:.1f}" for mm in millimetres))
+        for step, jaw, held, *millimetres in row["trace"]
+    ]
+    print("\n".join(markdown_table(TRACE_COLUMNS, cells)))
 
 
 def main() -> None:
