@@ -3,6 +3,7 @@ the per-view VAEs, then the world model, then logpZO and RND (on the frozen late
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -100,12 +101,20 @@ def train_world_model(
     rng: np.random.Generator,
     log: Path | None = None,
     on_step: Callable[[], None] | None = None,
+    start: FlowWorldModel | None = None,
 ) -> tuple[FlowWorldModel, list[float]]:
-    """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`."""
-    world_model = FlowWorldModel(wm_config)
-    if world_model.actions is not None:
-        world_model.actions.mean.copy_(actions.mean(0))
-        world_model.actions.std.copy_(actions.std(0).clamp_min(1e-6))
+    """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`;
+    with `start`, a copy of that model trained on (its config must be `wm_config`; `start` is
+    left unchanged)."""
+    if start is not None:
+        if start.config != wm_config:
+            raise ValueError(f"start model's config {start.config} is not {wm_config}")
+        world_model = copy.deepcopy(start).train().requires_grad_(True)
+    else:
+        world_model = FlowWorldModel(wm_config)
+        if world_model.actions is not None:
+            world_model.actions.mean.copy_(actions.mean(0))
+            world_model.actions.std.copy_(actions.std(0).clamp_min(1e-6))
     ends = window_ends(episodes, wm_config.history, wm_config.horizon)
     if len(ends) == 0:
         raise ValueError(

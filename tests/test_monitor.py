@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,14 @@ from monitor.ode import integrate
 from monitor.online import OnlineMonitor
 from monitor.rnd import RNDConfig
 from monitor.scoring import SCORERS, SolverConfig, Window, batch_scores, make_scorer
-from monitor.train import MonitorData, MonitorTrainConfig, train_monitor, window_ends
+from monitor.train import (
+    MonitorData,
+    MonitorTrainConfig,
+    demo_latents,
+    train_monitor,
+    train_world_model,
+    window_ends,
+)
 from monitor.vae import FeatureVAE, VAEConfig, utilisation_loss
 from monitor.world_model import FlowWorldModel, WorldModelConfig
 
@@ -166,6 +174,23 @@ def test_training_all_stages_lowers_every_loss(trained: tuple) -> None:
     assert set(curves) == {"vae/fixed", "vae/wrist", "world_model", "logpzo", "rnd"}
     for name, losses in curves.items():
         assert np.mean(losses[-10:]) < np.mean(losses[:10]), name
+
+
+def test_world_model_training_continues_from_a_copy_of_a_model(trained: tuple) -> None:
+    models, curves, data = trained
+    saved = models.world_model
+    before = {k: v.clone() for k, v in saved.state_dict().items()}
+    latents = demo_latents(models.vaes, data.features)
+    more = MonitorTrainConfig(world_model_steps=100, batch_size=16, lr=3e-3)
+    args = (latents, torch.from_numpy(data.actions), data.episodes)
+    go_on, curve = train_world_model(*args, TINY_WM, more, np.random.default_rng(1), start=saved)
+    assert go_on is not saved and not go_on.training
+    assert all(torch.equal(v, saved.state_dict()[k]) for k, v in before.items())
+    assert np.mean(curve[-20:]) < np.mean(curves["world_model"][:20])
+    with pytest.raises(ValueError, match="is not"):
+        train_world_model(
+            *args, replace(TINY_WM, horizon=1), more, np.random.default_rng(1), start=saved
+        )
 
 
 def episode_latents(models, data: MonitorData, episode: int) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]

@@ -449,32 +449,56 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
     return out
 
 
+@dataclass
+class StudyRollouts:
+    """A study's rollouts: calibration and held-out successes, the failed rollouts per failure
+    mode with how many were run, and how many nominal seeds the two success sets took."""
+
+    calibration: list[Rollout]
+    held_out: list[Rollout]
+    failures: dict[str, tuple[list[Rollout], int]]
+    tried: tuple[int, int]
+
+    @property
+    def failed(self) -> list[Rollout]:
+        return [r for rollouts, _ in self.failures.values() for r in rollouts]
+
+    @staticmethod
+    def gather(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
+        """The saved rollouts of the study, running those that are missing."""
+        cal, cal_tried = setup.collect(
+            "nominal", CALIBRATION_SEEDS, calibration, True, 4 * calibration
+        )
+        held, held_tried = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
+        if len(cal) < calibration:
+            raise RuntimeError(
+                f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}"
+            )
+        failures = {
+            mode: setup.collect(mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode)
+            for k, mode in enumerate(failure_names(setup.task))
+        }
+        return StudyRollouts(cal, held, failures, (cal_tried, held_tried))
+
+
 def study_offline_run(
     setup: StudySetup, per_mode: int, nominal: int, calibration: int, alpha: float = ALPHA
 ) -> Path:
     """Table I and the Fig. 3 analog for one task, in `setup.root`."""
-    cal, cal_tried = setup.collect("nominal", CALIBRATION_SEEDS, calibration, True, 4 * calibration)
-    held, held_tried = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
-    if len(cal) < calibration:
-        raise RuntimeError(f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}")
-    failures: dict[str, tuple[list[Rollout], int]] = {}
-    for k, mode in enumerate(failure_names(setup.task)):
-        failures[mode] = setup.collect(
-            mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode
-        )
-    thresholds = thresholds_from(cal, alpha)
+    study = StudyRollouts.gather(setup, per_mode, nominal, calibration)
+    thresholds = thresholds_from(study.calibration, alpha)
     write_table(
         setup.root,
         setup.task,
         setup.encoder,
         alpha,
         thresholds,
-        cal,
-        held,
-        failures,
-        (cal_tried, held_tried),
+        study.calibration,
+        study.held_out,
+        study.failures,
+        study.tried,
     )
-    plot_traces(setup.root / "wrist_traces.png", cal, failures, thresholds)
+    plot_traces(setup.root / "wrist_traces.png", study.calibration, study.failures, thresholds)
     return setup.root
 
 
@@ -557,6 +581,21 @@ def replay_peaks(monitor: OnlineMonitor, rollout: Rollout, scorer: str) -> dict[
     return peaks
 
 
+def monitor_demo_latents(
+    setup: StudySetup,
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
+    """The demonstrations the setup's monitor was trained on, through its frozen VAEs: latents
+    `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of every frame `(N,)`."""
+    from monitor.train import demo_latents
+
+    meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
+    dataset = open_dataset(Path(meta["demonstrations"]))
+    cache = encode_dataset(dataset, setup.encoder)
+    actions, episodes = demo_actions(dataset)
+    latents = demo_latents(setup.monitor.models.vaes, dict(cache.views))
+    return latents, torch.from_numpy(actions), episodes
+
+
 def ablation_run(
     setup: StudySetup,
     kind: str,
@@ -572,23 +611,13 @@ def ablation_run(
     if kind not in ABLATIONS:
         raise ValueError(f"unknown ablation {kind!r}; valid: {', '.join(ABLATIONS)}")
 
-    from monitor.train import demo_latents, train_world_model
+    from monitor.train import train_world_model
     from monitor.world_model import CONDITIONING_MODES
 
-    cal, _ = setup.collect("nominal", CALIBRATION_SEEDS, calibration, True, 4 * calibration)
-    held, _ = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
-    failed = [
-        r
-        for k, mode in enumerate(failure_names(setup.task))
-        for r in setup.collect(mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode)[0]
-    ]
+    study = StudyRollouts.gather(setup, per_mode, nominal, calibration)
+    cal, held, failed = study.calibration, study.held_out, study.failed
     models = setup.monitor.models
-    meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
-    dataset = open_dataset(Path(meta["demonstrations"]))
-    cache = encode_dataset(dataset, setup.encoder)
-    demo_action_array, episodes = demo_actions(dataset)
-    actions = torch.from_numpy(demo_action_array)
-    latents = demo_latents(models.vaes, dict(cache.views))
+    latents, actions, episodes = monitor_demo_latents(setup)
     base = models.world_model.config
     variants = (
         [replace(base, conditioning=m) for m in CONDITIONING_MODES]
