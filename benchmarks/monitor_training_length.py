@@ -9,10 +9,10 @@ Takes the default policy's and monitor's study rollouts (`twin study offline` wi
 rollouts' latents stay as they are), continues training the monitor's world model on the same
 demonstrations with the same settings until each total of `--steps` (the optimiser restarts from
 the saved weights), and after each rescores every rollout with WM-NC (the default solver),
-recalibrates on the calibration successes and prints, per total of steps, the flow-matching loss
-(mean of the last 100 steps, per view), the thresholds, the false alarms on the held-out
-successes and the detections per failure mode. The first row is the monitor as saved. Nothing
-is written.
+recalibrates on the calibration successes and prints, per total of steps, the training loss
+(flow matching plus the auxiliary head, both views; mean of the last 100 steps), the
+thresholds, the false alarms on the held-out successes and the detections per failure mode. The
+first row is the monitor as saved. Nothing is written.
 """
 
 from __future__ import annotations
@@ -65,12 +65,12 @@ def main() -> None:
         encoder = Encoder()
     setup = StudySetup.build(args.task, encoder, "act", None, None)
     setup.workers = 1  # nothing may be simulated: a missing rollout would run here, on one core
-    with setup:
-        study = StudyRollouts.gather(setup, args.per_mode, args.nominal, args.calibration)
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     done = int(meta["train"]["world_model_steps"])
     if sorted(args.steps) != args.steps or args.steps[0] <= done:
         parser.error(f"--steps must increase, from above the saved model's {done}")
+    with setup:
+        study = StudyRollouts.gather(setup, args.per_mode, args.nominal, args.calibration)
     train = MonitorTrainConfig(**meta["train"])
     latents, actions, episodes = monitor_demo_latents(setup)
     modes = list(study.failures)
@@ -89,9 +89,10 @@ def main() -> None:
     header += [f"threshold {v}" for v in CAMERA_NAMES]
     header += [f"false alarms {v}" for v in CAMERA_NAMES] + [f"FDR {v}" for v in CAMERA_NAMES]
     header += [f"{m} (wrist)" for m in modes]
+    wrist = CAMERA_NAMES.index("wrist")
     rows = []
-    seconds = 0.0
-    for total in [done, *args.steps]:
+    saved, seconds = done, 0.0
+    for total in [saved, *args.steps]:
         if total > done:
             start = time.time()
             world_model, curve = train_world_model(
@@ -105,14 +106,14 @@ def main() -> None:
             )
             seconds, done = time.time() - start, total
         p = peaks(world_model, setup, rollouts)
-        if seconds == 0.0:  # the saved model: its peaks are the ones stored with the rollouts
+        if total == saved:  # its peaks are the ones stored with the rollouts
             stored = np.array([[r.peak("wm-nc", v) for v in CAMERA_NAMES] for r in rollouts])
             print(f"saved model: largest |rescored - stored| peak {np.abs(p - stored).max():.3g}")
-        limits = [conformal_threshold(list(p[:n_cal, j]), args.alpha) for j in range(2)]
+        views = range(len(CAMERA_NAMES))
+        limits = [conformal_threshold(list(p[:n_cal, j]), args.alpha) for j in views]
         held = p[n_cal : n_cal + n_held]
         failed = p[n_cal + n_held :]
         hits = failed > np.array(limits)[None, :]
-        wrist = CAMERA_NAMES.index("wrist")
         per_mode = [
             f"{sum(h for h, m in zip(hits[:, wrist], mode_of, strict=True) if m == mode)}/"
             f"{mode_of.count(mode)}"
@@ -124,8 +125,8 @@ def main() -> None:
                 f"{seconds:.0f}",
                 f"{np.mean(curve[-100:]):.3f}",
                 *(f"{x:.0f}" for x in limits),
-                *(f"{int((held[:, j] > limits[j]).sum())}/{n_held}" for j in range(2)),
-                *(f"{100 * hits[:, j].mean():.1f}%" for j in range(2)),
+                *(f"{int((held[:, j] > limits[j]).sum())}/{n_held}" for j in views),
+                *(f"{100 * hits[:, j].mean():.1f}%" for j in views),
                 *per_mode,
             ]
         )
