@@ -10,6 +10,9 @@ ensembling, the normalisation processors and the save format.
 from __future__ import annotations
 
 import json
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -190,6 +193,18 @@ def save_policy(
     (directory / TWIN_META).write_text(json.dumps(meta, indent=2, default=str))
 
 
+@contextmanager
+def _temporary_files_removed() -> Iterator[None]:
+    """lerobot's `PreTrainedConfig.from_pretrained` writes the config to a temporary file it never
+    deletes (one per load); inside this block such files go to a folder removed afterwards."""
+    with tempfile.TemporaryDirectory(prefix="dvrk-twin-") as scratch:
+        previous, tempfile.tempdir = tempfile.tempdir, scratch
+        try:
+            yield
+        finally:
+            tempfile.tempdir = previous
+
+
 def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
     """Load a checkpoint; refuse one that is missing, corrupt or made with another encoder."""
     from lerobot.processor import PolicyProcessorPipeline
@@ -210,7 +225,8 @@ def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
         raise CheckpointError(f"{meta_path} is corrupt: {error}") from None
     check_identity(meta.get("encoder", "?"), encoder_identity, f"policy checkpoint {directory}")
     try:
-        policy = DinoACTPolicy.from_pretrained(str(directory))
+        with _temporary_files_removed():
+            policy = DinoACTPolicy.from_pretrained(str(directory))
         preprocessor = PolicyProcessorPipeline.from_pretrained(
             str(directory),
             config_filename="policy_preprocessor.json",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -128,7 +129,10 @@ def test_a_checkpoint_round_trips(
     tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
 ) -> None:
     result = train_and_save(tmp_path, demos, tiny_encoder.identity)
+    before = set(Path(tempfile.gettempdir()).glob("*.json"))
     loaded = load_policy(tmp_path, tiny_encoder.identity)
+    left = set(Path(tempfile.gettempdir()).glob("*.json")) - before
+    assert not [f for f in left if "n_obs_steps" in f.read_text()]  # lerobot's config copy
     fixed = torch.from_numpy(np.asarray(demos.fixed[5], dtype=np.float32))
     wrist = torch.from_numpy(np.asarray(demos.wrist[5], dtype=np.float32))
     result.policy.reset()
