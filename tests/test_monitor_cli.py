@@ -84,6 +84,10 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         "conditioning=tok",
         "conditioning=tok+mod",
     ]
+    # the monitor's own variant is scored as stored, the others by a retrained world model
+    assert [row[1] for row in rows[1:]] == ["retrained (5 steps, seed 0)"] * 3 + [
+        "the monitor's (scores as stored)"
+    ]
 
     refused = twin(
         tmp_path,

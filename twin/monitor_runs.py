@@ -607,7 +607,9 @@ def ablation_run(
 ) -> Path:
     """The paper's ablations (`action`: conditioning modes; `horizon`: K = 1..4): retrain the
     world model per variant on the same demonstrations and rescore the study's stored rollouts
-    with WM-NC. Writes `ablation_<kind>.md` and `.csv` into the study folder."""
+    with WM-NC. The variant the monitor was trained as, with the same training config, is the
+    monitor's own world model (its row matches `table.md`). Writes `ablation_<kind>.md` and
+    `.csv` into the study folder."""
     if kind not in ABLATIONS:
         raise ValueError(f"unknown ablation {kind!r}; valid: {', '.join(ABLATIONS)}")
 
@@ -625,13 +627,27 @@ def ablation_run(
         else [replace(base, horizon=k) for k in (1, 2, 3, 4)]
     )
     train = train or MonitorTrainConfig()
-    header = ["variant", "FDR fixed", "FDR wrist", "FAR fixed", "FAR wrist"]
+    trained_as = json.loads((setup.monitor_dir / "monitor.json").read_text())["train"]
+    header = ["variant", "world model", "FDR fixed", "FDR wrist", "FAR fixed", "FAR wrist"]
+    everything = (*cal, *held, *failed)
     rows = []
     for variant in variants:
-        rng = np.random.default_rng(train.seed)
-        world_model, _ = train_world_model(latents, actions, episodes, variant, train, rng)
-        monitor = OnlineMonitor(replace(models, world_model=world_model), ["wm-nc"])
-        peaks = {id(r): replay_peaks(monitor, r, "wm-nc") for r in (*cal, *held, *failed)}
+        if variant == base and asdict(train) == trained_as:
+            source = "the monitor's (scores as stored)"
+            peaks = {id(r): {v: r.peak("wm-nc", v) for v in CAMERA_NAMES} for r in everything}
+        else:
+            rng = np.random.default_rng(train.seed)
+            world_model, _ = train_world_model(latents, actions, episodes, variant, train, rng)
+            source = f"retrained ({train.world_model_steps} steps, seed {train.seed})"
+            monitor = OnlineMonitor(replace(models, world_model=world_model), ["wm-nc"])
+            peaks = {
+                id(r): replay_peaks(monitor, r, "wm-nc")
+                for r in tqdm(
+                    everything,
+                    desc=f"rescoring {variant.conditioning} K={variant.horizon}",
+                    unit="rollout",
+                )
+            }
         limit = {
             v: conformal_threshold([peaks[id(r)][v] for r in cal], alpha) for v in CAMERA_NAMES
         }
@@ -649,6 +665,7 @@ def ablation_run(
         rows.append(
             [
                 name,
+                source,
                 *(f"{rate(failed, v):.1f}%" for v in CAMERA_NAMES),
                 *(f"{rate(held, v):.1f}%" for v in CAMERA_NAMES),
             ]
