@@ -12,6 +12,7 @@ import torch
 
 from monitor.artifacts import MonitorCheckpointError, load_models, save_models
 from monitor.calibration import conformal_threshold
+from monitor.evaluation import auroc, rate_upper_bound
 from monitor.ode import integrate
 from monitor.online import OnlineMonitor
 from monitor.rnd import RNDConfig
@@ -65,6 +66,25 @@ def test_threshold_rank_formula_on_hand_made_lists() -> None:
         conformal_threshold(list(range(10)), 0.05)
     with pytest.raises(ValueError):
         conformal_threshold(scores, 1.0)
+
+
+def test_auroc_on_hand_made_peaks() -> None:
+    assert auroc([1.0, 2.0, 3.0], [2.0, 4.0]) == 0.75  # (1 + tie/2 + 3) of 6 pairs
+    assert auroc([1.0, 2.0], [3.0, 4.0]) == 1.0
+    assert auroc([3.0, 4.0], [1.0, 2.0]) == 0.0
+    with pytest.raises(ValueError, match="both kinds"):
+        auroc([], [1.0])
+
+
+def test_clopper_pearson_bound_in_its_closed_forms() -> None:
+    # 0 of n: (1 - p)^n = 0.05; n - 1 of n: 1 - p^n = 0.05
+    assert rate_upper_bound(0, 20) == pytest.approx(1 - 0.05 ** (1 / 20), abs=1e-12)
+    assert rate_upper_bound(19, 20) == pytest.approx(0.95 ** (1 / 20), abs=1e-12)
+    assert rate_upper_bound(0, 60, 0.99) == pytest.approx(1 - 0.01 ** (1 / 60), abs=1e-12)
+    assert rate_upper_bound(5, 5) == 1.0
+    assert rate_upper_bound(2, 60) > rate_upper_bound(1, 60) > 1 / 60
+    with pytest.raises(ValueError, match="events <= trials"):
+        rate_upper_bound(3, 2)
 
 
 def test_false_alarm_rate_on_exchangeable_scores_is_at_most_alpha() -> None:

@@ -56,7 +56,14 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     root = rollouts[0].parent.parent.parent
     table = list(csv.reader((root / "table.csv").open()))
     assert table[0][:3] == ["failure mode", "wm-nc fixed", "wm-nc wrist"]
-    assert len(table) == 1 + 6 + 2  # header, six failure modes, false alarms, FDR
+    assert len(table) == 1 + 6 + 5  # header, six failure modes, then the summary rows
+    assert [row[0] for row in table[-5:]] == [
+        "no failure (false alarms)",
+        "FAR, 95% upper bound (Clopper-Pearson)",
+        "FDR overall",
+        "median time to detection (rollouts)",
+        "AUROC, failed vs held-out peaks",
+    ]
     assert "dinov2_tiny[random-init]" in (root / "table.md").read_text()
     assert (root / "wrist_traces.png").stat().st_size > 0
 
@@ -150,3 +157,16 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     del unrecorded["rollouts"]  # a file written before thresholds recorded their rollouts
     path.write_text(json.dumps(unrecorded))
     assert "does not say which rollouts" in str(stale_thresholds(path, None, monitor))
+
+
+def test_time_to_detection_counts_from_the_onset() -> None:
+    from dataclasses import replace
+
+    from twin.monitor_runs import Rollout
+
+    scores = np.array([np.nan, 5.0, 1.0, 1.0, 3.0, 4.0])  # an early alarm at step 1
+    rollout = Rollout("s", 0, False, 2, {}, np.zeros((6, 7)), {"wm-nc": {"wrist": scores}})
+    assert rollout.steps_to_alarm("wm-nc", "wrist", 2.0) == 2  # step 4, not the early one
+    assert rollout.steps_to_alarm("wm-nc", "wrist", 4.5) is None  # nothing after the onset
+    assert replace(rollout, failure_onset=-1).steps_to_alarm("wm-nc", "wrist", 2.0) is None
+    assert replace(rollout, failure_onset=0).steps_to_alarm("wm-nc", "wrist", 2.0) == 1

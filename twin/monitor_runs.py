@@ -24,6 +24,7 @@ from tqdm import tqdm
 from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
 from monitor.artifacts import load_models, save_models
 from monitor.calibration import conformal_threshold
+from monitor.evaluation import auroc, rate_upper_bound
 from monitor.online import OnlineMonitor
 from monitor.rnd import RNDConfig
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig
@@ -33,7 +34,13 @@ from monitor.world_model import WorldModelConfig
 from policy.dino_act import LoadedPolicy, load_policy
 from scenarios import Scenario
 from scenarios.scenario import failure_names
-from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.constants import (
+    CAMERA_NAMES,
+    CONTROL_PERIOD,
+    OBS_IMAGE_FIXED,
+    OBS_IMAGE_WRIST,
+    OBS_STATE,
+)
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
 from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
@@ -158,6 +165,15 @@ class Rollout:
 
     def peak(self, scorer: str, view: str) -> float:
         return float(np.nanmax(self.scores[scorer][view]))
+
+    def steps_to_alarm(self, scorer: str, view: str, threshold: float) -> int | None:
+        """Control steps from the failure's onset to the first score above `threshold` at or
+        after it; None without an onset (-1) or without such a score."""
+        if self.failure_onset < 0:
+            return None
+        above = np.flatnonzero(np.nan_to_num(self.scores[scorer][view], nan=-np.inf) > threshold)
+        after = above[above >= self.failure_onset]
+        return int(after[0]) - self.failure_onset if len(after) else None
 
 
 @dataclass
@@ -516,17 +532,33 @@ def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tri
                 detected_total[(s, v)] += hits
                 row.append(f"{hits}/{len(rollouts)}")
         rows.append(row)
-    far_row = ["no failure (false alarms)"]
-    for s in SCORERS:
-        for v in CAMERA_NAMES:
-            far_row.append(f"{sum(r.peak(s, v) > thresholds[s][v] for r in held)}/{len(held)}")
-    rows.append(far_row)
-    fdr_row = ["FDR overall"] + [
-        f"{100 * detected_total[(s, v)] / max(total_failed, 1):.1f}%"
-        for s in SCORERS
-        for v in CAMERA_NAMES
-    ]
-    rows.append(fdr_row)
+    pairs = [(s, v) for s in SCORERS for v in CAMERA_NAMES]
+    alarms = {(s, v): sum(r.peak(s, v) > thresholds[s][v] for r in held) for s, v in pairs}
+    failed = [r for rollouts, _ in failures.values() for r in rollouts]
+    rows.append(["no failure (false alarms)"] + [f"{alarms[p]}/{len(held)}" for p in pairs])
+    rows.append(
+        ["FAR, 95% upper bound (Clopper-Pearson)"]
+        + [f"{100 * rate_upper_bound(alarms[p], len(held)):.1f}%" if held else "-" for p in pairs]
+    )
+    rows.append(
+        ["FDR overall"] + [f"{100 * detected_total[p] / max(total_failed, 1):.1f}%" for p in pairs]
+    )
+
+    def median_ttd(scorer: str, view: str) -> str:
+        steps = [r.steps_to_alarm(scorer, view, thresholds[scorer][view]) for r in failed]
+        known = [k for k in steps if k is not None]
+        return f"{np.median(known) * CONTROL_PERIOD:.1f} s ({len(known)})" if known else "-"
+
+    rows.append(["median time to detection (rollouts)"] + [median_ttd(*p) for p in pairs])
+    rows.append(
+        ["AUROC, failed vs held-out peaks"]
+        + [
+            f"{auroc([r.peak(*p) for r in held], [r.peak(*p) for r in failed]):.3f}"
+            if held and failed
+            else "-"
+            for p in pairs
+        ]
+    )
     title = [
         f"# Offline failure detection: {task}",
         "",
