@@ -65,6 +65,8 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         "AUROC, failed vs held-out peaks",
     ]
     assert "dinov2_tiny[random-init]" in (root / "table.md").read_text()
+    ttd = list(csv.reader((root / "time_to_detection.csv").open()))
+    assert ttd[0] == table[0] and len(ttd) == 1 + 6
     assert (root / "wrist_traces.png").stat().st_size > 0
 
     ablation = twin(

@@ -225,7 +225,7 @@ def _cmd_study_offline(args: argparse.Namespace) -> int:
             )
             print((root / f"ablation_{args.ablate}.md").read_text())
     print((root / "table.md").read_text())
-    print(f"table.md, table.csv and wrist_traces.png in {root}")
+    print(f"table.md, time_to_detection.md (and .csv) and wrist_traces.png in {root}")
     return 0
 
 

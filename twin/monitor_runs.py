@@ -519,37 +519,37 @@ def study_offline_run(
 
 
 def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tried) -> None:  # type: ignore[no-untyped-def]
-    header = ["failure mode"] + [f"{s} {v}" for s in SCORERS for v in CAMERA_NAMES]
-    rows = []
-    detected_total = {(s, v): 0 for s in SCORERS for v in CAMERA_NAMES}
-    total_failed = 0
-    for mode, (rollouts, attempted) in failures.items():
-        total_failed += len(rollouts)
-        row = [f"{mode} ({len(rollouts)} failed of {attempted} run)"]
-        for s in SCORERS:
-            for v in CAMERA_NAMES:
-                hits = sum(r.peak(s, v) > thresholds[s][v] for r in rollouts)
-                detected_total[(s, v)] += hits
-                row.append(f"{hits}/{len(rollouts)}")
-        rows.append(row)
+    """`table.md/.csv` (detected/total per failure mode and the summary rows, per scorer and
+    view) and `time_to_detection.md/.csv` (median seconds from onset to alarm per mode)."""
     pairs = [(s, v) for s in SCORERS for v in CAMERA_NAMES]
-    alarms = {(s, v): sum(r.peak(s, v) > thresholds[s][v] for r in held) for s, v in pairs}
-    failed = [r for rollouts, _ in failures.values() for r in rollouts]
-    rows.append(["no failure (false alarms)"] + [f"{alarms[p]}/{len(held)}" for p in pairs])
-    rows.append(
-        ["FAR, 95% upper bound (Clopper-Pearson)"]
-        + [f"{100 * rate_upper_bound(alarms[p], len(held)):.1f}%" if held else "-" for p in pairs]
-    )
-    rows.append(
-        ["FDR overall"] + [f"{100 * detected_total[p] / max(total_failed, 1):.1f}%" for p in pairs]
-    )
+    header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
 
-    def median_ttd(scorer: str, view: str) -> str:
-        steps = [r.steps_to_alarm(scorer, view, thresholds[scorer][view]) for r in failed]
+    def detected(rollouts: list[Rollout], pair: tuple[str, str]) -> int:
+        return sum(r.peak(*pair) > thresholds[pair[0]][pair[1]] for r in rollouts)
+
+    def median_ttd(rollouts: list[Rollout], pair: tuple[str, str]) -> str:
+        steps = [r.steps_to_alarm(*pair, thresholds[pair[0]][pair[1]]) for r in rollouts]
         known = [k for k in steps if k is not None]
         return f"{np.median(known) * CONTROL_PERIOD:.1f} s ({len(known)})" if known else "-"
 
-    rows.append(["median time to detection (rollouts)"] + [median_ttd(*p) for p in pairs])
+    failed = [r for rollouts, _ in failures.values() for r in rollouts]
+    rows = [
+        [f"{mode} ({len(rollouts)} failed of {attempted} run)"]
+        + [f"{detected(rollouts, p)}/{len(rollouts)}" for p in pairs]
+        for mode, (rollouts, attempted) in failures.items()
+    ]
+    rows.append(["no failure (false alarms)"] + [f"{detected(held, p)}/{len(held)}" for p in pairs])
+    rows.append(
+        ["FAR, 95% upper bound (Clopper-Pearson)"]
+        + [
+            f"{100 * rate_upper_bound(detected(held, p), len(held)):.1f}%" if held else "-"
+            for p in pairs
+        ]
+    )
+    rows.append(
+        ["FDR overall"] + [f"{100 * detected(failed, p) / max(len(failed), 1):.1f}%" for p in pairs]
+    )
+    rows.append(["median time to detection (rollouts)"] + [median_ttd(failed, p) for p in pairs])
     rows.append(
         ["AUROC, failed vs held-out peaks"]
         + [
@@ -559,19 +559,32 @@ def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tri
             for p in pairs
         ]
     )
+    identity = f"Encoder: {encoder.identity}" + (
+        ""
+        if encoder.pretrained
+        else " (no pretrained DINOv2 weights: seeded random initialisation)"
+    )
     title = [
         f"# Offline failure detection: {task}",
         "",
-        f"Encoder: {encoder.identity}"
-        + (
-            ""
-            if encoder.pretrained
-            else " (no pretrained DINOv2 weights: seeded random initialisation)"
-        ),
+        identity,
         f"Calibration: {len(cal)} successful rollouts (of {tried[0]} run), alpha = {alpha}; "
         f"held-out successes: {len(held)} (of {tried[1]} run).",
     ]
     write_tables(root / "table", title, header, rows)
+    ttd_rows = [
+        [mode] + [median_ttd(rollouts, p) for p in pairs]
+        for mode, (rollouts, _) in failures.items()
+    ]
+    ttd_title = [
+        f"# Time to detection: {task}",
+        "",
+        identity,
+        "Median seconds from the failure's onset to the first score above the threshold at or "
+        "after it (in brackets: how many rollouts have both); rollouts that failed before the "
+        "failure was injected have no onset and are left out.",
+    ]
+    write_tables(root / "time_to_detection", ttd_title, header, ttd_rows)
 
 
 def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict) -> None:  # type: ignore[no-untyped-def]
