@@ -29,26 +29,30 @@ import torch
 from tqdm import tqdm
 
 from monitor.calibration import conformal_threshold
-from monitor.scoring import SolverConfig, batch_scores, make_scorer
 from monitor.train import MonitorTrainConfig, train_world_model
 from monitor.world_model import FlowWorldModel
 from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder
-from twin.monitor_runs import ALPHA, Rollout, StudyRollouts, StudySetup, monitor_demo_latents
+from twin.monitor_runs import (
+    ALPHA,
+    Rollout,
+    StudyRollouts,
+    StudySetup,
+    monitor_demo_latents,
+    rescored_peaks,
+)
 from twin.tables import markdown_table
 
 
 def peaks(world_model: FlowWorldModel, setup: StudySetup, rollouts: list[Rollout]) -> np.ndarray:
     """WM-NC episode peaks `(R, 2)` (views in `CAMERA_NAMES` order) with `world_model`."""
     models = replace(setup.monitor.models, world_model=world_model)
-    scorer = make_scorer("wm-nc", models, SolverConfig())
-    out = np.empty((len(rollouts), len(CAMERA_NAMES)))
-    for i, rollout in enumerate(tqdm(rollouts, desc="rescoring", unit="rollout")):
-        actions = torch.from_numpy(rollout.actions)
-        for j, view in enumerate(CAMERA_NAMES):
-            latents = torch.from_numpy(rollout.latents[view])
-            out[i, j] = float(np.nanmax(batch_scores(scorer, view, latents, actions).numpy()))
-    return out
+    return np.array(
+        [
+            [rescored_peaks(models, r, "wm-nc")[v] for v in CAMERA_NAMES]
+            for r in tqdm(rollouts, desc="rescoring", unit="rollout")
+        ]
+    )
 
 
 def main() -> None:

@@ -27,7 +27,7 @@ from monitor.calibration import conformal_threshold
 from monitor.evaluation import auroc, rate_upper_bound
 from monitor.online import OnlineMonitor
 from monitor.rnd import RNDConfig
-from monitor.scoring import SCORERS, MonitorModels, SolverConfig
+from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, make_scorer
 from monitor.train import MonitorData, MonitorTrainConfig, train_monitor
 from monitor.vae import VAEConfig
 from monitor.world_model import WorldModelConfig
@@ -612,18 +612,17 @@ def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict
 ABLATIONS = ("action", "horizon")
 
 
-def replay_peaks(monitor: OnlineMonitor, rollout: Rollout, scorer: str) -> dict[str, float]:
-    """Peak score per view of a stored rollout, replayed through `monitor` (no simulation)."""
-    monitor.reset()
-    peaks = {v: -np.inf for v in CAMERA_NAMES}
-    for t in range(len(rollout.actions)):
-        z = {v: torch.from_numpy(rollout.latents[v][t]) for v in CAMERA_NAMES}
-        step = monitor.update(z, rollout.actions[t])
-        for v in CAMERA_NAMES:
-            value = step.scores[scorer][v]
-            if value is not None:
-                peaks[v] = max(peaks[v], value)
-    return peaks
+def rescored_peaks(models: MonitorModels, rollout: Rollout, scorer: str) -> dict[str, float]:
+    """Peak score per view of a stored rollout, scored again with `models` (the default solver;
+    batch scoring gives the `OnlineMonitor`'s scores, tested) without simulating it again."""
+    score = make_scorer(scorer, models, SolverConfig())
+    actions = torch.from_numpy(rollout.actions)
+    return {
+        v: float(
+            np.nanmax(batch_scores(score, v, torch.from_numpy(rollout.latents[v]), actions).numpy())
+        )
+        for v in CAMERA_NAMES
+    }
 
 
 def monitor_demo_latents(
@@ -684,9 +683,9 @@ def ablation_run(
             rng = np.random.default_rng(train.seed)
             world_model, _ = train_world_model(latents, actions, episodes, variant, train, rng)
             source = f"retrained ({train.world_model_steps} steps, seed {train.seed})"
-            monitor = OnlineMonitor(replace(models, world_model=world_model), ["wm-nc"])
+            variant_models = replace(models, world_model=world_model)
             peaks = {
-                id(r): replay_peaks(monitor, r, "wm-nc")
+                id(r): rescored_peaks(variant_models, r, "wm-nc")
                 for r in tqdm(
                     everything,
                     desc=f"rescoring {variant.conditioning} K={variant.horizon}",
