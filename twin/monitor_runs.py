@@ -538,13 +538,11 @@ def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tri
         + [f"{detected(rollouts, p)}/{len(rollouts)}" for p in pairs]
         for mode, (rollouts, attempted) in failures.items()
     ]
-    rows.append(["no failure (false alarms)"] + [f"{detected(held, p)}/{len(held)}" for p in pairs])
+    alarms = {p: detected(held, p) for p in pairs}
+    rows.append(["no failure (false alarms)"] + [f"{alarms[p]}/{len(held)}" for p in pairs])
     rows.append(
         ["FAR, 95% upper bound (Clopper-Pearson)"]
-        + [
-            f"{100 * rate_upper_bound(detected(held, p), len(held)):.1f}%" if held else "-"
-            for p in pairs
-        ]
+        + [f"{100 * rate_upper_bound(alarms[p], len(held)):.1f}%" if held else "-" for p in pairs]
     )
     rows.append(
         ["FDR overall"] + [f"{100 * detected(failed, p) / max(len(failed), 1):.1f}%" for p in pairs]
