@@ -56,8 +56,9 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     root = rollouts[0].parent.parent.parent
     table = list(csv.reader((root / "table.csv").open()))
     assert table[0][:3] == ["failure mode", "wm-nc fixed", "wm-nc wrist"]
-    assert len(table) == 1 + 6 + 5  # header, six failure modes, then the summary rows
-    assert [row[0] for row in table[-5:]] == [
+    assert len(table) == 1 + 6 + 6  # header, six failure modes, then the other rows
+    assert [row[0] for row in table[-6:]] == [
+        "nominal, the policy failed (no failure injected; 0 of 1 run)",
         "no failure (false alarms)",
         "FAR, 95% upper bound (Clopper-Pearson)",
         "FDR overall",
@@ -131,8 +132,8 @@ def test_rollouts_in_two_processes_equal_rollouts_in_one(
     runs = {}
     for workers in (1, 2):
         with replace(setup, root=tmp_path / f"workers{workers}", workers=workers) as one:
-            runs[workers], attempted = one.collect("needle_drop", 5, 2, False, 2)
-        assert attempted == 2 and len(runs[workers]) == 2
+            runs[workers], succeeded = one.collect("needle_drop", 5, 2, False, 2)
+        assert succeeded == [] and len(runs[workers]) == 2
         assert len(list((tmp_path / f"workers{workers}").rglob("*.npz"))) == 2
     for a, b in zip(runs[1], runs[2], strict=True):
         assert (a.seed, a.success, a.failure_onset) == (b.seed, b.success, b.failure_onset)
@@ -172,3 +173,29 @@ def test_time_to_detection_counts_from_the_onset() -> None:
     assert rollout.steps_to_alarm("wm-nc", "wrist", 4.5) is None  # nothing after the onset
     assert replace(rollout, failure_onset=-1).steps_to_alarm("wm-nc", "wrist", 2.0) is None
     assert replace(rollout, failure_onset=0).steps_to_alarm("wm-nc", "wrist", 2.0) == 1
+
+
+def test_table_counts_each_set_against_its_threshold(tmp_path: Path, tiny_encoder: Encoder) -> None:
+    from twin.monitor_runs import SCORERS, Rollout, StudyRollouts, write_table
+
+    def rollout(seed: int, success: bool, onset: int, peak: float) -> Rollout:
+        trace = np.array([np.nan, 0.5 * peak, peak, 0.5 * peak])
+        scores = {s: {v: trace for v in ("fixed", "wrist")} for s in SCORERS}
+        return Rollout("t/m", seed, success, onset, {}, np.zeros((4, 7)), scores)
+
+    thresholds = {s: {"fixed": 2.0, "wrist": 2.0} for s in SCORERS}
+    study = StudyRollouts(
+        calibration=[rollout(0, True, -1, 1.0)],
+        held_out=[rollout(1, True, -1, 3.0), rollout(2, True, -1, 1.0), rollout(3, True, -1, 1.5)],
+        failures={"drop": ([rollout(4, False, 0, 5.0), rollout(5, False, 2, 1.0)], 3)},
+        tried=(1, 5),
+        nominal_failed=[rollout(6, False, -1, 4.0), rollout(7, False, -1, 2.5)],
+    )
+    write_table(tmp_path, "t", tiny_encoder, 0.05, thresholds, study)
+    rows = {row[0]: row[1:] for row in csv.reader((tmp_path / "table.csv").open())}
+    assert rows["drop (2 failed of 3 run)"][0] == "1/2"
+    assert rows["nominal, the policy failed (no failure injected; 2 of 5 run)"][0] == "2/2"
+    assert rows["no failure (false alarms)"][0] == "1/3"
+    assert rows["FDR overall"][0] == "50.0%"  # the policy's own failures are not in FDR
+    assert rows["median time to detection (rollouts)"][0] == "0.1 s (1)"  # step 1, onset 0
+    assert "held-out successes: 3 (of 5 run)" in (tmp_path / "table.md").read_text()

@@ -308,10 +308,10 @@ class StudySetup:
         count: int,
         want_success: bool,
         attempts: int,
-    ) -> tuple[list[Rollout], int]:
+    ) -> tuple[list[Rollout], list[Rollout]]:
         """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
-        `attempts` seeds from `first_seed` and reusing saved ones; returns them and how many
-        seeds were tried. Missing rollouts run in `self.workers` processes (kept until
+        `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
+        rollouts of the other outcome. Missing rollouts run in `self.workers` processes (kept until
         `close()`), each on one thread, so that they do not depend on how many run at once."""
         name = f"{self.task}/{scenario}"
         folder = self.root / "rollouts" / name.replace("/", "__")
@@ -323,7 +323,7 @@ class StudySetup:
             else self._rollouts_here(name, missing)
         )
         kept: list[Rollout] = []
-        attempted = 0
+        others: list[Rollout] = []
         try:
             with tqdm(total=count, desc=f"rollouts {name}", unit="rollout") as bar:
                 for seed in seeds:
@@ -336,13 +336,14 @@ class StudySetup:
                         rollout = next(fresh)
                         assert rollout.seed == seed, (rollout.seed, seed)
                         rollout.save(path)
-                    attempted += 1
                     if rollout.success == want_success:
                         kept.append(rollout)
                         bar.update(1)
+                    else:
+                        others.append(rollout)
         finally:
             fresh.close()
-        return kept, attempted
+        return kept, others
 
     def spec(self) -> StudySpec:
         return StudySpec(
@@ -446,12 +447,11 @@ def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> 
 
 def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Path:
     """Thresholds from `episodes` successful rollouts, stored beside the monitor."""
-    calibration, attempted = setup.collect(
-        "nominal", CALIBRATION_SEEDS, episodes, True, 4 * episodes
-    )
+    calibration, failed = setup.collect("nominal", CALIBRATION_SEEDS, episodes, True, 4 * episodes)
     if len(calibration) < episodes:
         raise RuntimeError(
-            f"only {len(calibration)} of {attempted} rollouts succeeded; need {episodes}"
+            f"only {len(calibration)} of {len(calibration) + len(failed)} rollouts succeeded; "
+            f"need {episodes}"
         )
     out = thresholds_path(setup.monitor_dir, setup.controller_name)
     record = {
@@ -468,12 +468,14 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
 @dataclass
 class StudyRollouts:
     """A study's rollouts: calibration and held-out successes, the failed rollouts per failure
-    mode with how many were run, and how many nominal seeds the two success sets took."""
+    mode with how many were run, how many nominal seeds the two success sets took, and the
+    held-out nominal seeds the policy failed on its own (no failure injected)."""
 
     calibration: list[Rollout]
     held_out: list[Rollout]
     failures: dict[str, tuple[list[Rollout], int]]
     tried: tuple[int, int]
+    nominal_failed: list[Rollout]
 
     @property
     def failed(self) -> list[Rollout]:
@@ -482,19 +484,23 @@ class StudyRollouts:
     @staticmethod
     def gather(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
         """The saved rollouts of the study, running those that are missing."""
-        cal, cal_tried = setup.collect(
+        cal, cal_failed = setup.collect(
             "nominal", CALIBRATION_SEEDS, calibration, True, 4 * calibration
         )
-        held, held_tried = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
+        held, held_failed = setup.collect("nominal", NOMINAL_SEEDS, nominal, True, 4 * nominal)
+        cal_tried = len(cal) + len(cal_failed)
         if len(cal) < calibration:
             raise RuntimeError(
                 f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}"
             )
-        failures = {
-            mode: setup.collect(mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode)
-            for k, mode in enumerate(failure_names(setup.task))
-        }
-        return StudyRollouts(cal, held, failures, (cal_tried, held_tried))
+        failures = {}
+        for k, mode in enumerate(failure_names(setup.task)):
+            failed, succeeded = setup.collect(
+                mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode
+            )
+            failures[mode] = (failed, len(failed) + len(succeeded))
+        tried = (cal_tried, len(held) + len(held_failed))
+        return StudyRollouts(cal, held, failures, tried, held_failed)
 
 
 def study_offline_run(
@@ -503,24 +509,26 @@ def study_offline_run(
     """Table I and the Fig. 3 analog for one task, in `setup.root`."""
     study = StudyRollouts.gather(setup, per_mode, nominal, calibration)
     thresholds = thresholds_from(study.calibration, alpha)
-    write_table(
-        setup.root,
-        setup.task,
-        setup.encoder,
-        alpha,
-        thresholds,
-        study.calibration,
-        study.held_out,
-        study.failures,
-        study.tried,
-    )
+    write_table(setup.root, setup.task, setup.encoder, alpha, thresholds, study)
     plot_traces(setup.root / "wrist_traces.png", study.calibration, study.failures, thresholds)
     return setup.root
 
 
-def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tried) -> None:  # type: ignore[no-untyped-def]
+def write_table(
+    root: Path,
+    task: str,
+    encoder: Encoder,
+    alpha: float,
+    thresholds: dict[str, dict[str, float]],
+    study: StudyRollouts,
+) -> None:
     """`table.md/.csv` (detected/total per failure mode and the summary rows, per scorer and
-    view) and `time_to_detection.md/.csv` (median seconds from onset to alarm per mode)."""
+    view) and `time_to_detection.md/.csv` (median seconds from onset to alarm per mode).
+
+    A rollout counts as detected when its score exceeds the threshold at least once (the paper's
+    rule, also before the onset); the time to detection counts only alarms at or after it. The
+    nominal seeds the policy failed on its own get their own row, left out of FDR and FAR."""
+    cal, held, failures, tried = study.calibration, study.held_out, study.failures, study.tried
     pairs = [(s, v) for s in SCORERS for v in CAMERA_NAMES]
     header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
 
@@ -538,6 +546,11 @@ def write_table(root, task, encoder, alpha, thresholds, cal, held, failures, tri
         + [f"{detected(rollouts, p)}/{len(rollouts)}" for p in pairs]
         for mode, (rollouts, attempted) in failures.items()
     ]
+    own = study.nominal_failed
+    rows.append(
+        [f"nominal, the policy failed (no failure injected; {len(own)} of {tried[1]} run)"]
+        + [f"{detected(own, p)}/{len(own)}" for p in pairs]
+    )
     alarms = {p: detected(held, p) for p in pairs}
     rows.append(["no failure (false alarms)"] + [f"{alarms[p]}/{len(held)}" for p in pairs])
     rows.append(

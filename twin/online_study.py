@@ -102,28 +102,18 @@ def online_study(
     _run_missing(
         [e for group in plan.values() for e in group], parts, base, workers or default_workers()
     )
-    rows, ttds = [], {}
-    for (intervention, mode), episodes in plan.items():
-        results = [json.loads((folder / "metrics.json").read_text()) for _, folder in episodes]
-        detected = [r for r in results if r["detected"]]
-        ttd = [r["time_to_detection_s"] for r in detected]
-        ttds[(intervention, mode)] = ttd
-        lead = [r["lead_time_s"] for r in detected if r["lead_time_s"] is not None]
-        recovered = [r["recovered"] for r in results if r["recovered"] is not None]
-        rows.append(
-            {
-                "intervention": intervention,
-                "scenario": mode,
-                "episodes": len(results),
-                "failed without recovery": sum(not r["task_success"] for r in results),
-                "detection rate": "-" if mode == "nominal" else f"{len(detected)}/{len(results)}",
-                "false interventions": f"{sum(r['false_alarm'] for r in results)}/{len(results)}",
-                "median TTD s": _fmt(_percentile(ttd, 50)),
-                "p90 TTD s": _fmt(_percentile(ttd, 90)),
-                "median lead time s": _fmt(_percentile(lead, 50)),
-                "recovery rate": f"{sum(recovered)}/{len(recovered)}" if recovered else "-",
-            }
-        )
+    results = {
+        group: [json.loads((folder / "metrics.json").read_text()) for _, folder in episodes]
+        for group, episodes in plan.items()
+    }
+    rows = [
+        summary_row(intervention, mode, group, results.get(("none", mode)))
+        for (intervention, mode), group in results.items()
+    ]
+    ttds = {
+        group: [r["time_to_detection_s"] for r in episodes if r["detected"]]
+        for group, episodes in results.items()
+    }
     root.mkdir(parents=True, exist_ok=True)
     header = list(rows[0])
     title = [
@@ -135,6 +125,36 @@ def online_study(
     write_tables(root / "table", title, header, [[r[h] for h in header] for r in rows])
     _plot(root / "ttd.png", ttds)
     return root
+
+
+def summary_row(
+    intervention: str, mode: str, results: list[dict], unaided: list[dict] | None
+) -> dict[str, object]:
+    """One table row from the `metrics.json` of a mode's episodes under one intervention.
+    `unaided`: the same seeds' episodes without intervention, when the study ran them; on nominal
+    seeds they tell how many false interventions came on episodes the policy fails on its own
+    (the same seed replays the same episode up to the alarm)."""
+    detected = [r for r in results if r["detected"]]
+    ttd = [r["time_to_detection_s"] for r in detected]
+    lead = [r["lead_time_s"] for r in detected if r["lead_time_s"] is not None]
+    recovered = [r["recovered"] for r in results if r["recovered"] is not None]
+    false = [i for i, r in enumerate(results) if r["false_alarm"]]
+    fails_unaided = "-"
+    if mode == "nominal" and unaided is not None:
+        fails_unaided = f"{sum(not unaided[i]['task_success'] for i in false)}/{len(false)}"
+    return {
+        "intervention": intervention,
+        "scenario": mode,
+        "episodes": len(results),
+        "failed without recovery": sum(not r["task_success"] for r in results),
+        "detection rate": "-" if mode == "nominal" else f"{len(detected)}/{len(results)}",
+        "false interventions": f"{len(false)}/{len(results)}",
+        "of which the policy fails unaided": fails_unaided,
+        "median TTD s": _fmt(_percentile(ttd, 50)),
+        "p90 TTD s": _fmt(_percentile(ttd, 90)),
+        "median lead time s": _fmt(_percentile(lead, 50)),
+        "recovery rate": f"{sum(recovered)}/{len(recovered)}" if recovered else "-",
+    }
 
 
 def _fmt(value: float | None) -> str:
