@@ -5,9 +5,12 @@ from __future__ import annotations
 from twin.online_study import summary_row
 
 
-def episode(success: bool, false_alarm: bool = False, ttd: float | None = None) -> dict:
+def episode(
+    success: bool, false_alarm: bool = False, ttd: float | None = None, onset: int | None = None
+) -> dict:
     return {
         "task_success": success,
+        "failure_onset_step": onset,
         "false_alarm": false_alarm,
         "detected": ttd is not None,
         "time_to_detection_s": ttd,
@@ -27,6 +30,18 @@ def test_false_interventions_are_matched_to_the_unaided_episodes_of_their_seeds(
 
 def test_failure_modes_report_detections_and_their_times() -> None:
     results = [episode(False, ttd=0.4), episode(False, ttd=1.2), episode(False), episode(True)]
-    row = summary_row("pause", "ring_drop", results, results)
+    row = summary_row("none", "ring_drop", results, results)
     assert row["detection rate"] == "2/4" and row["median TTD s"] == "0.80"
-    assert row["of which the policy fails unaided"] == "-"  # only nominal seeds are matched
+    assert row["of which the policy fails unaided"] == "0/0"
+
+
+def test_an_alarm_before_an_injection_that_never_came_is_the_policys_own_failure() -> None:
+    paused = [episode(False, True), episode(False, True), episode(False, ttd=0.3, onset=20)]
+    unaided = [
+        episode(False, True),
+        episode(False, True, onset=28),
+        episode(False, ttd=0.3, onset=20),
+    ]
+    row = summary_row("pause", "ring_slippage", paused, unaided)
+    # seed 0 failed with nothing injected; seed 1's failure came from the slippage at step 28
+    assert row["false interventions"] == "2/3" and row["of which the policy fails unaided"] == "1/2"

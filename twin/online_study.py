@@ -131,17 +131,19 @@ def summary_row(
     intervention: str, mode: str, results: list[dict], unaided: list[dict] | None
 ) -> dict[str, object]:
     """One table row from the `metrics.json` of a mode's episodes under one intervention.
-    `unaided`: the same seeds' episodes without intervention, when the study ran them; on nominal
-    seeds they tell how many false interventions came on episodes the policy fails on its own
-    (the same seed replays the same episode up to the alarm)."""
+    `unaided`: the same seeds' episodes without intervention, when the study ran them; they tell
+    how many false interventions came on episodes the policy fails on its own, with no failure
+    injected (the same seed replays the same episode up to the alarm)."""
     detected = [r for r in results if r["detected"]]
     ttd = [r["time_to_detection_s"] for r in detected]
     lead = [r["lead_time_s"] for r in detected if r["lead_time_s"] is not None]
     recovered = [r["recovered"] for r in results if r["recovered"] is not None]
     false = [i for i, r in enumerate(results) if r["false_alarm"]]
     fails_unaided = "-"
-    if mode == "nominal" and unaided is not None:
-        fails_unaided = f"{sum(not unaided[i]['task_success'] for i in false)}/{len(false)}"
+    if unaided is not None:
+        u = [unaided[i] for i in false]
+        own = [r for r in u if not r["task_success"] and r["failure_onset_step"] is None]
+        fails_unaided = f"{len(own)}/{len(false)}"
     return {
         "intervention": intervention,
         "scenario": mode,
