@@ -188,7 +188,7 @@ def test_table_counts_each_set_against_its_threshold(tmp_path: Path, tiny_encode
         calibration=[rollout(0, True, -1, 1.0)],
         held_out=[rollout(1, True, -1, 3.0), rollout(2, True, -1, 1.0), rollout(3, True, -1, 1.5)],
         failures={"drop": ([rollout(4, False, 0, 5.0), rollout(5, False, 2, 1.0)], 3)},
-        tried=(1, 5),
+        calibration_tried=1,
         nominal_failed=[rollout(6, False, -1, 4.0), rollout(7, False, -1, 2.5)],
     )
     write_table(tmp_path, "t", tiny_encoder, 0.05, thresholds, study)

@@ -468,14 +468,19 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
 @dataclass
 class StudyRollouts:
     """A study's rollouts: calibration and held-out successes, the failed rollouts per failure
-    mode with how many were run, how many nominal seeds the two success sets took, and the
+    mode with how many were run, how many nominal seeds the calibration set took, and the
     held-out nominal seeds the policy failed on its own (no failure injected)."""
 
     calibration: list[Rollout]
     held_out: list[Rollout]
     failures: dict[str, tuple[list[Rollout], int]]
-    tried: tuple[int, int]
+    calibration_tried: int
     nominal_failed: list[Rollout]
+
+    @property
+    def held_out_tried(self) -> int:
+        """How many held-out nominal seeds were run for the held-out successes."""
+        return len(self.held_out) + len(self.nominal_failed)
 
     @property
     def failed(self) -> list[Rollout]:
@@ -499,8 +504,7 @@ class StudyRollouts:
                 mode, FAILURE_SEEDS + 10_000 * k, per_mode, False, 2 * per_mode
             )
             failures[mode] = (failed, len(failed) + len(succeeded))
-        tried = (cal_tried, len(held) + len(held_failed))
-        return StudyRollouts(cal, held, failures, tried, held_failed)
+        return StudyRollouts(cal, held, failures, cal_tried, held_failed)
 
 
 def study_offline_run(
@@ -528,7 +532,7 @@ def write_table(
     A rollout counts as detected when its score exceeds the threshold at least once (the paper's
     rule, also before the onset); the time to detection counts only alarms at or after it. The
     nominal seeds the policy failed on its own get their own row, left out of FDR and FAR."""
-    cal, held, failures, tried = study.calibration, study.held_out, study.failures, study.tried
+    cal, held, failures = study.calibration, study.held_out, study.failures
     pairs = [(s, v) for s in SCORERS for v in CAMERA_NAMES]
     header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
 
@@ -548,7 +552,10 @@ def write_table(
     ]
     own = study.nominal_failed
     rows.append(
-        [f"nominal, the policy failed (no failure injected; {len(own)} of {tried[1]} run)"]
+        [
+            f"nominal, the policy failed (no failure injected; {len(own)} of "
+            f"{study.held_out_tried} run)"
+        ]
         + [f"{detected(own, p)}/{len(own)}" for p in pairs]
     )
     alarms = {p: detected(held, p) for p in pairs}
@@ -579,8 +586,8 @@ def write_table(
         f"# Offline failure detection: {task}",
         "",
         identity,
-        f"Calibration: {len(cal)} successful rollouts (of {tried[0]} run), alpha = {alpha}; "
-        f"held-out successes: {len(held)} (of {tried[1]} run).",
+        f"Calibration: {len(cal)} successful rollouts (of {study.calibration_tried} run), "
+        f"alpha = {alpha}; held-out successes: {len(held)} (of {study.held_out_tried} run).",
     ]
     write_tables(root / "table", title, header, rows)
     ttd_rows = [
