@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation, Slerp
 
 from twin.arm import PSM
@@ -50,7 +51,8 @@ def top_down_grasp_rotation(tangent: np.ndarray, reference_x: np.ndarray) -> np.
     return np.column_stack([x, y, z])
 
 
-def pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+def pose(rotation: np.ndarray, position: ArrayLike) -> np.ndarray:
+    """4x4 transform from a rotation matrix `(3, 3)` and a position `(3,)` in metres."""
     t = np.eye(4)
     t[:3, :3] = rotation
     t[:3, 3] = position

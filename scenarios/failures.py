@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenarios.base import FAILURES, FailureMode
+from scenarios.base import FAILURES, FailureMode, Task
 from scenarios.objects import make_blood_pool
 from twin.bullet import pb
 from twin.world import TABLE_TOP
@@ -58,7 +58,7 @@ class InsecureGrasp(FailureMode):
     the jaws close on the object with their very tips; the grip of such a grasp is too weak to
     carry the object, which slips out during the lift or the carry."""
 
-    def __init__(self, task, rng):  # type: ignore[no-untyped-def]
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
         self.shortfall = float(rng.uniform(0.0055, 0.0065))
 
@@ -77,7 +77,7 @@ class ExecutionMismatch(FailureMode):
     onset_window = (3, 12)
     ramp_steps = 3
 
-    def __init__(self, task, rng):  # type: ignore[no-untyped-def]
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
         self.offset = rng.uniform(0.06, 0.10, size=2) * rng.choice([-1.0, 1.0], size=2)
 
@@ -103,7 +103,7 @@ class LateralGraspDrift(FailureMode):
     rate = 0.01
     limit = 0.30
 
-    def __init__(self, task, rng):  # type: ignore[no-untyped-def]
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
         self.sign = float(rng.choice([-1.0, 1.0]))
         self.direction = np.zeros(2)
@@ -131,7 +131,7 @@ class PostMisalignment(FailureMode):
     onset_window = (21, 30)
     slide_steps = 3
 
-    def __init__(self, task, rng):  # type: ignore[no-untyped-def]
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
         angle = rng.uniform(0.0, 2 * np.pi)
         self.shift = rng.uniform(0.007, 0.010) * np.array([np.cos(angle), np.sin(angle), 0.0])
@@ -163,7 +163,7 @@ class BloodOcclusion(FailureMode):
     max_radius = 0.045
     coated_grip = 0.03
 
-    def __init__(self, task, rng):  # type: ignore[no-untyped-def]
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
         angle = rng.uniform(0.0, 2 * np.pi)
         self.offset = rng.uniform(0.005, 0.010) * np.array([np.cos(angle), np.sin(angle)])

@@ -26,6 +26,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import timm
@@ -66,7 +67,10 @@ def _register(spec: EncoderSpec) -> None:
 _register(
     EncoderSpec(
         "dinov2_vits14",
-        lambda: timm.create_model("vit_small_patch14_dinov2", pretrained=False, img_size=224),
+        lambda: cast(
+            VisionTransformer,
+            timm.create_model("vit_small_patch14_dinov2", pretrained=False, img_size=224),
+        ),
         "timm/vit_small_patch14_dinov2.lvd142m",
     )
 )
@@ -97,7 +101,7 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         if path.suffix == ".safetensors":
             from safetensors.torch import load_file
 
-            state = load_file(str(path))
+            state: object = load_file(str(path))
         else:
             state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001  (any unreadable file is refused the same way)
@@ -192,6 +196,8 @@ class Encoder(torch.nn.Module):
         grid = self.vit.patch_embed.grid_size
         self.grid: tuple[int, int] = (int(grid[0]), int(grid[1]))
         self.dim: int = int(self.vit.embed_dim)
+        self.mean: torch.Tensor
+        self.std: torch.Tensor
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
 

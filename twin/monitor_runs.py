@@ -16,6 +16,7 @@ from collections.abc import Callable, Generator, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -123,7 +124,9 @@ class Rollout:
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {f"latents/{v}": z.astype(np.float16) for v, z in self.latents.items()}
+        arrays: dict[str, Any] = {
+            f"latents/{v}": z.astype(np.float16) for v, z in self.latents.items()
+        }
         arrays.update(
             {f"scores/{s}/{v}": x for s, by_view in self.scores.items() for v, x in by_view.items()}
         )
