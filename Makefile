@@ -15,7 +15,7 @@ run: setup
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy twin scenarios policy monitor intervene
+	$(BIN)/mypy twin scenarios policy monitor intervene benchmarks
 
 test: lint
 	$(BIN)/python -m pytest -q

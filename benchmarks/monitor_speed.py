@@ -88,7 +88,8 @@ def main() -> None:
         SolverConfig("euler", 8),
     ):
         scorer = make_scorer("wm-nc", models, solver)
-        times, scores = [], {v: [] for v in models.views}
+        times: list[float] = []
+        scores: dict[str, list[float]] = {v: [] for v in models.views}
         for endpoint_of in ("own", "swapped"):
             for i, j in zip(chosen, swapped, strict=True):
                 t0 = time.perf_counter()

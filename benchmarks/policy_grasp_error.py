@@ -68,9 +68,9 @@ def open_loop(loaded: LoadedPolicy, demos: Demonstrations, kinematics: Kinematic
         for name, start in zip(errors, (0, close - LEAD), strict=True):
             if not 0 <= close - start < chunk_size:
                 continue
-            batch = loaded.preprocessor(demos.batch(np.array([frames[start]]), chunk_size))  # type: ignore[operator]
+            batch = loaded.preprocessor(demos.batch(np.array([frames[start]]), chunk_size))
             with torch.no_grad():
-                chunk = loaded.postprocessor(loaded.policy.predict_action_chunk(batch))  # type: ignore[operator]
+                chunk = loaded.postprocessor(loaded.policy.predict_action_chunk(batch))
             predicted = chunk.numpy()[0, close - start]
             expert = demos.actions[frames[close]]
             error = tip(kinematics, predicted) - tip(kinematics, expert)
@@ -88,7 +88,7 @@ def closed_loop(
     rows = []
     try:
         for seed in seeds:
-            scenario.reset(seed)
+            world = scenario.reset(seed)
             loaded.reset()
             point, tangent = scenario.task.grasp_point()
             outwards = np.cross(tangent, [0.0, 0.0, 1.0]) / np.linalg.norm(tangent)
@@ -103,7 +103,7 @@ def closed_loop(
                 with torch_threads(1):
                     action = scenario.expert_action() if expert else policy(scenario, observation)
                 if row["step"] is None and action[6] < CLOSE_BELOW:
-                    pose = scenario.world.psm.measured_cp()
+                    pose = world.psm.measured_cp()
                     offset = pose[:3, 3] - point
                     along = abs(float(np.dot(pose[:3, 0], tangent))) / np.linalg.norm(tangent)
                     row.update(
@@ -124,7 +124,7 @@ def closed_loop(
                         goal_height=float(goal[2]) * 1e3,
                     )
                 goal = np.full(3, np.nan) if goal is None else goal * 1e3
-                tip_now = (scenario.world.psm.measured_cp()[:3, 3] - point) * 1e3
+                tip_now = (world.psm.measured_cp()[:3, 3] - point) * 1e3
                 row["trace"].append(
                     (
                         scenario.steps,

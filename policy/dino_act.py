@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -27,6 +28,10 @@ from torch import nn
 
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import check_identity
+
+Processor = Callable[[Any], Any]
+"""One of lerobot's processor pipelines: the preprocessor takes a batch dict and returns the
+normalised batch, the postprocessor takes normalised actions `(B, 7)` and returns joint targets."""
 
 TWIN_META = "twin_policy.json"
 
@@ -142,8 +147,8 @@ class LoadedPolicy:
     """A trained policy with lerobot's processors and what it was trained on."""
 
     policy: DinoACTPolicy
-    preprocessor: object
-    postprocessor: object
+    preprocessor: Processor
+    postprocessor: Processor
     meta: dict
 
     def reset(self) -> None:
@@ -171,9 +176,9 @@ class LoadedPolicy:
             OBS_IMAGE_WRIST: wrist.permute(2, 0, 1).float(),
             OBS_STATE: torch.as_tensor(np.asarray(state), dtype=torch.float32),
         }
-        batch = self.preprocessor(batch)  # type: ignore[operator]
+        batch = self.preprocessor(batch)
         action = self.policy.select_action(batch)
-        action = self.postprocessor(action)  # type: ignore[operator]
+        action = self.postprocessor(action)
         return action.squeeze(0).numpy().astype(np.float64)
 
 

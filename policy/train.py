@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from policy.dino_act import DinoACTPolicy, PolicySize, new_policy
+from policy.dino_act import DinoACTPolicy, PolicySize, Processor, new_policy
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 
 
@@ -94,8 +94,8 @@ def stats_of(demos: Demonstrations) -> dict[str, dict[str, np.ndarray]]:
 @dataclass
 class TrainResult:
     policy: DinoACTPolicy
-    preprocessor: object
-    postprocessor: object
+    preprocessor: Processor
+    postprocessor: Processor
     losses: list[float]
     seconds: float
     step_seconds: list[float]
@@ -130,7 +130,7 @@ def run_training(
                 on_step()
             began = time.perf_counter()
             indices = rng.integers(0, len(demos.states), size=config.batch_size)
-            batch = preprocessor(demos.batch(indices, size.chunk_size))  # type: ignore[operator]
+            batch = preprocessor(demos.batch(indices, size.chunk_size))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
                 loss, parts = policy.forward(batch)
             optimizer.zero_grad()

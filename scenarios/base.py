@@ -53,6 +53,11 @@ class Task(ABC):
     def in_transport(self) -> bool:
         """True while the object is held and carried (lifted, not yet at its goal)."""
 
+    @abstractmethod
+    def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the expert grasps the object: a world position `(3,)` and the object's tangent
+        there `(3,)` (the jaws close across it)."""
+
     def goal_offset(self) -> np.ndarray | None:
         """Where the object is relative to where the task wants it put down, `(3,)` m in world
         axes; None for a task without a placement goal."""
