@@ -58,7 +58,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     assert table[0][:3] == ["failure mode", "wm-nc fixed", "wm-nc wrist"]
     assert len(table) == 1 + 6 + 6  # header, six failure modes, then the other rows
     assert [row[0] for row in table[-6:]] == [
-        "nominal, the policy failed (no failure injected; 0 of 1 run)",
+        "nominal, failed by itself (no failure injected; 0 of 1 run)",
         "no failure (false alarms)",
         "FAR, 95% upper bound (Clopper-Pearson)",
         "FDR overall",
@@ -194,7 +194,7 @@ def test_table_counts_each_set_against_its_threshold(tmp_path: Path, tiny_encode
     write_table(tmp_path, "t", tiny_encoder, 0.05, thresholds, study)
     rows = {row[0]: row[1:] for row in csv.reader((tmp_path / "table.csv").open())}
     assert rows["drop (2 failed of 3 run)"][0] == "1/2"
-    assert rows["nominal, the policy failed (no failure injected; 2 of 5 run)"][0] == "2/2"
+    assert rows["nominal, failed by itself (no failure injected; 2 of 5 run)"][0] == "2/2"
     assert rows["no failure (false alarms)"][0] == "1/3"
     assert rows["FDR overall"][0] == "50.0%"  # the policy's own failures are not in FDR
     assert rows["median time to detection (rollouts)"][0] == "0.1 s (1)"  # step 1, onset 0

@@ -472,7 +472,7 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
 class StudyRollouts:
     """A study's rollouts: calibration and held-out successes, the failed rollouts per failure
     mode with how many were run, how many nominal seeds the calibration set took, and the
-    held-out nominal seeds the policy failed on its own (no failure injected)."""
+    held-out nominal seeds the controller (policy or expert) failed on its own (none injected)."""
 
     calibration: list[Rollout]
     held_out: list[Rollout]
@@ -534,7 +534,7 @@ def write_table(
 
     A rollout counts as detected when its score exceeds the threshold at least once (the paper's
     rule, also before the onset); the time to detection counts only alarms at or after it. The
-    nominal seeds the policy failed on its own get their own row, left out of FDR and FAR."""
+    nominal seeds the controller failed on its own get their own row, left out of FDR and FAR."""
     cal, held, failures = study.calibration, study.held_out, study.failures
     pairs = [(s, v) for s in SCORERS for v in CAMERA_NAMES]
     header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
@@ -556,7 +556,7 @@ def write_table(
     own = study.nominal_failed
     rows.append(
         [
-            f"nominal, the policy failed (no failure injected; {len(own)} of "
+            f"nominal, failed by itself (no failure injected; {len(own)} of "
             f"{study.held_out_tried} run)"
         ]
         + [f"{detected(own, p)}/{len(own)}" for p in pairs]

@@ -1,0 +1,113 @@
+"""Does a score react at a failure's onset? Per failure mode of a study: its peak before the
+onset and after it, against the threshold.
+
+    .venv/bin/python benchmarks/monitor_onset_scores.py --task needle_pickup [--controller expert]
+        [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--view wrist]
+
+Reads the study's stored rollouts (`twin study offline` with the same `--controller`,
+`--per-mode` and `--nominal` must have run; nothing is simulated or scored again), calibrates the
+threshold as the study does, and prints per failure mode, over the failed rollouts whose failure
+was injected: the onset steps, the median peak score before the onset and after it, in how many
+the peak after exceeds the peak before (the score reacted) and the threshold (detected at or after
+the onset). Then where in the calibration successes their peaks lie (control steps). A mode whose
+scores rise after the onset but stay below the threshold is missed by the threshold, not by the
+score. Nothing is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import warnings
+
+import numpy as np
+
+from monitor.scoring import SCORERS
+from twin.constants import CAMERA_NAMES
+from twin.encoder import Encoder
+from twin.monitor_runs import (
+    ALPHA,
+    CONTROLLERS,
+    Rollout,
+    StudyRollouts,
+    StudySetup,
+    thresholds_from,
+)
+from twin.tables import markdown_table
+
+
+def before_after(rollout: Rollout, scorer: str, view: str) -> tuple[float, float]:
+    """The rollout's peak score before its failure's onset (NaN when there is no full window
+    before it) and at or after it."""
+    scores = rollout.scores[scorer][view]
+    onset = rollout.failure_onset
+    before = scores[:onset]
+    return (
+        float(np.nanmax(before)) if np.isfinite(before).any() else float("nan"),
+        float(np.nanmax(scores[onset:])),
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="ring_over_post")
+    parser.add_argument("--controller", default="act", choices=CONTROLLERS)
+    parser.add_argument("--per-mode", type=int, default=10)
+    parser.add_argument("--nominal", type=int, default=20)
+    parser.add_argument("--calibration", type=int, default=19)
+    parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
+    parser.add_argument("--view", default="wrist", choices=CAMERA_NAMES)
+    parser.add_argument("--alpha", type=float, default=ALPHA)
+    args = parser.parse_args()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        encoder = Encoder()
+    setup = StudySetup.build(args.task, encoder, args.controller, None, None)
+    setup.workers = 1  # nothing may be simulated: a missing rollout would run here, on one core
+    with setup:
+        study = StudyRollouts.gather(setup, args.per_mode, args.nominal, args.calibration)
+    threshold = thresholds_from(study.calibration, args.alpha)[args.scorer][args.view]
+    rows = []
+    for mode, (failed, _) in study.failures.items():
+        injected = [r for r in failed if r.failure_onset >= 0]
+        if not injected:
+            rows.append([mode, "0", "-", "-", "-", "-", "-"])
+            continue
+        pairs = np.array([before_after(r, args.scorer, args.view) for r in injected])
+        onsets = [r.failure_onset for r in injected]
+        rose = int(np.sum(pairs[:, 1] > pairs[:, 0]))
+        known_before = int(np.isfinite(pairs[:, 0]).sum())
+        rows.append(
+            [
+                mode,
+                str(len(injected)),
+                f"{min(onsets)}-{max(onsets)}",
+                f"{np.nanmedian(pairs[:, 0]):.0f}" if known_before else "-",
+                f"{np.median(pairs[:, 1]):.0f} ({pairs[:, 1].min():.0f}-{pairs[:, 1].max():.0f})",
+                f"{rose}/{known_before}" if known_before else "-",
+                f"{int(np.sum(pairs[:, 1] > threshold))}/{len(injected)}",
+            ]
+        )
+    peak_steps = [int(np.nanargmax(r.scores[args.scorer][args.view])) for r in study.calibration]
+    peaks = [r.peak(args.scorer, args.view) for r in study.calibration]
+    print(f"machine: {platform.node() or 'unknown'}; encoder {encoder.identity}")
+    print(
+        f"{args.task}, {args.controller} rollouts, {args.scorer} {args.view}: threshold "
+        f"{threshold:.0f} (alpha {args.alpha}, {len(peaks)} calibration peaks, median "
+        f"{np.median(peaks):.0f}); calibration peaks at steps {min(peak_steps)}-{max(peak_steps)} "
+        f"(median {np.median(peak_steps):.0f})\n"
+    )
+    header = [
+        "failure mode",
+        "injected",
+        "onset steps",
+        "peak before onset (median)",
+        "peak after onset (median, range)",
+        "after > before",
+        "after > threshold",
+    ]
+    print("\n".join(markdown_table(header, rows)))
+
+
+if __name__ == "__main__":
+    main()
