@@ -9,9 +9,10 @@ Reads the study's stored rollouts (`twin study offline` with the same `--control
 threshold as the study does, and prints per failure mode, over the failed rollouts whose failure
 was injected: the onset steps, the median peak score before the onset and after it, in how many
 the peak after exceeds the peak before (the score reacted) and the threshold (detected at or after
-the onset). Then where in the calibration successes their peaks lie (control steps). A mode whose
-scores rise after the onset but stay below the threshold is missed by the threshold, not by the
-score. Nothing is written.
+the onset), beside the calibration successes' median score over the same steps. Then where in
+the calibration successes their peaks lie (control steps). A mode whose scores rise after the
+onset but stay below the threshold is missed by the threshold, not by the score. Nothing is
+written.
 """
 
 from __future__ import annotations
@@ -71,17 +72,22 @@ def main() -> None:
     for mode, (failed, _) in study.failures.items():
         injected = [r for r in failed if r.failure_onset >= 0]
         if not injected:
-            rows.append([mode, "0", "-", "-", "-", "-", "-"])
+            rows.append([mode, "0", "-", "-", "-", "-", "-", "-"])
             continue
         pairs = np.array([before_after(r, args.scorer, args.view) for r in injected])
         onsets = [r.failure_onset for r in injected]
+        lo, hi = min(onsets), max(onsets) + 1
+        at_onset = np.concatenate(
+            [r.scores[args.scorer][args.view][lo:hi] for r in study.calibration]
+        )
         rose = int(np.sum(pairs[:, 1] > pairs[:, 0]))
         known_before = int(np.isfinite(pairs[:, 0]).sum())
         rows.append(
             [
                 mode,
                 str(len(injected)),
-                f"{min(onsets)}-{max(onsets)}",
+                f"{lo}-{hi - 1}",
+                f"{np.nanmedian(at_onset):.0f}" if np.isfinite(at_onset).any() else "-",
                 f"{np.nanmedian(pairs[:, 0]):.0f}" if known_before else "-",
                 f"{np.median(pairs[:, 1]):.0f} ({pairs[:, 1].min():.0f}-{pairs[:, 1].max():.0f})",
                 f"{rose}/{known_before}" if known_before else "-",
@@ -101,6 +107,7 @@ def main() -> None:
         "failure mode",
         "injected",
         "onset steps",
+        "successes at those steps (median)",
         "peak before onset (median)",
         "peak after onset (median, range)",
         "after > before",
