@@ -64,9 +64,7 @@ def main() -> None:
         warnings.simplefilter("ignore")
         encoder = Encoder()
     setup = StudySetup.build(args.task, encoder, args.controller, None, None)
-    setup.workers = 1  # nothing may be simulated: a missing rollout would run here, on one core
-    with setup:
-        study = StudyRollouts.gather(setup, args.per_mode, args.nominal, args.calibration)
+    study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     threshold = thresholds_from(study.calibration, args.alpha)[args.scorer][args.view]
     rows = []
     for mode, (failed, _) in study.failures.items():

@@ -68,13 +68,11 @@ def main() -> None:
         warnings.simplefilter("ignore")
         encoder = Encoder()
     setup = StudySetup.build(args.task, encoder, "act", None, None)
-    setup.workers = 1  # nothing may be simulated: a missing rollout would run here, on one core
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     done = int(meta["train"]["world_model_steps"])
     if sorted(args.steps) != args.steps or args.steps[0] <= done:
         parser.error(f"--steps must increase, from above the saved model's {done}")
-    with setup:
-        study = StudyRollouts.gather(setup, args.per_mode, args.nominal, args.calibration)
+    study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     train = MonitorTrainConfig(**meta["train"])
     latents, actions, episodes = monitor_demo_latents(setup)
     modes = list(study.failures)

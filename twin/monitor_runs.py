@@ -509,6 +509,14 @@ class StudyRollouts:
             failures[mode] = (failed, len(failed) + len(succeeded))
         return StudyRollouts(cal, held, failures, cal_tried, held_failed)
 
+    @staticmethod
+    def stored(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
+        """The saved rollouts of the study, for a script that only reads them: a missing one is
+        run in this process, on one core, instead of in a pool of workers."""
+        setup.workers = 1
+        with setup:
+            return StudyRollouts.gather(setup, per_mode, nominal, calibration)
+
 
 def study_offline_run(
     setup: StudySetup, per_mode: int, nominal: int, calibration: int, alpha: float = ALPHA
