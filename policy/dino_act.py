@@ -55,13 +55,26 @@ class PolicySize:
     temporal_ensemble_coeff: float | None = 0.01
     """ACT's temporal ensembling (None: execute chunks open loop, `chunk_size` steps each)."""
     token_pool: int = 2
-    """Encoder tokens per view: 16x16 patches pooled in `token_pool` blocks. 1 keeps one token
+    """Encoder tokens per view: 16x16 patches merged in `token_pool` blocks. 1 keeps one token
     per patch (514 encoder tokens; about 5 s per training step of 16 on the 2-core CPU); the
     default 2 keeps 64 per view (130 tokens), which makes a 30-minute training budget possible."""
+    token_merge: str = "mean"
+    """How a block of patches becomes one token: `stack` concatenates the patches' channels
+    (pixel-unshuffle; the 1x1 projection then sees which patch of the block holds what), `mean`
+    averages them (the projection cannot tell the block's patches apart)."""
 
     def __post_init__(self) -> None:
         if self.chunk_size < 1 or self.dim_model % self.n_heads:
             raise ValueError("chunk_size must be >= 1 and dim_model divisible by n_heads")
+        check_token_merge(self.token_merge)
+
+
+TOKEN_MERGES = ("stack", "mean")
+
+
+def check_token_merge(merge: str) -> None:
+    if merge not in TOKEN_MERGES:
+        raise ValueError(f"unknown token_merge {merge!r}; valid: {', '.join(TOKEN_MERGES)}")
 
 
 TINY = PolicySize(chunk_size=4, dim_model=16, n_heads=2, dim_feedforward=32, latent_dim=4)
@@ -74,6 +87,7 @@ def make_config(feature_dim: int, grid: tuple[int, int], size: PolicySize) -> Di
     vector = PolicyFeature(type=FeatureType.STATE, shape=(7,))
     return DinoACTConfig(
         token_pool=size.token_pool,
+        token_merge=size.token_merge,
         input_features={OBS_IMAGE_FIXED: visual, OBS_IMAGE_WRIST: visual, OBS_STATE: vector},
         output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,))},
         normalization_mapping={
@@ -98,16 +112,26 @@ def make_config(feature_dim: int, grid: tuple[int, int], size: PolicySize) -> Di
 
 
 class FeatureMapPassThrough(nn.Module):
-    """Stands in for ACT's backbone: the features are computed once by the shared encoder.
-    With `pool` > 1 each token is the mean of a `pool x pool` block of patches."""
+    """Stands in for ACT's backbone: the features `(B, C, 16, 16)` are computed once by the
+    shared encoder. With `pool` > 1 each `pool x pool` block of patches becomes one token: its
+    patches' channels stacked, `(B, C * pool**2, 16 / pool, 16 / pool)`, or (`merge="mean"`)
+    averaged, `(B, C, 16 / pool, 16 / pool)`."""
 
-    def __init__(self, pool: int) -> None:
+    def __init__(self, pool: int, merge: str = "stack") -> None:
         super().__init__()
-        self.pool = pool
+        check_token_merge(merge)
+        self.pool, self.merge = pool, merge
+
+    def channels(self, feature_dim: int) -> int:
+        """Channels of each token for encoder features of `feature_dim` channels."""
+        return feature_dim * self.pool**2 if self.merge == "stack" else feature_dim
 
     def forward(self, features: torch.Tensor) -> dict[str, torch.Tensor]:
         if self.pool > 1:
-            features = nn.functional.avg_pool2d(features, self.pool)
+            if self.merge == "stack":
+                features = nn.functional.pixel_unshuffle(features, self.pool)
+            else:
+                features = nn.functional.avg_pool2d(features, self.pool)
         return {"feature_map": features}
 
 
@@ -118,11 +142,15 @@ class DinoACTConfig(ACTConfig):
 
     token_pool: int = 1
     """1: one token per patch per view (16x16); 2: one per 2x2 block of patches (8x8)."""
+    token_merge: str = "mean"
+    """How a block becomes a token (`PolicySize.token_merge`); `mean` for checkpoints saved
+    before the field existed, which averaged."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.token_pool < 1:
             raise ValueError(f"token_pool must be >= 1, got {self.token_pool}")
+        check_token_merge(self.token_merge)
 
 
 class DinoACTPolicy(ACTPolicy):
@@ -134,8 +162,11 @@ class DinoACTPolicy(ACTPolicy):
     def __init__(self, config: DinoACTConfig, **kwargs: object) -> None:
         super().__init__(config, **kwargs)
         feature_dim = config.input_features[OBS_IMAGE_FIXED].shape[0]
-        self.model.backbone = FeatureMapPassThrough(config.token_pool)
-        self.model.encoder_img_feat_input_proj = nn.Conv2d(feature_dim, config.dim_model, 1)
+        backbone = FeatureMapPassThrough(config.token_pool, config.token_merge)
+        self.model.backbone = backbone
+        self.model.encoder_img_feat_input_proj = nn.Conv2d(
+            backbone.channels(feature_dim), config.dim_model, 1
+        )
 
 
 class CheckpointError(ValueError):

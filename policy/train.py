@@ -26,13 +26,18 @@ class TrainConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 10.0
     seed: int = 0
+    state_noise: float = 0.5
+    """Std of Gaussian noise added to the normalised `observation.state` of every training batch
+    (0: none). Noise hides from the policy how far along its path the demonstrating expert's arm
+    already is, so that it must read the object's place from the views instead of continuing the
+    motion its own state suggests (needle pickup: 16/40 successes with 0.5, 7/40 without)."""
     bf16: bool = True
     """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32): 1.7x faster
     steps on this machine's AMX cores (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch_size < 1 or self.lr <= 0:
-            raise ValueError("steps and batch_size must be >= 1 and lr > 0")
+        if self.steps < 1 or self.batch_size < 1 or self.lr <= 0 or self.state_noise < 0:
+            raise ValueError("steps and batch_size must be >= 1, lr > 0 and state_noise >= 0")
 
 
 @dataclass(frozen=True)
@@ -131,6 +136,10 @@ def run_training(
             began = time.perf_counter()
             indices = rng.integers(0, len(demos.states), size=config.batch_size)
             batch = preprocessor(demos.batch(indices, size.chunk_size))
+            if config.state_noise:
+                batch[OBS_STATE] = batch[OBS_STATE] + config.state_noise * torch.randn_like(
+                    batch[OBS_STATE]
+                )
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
                 loss, parts = policy.forward(batch)
             optimizer.zero_grad()

@@ -89,7 +89,8 @@ def test_backbone_swap_gives_actions_of_the_right_shape(demos: Demonstrations) -
     policy, pre, post = new_policy(32, (16, 16), TINY, stats_of(demos))
     assert isinstance(policy, DinoACTPolicy)
     assert isinstance(policy.model.backbone, FeatureMapPassThrough)
-    assert policy.model.encoder_img_feat_input_proj.in_channels == 32
+    # 2x2 blocks of patches, their channels stacked
+    assert policy.model.encoder_img_feat_input_proj.in_channels == 32 * TINY.token_pool**2
     batch = pre(
         {k: v for k, v in demos.batch(np.array([3]), TINY.chunk_size).items() if "action" not in k}
     )
@@ -99,15 +100,31 @@ def test_backbone_swap_gives_actions_of_the_right_shape(demos: Demonstrations) -
     assert action.shape == (1, 7) and torch.isfinite(action).all()
 
 
-@pytest.mark.parametrize("pool", [1, 2])
-def test_token_pool_sets_the_number_of_image_tokens(pool: int) -> None:
+@pytest.mark.parametrize(
+    ("pool", "merge", "channels"), [(1, "stack", 32), (2, "stack", 128), (2, "mean", 32)]
+)
+def test_token_pool_sets_the_number_of_image_tokens(pool: int, merge: str, channels: int) -> None:
     features = torch.zeros(1, 32, 16, 16)
-    assert FeatureMapPassThrough(pool)(features)["feature_map"].shape == (
-        1,
-        32,
-        16 // pool,
-        16 // pool,
-    )
+    backbone = FeatureMapPassThrough(pool, merge)
+    assert backbone(features)["feature_map"].shape == (1, channels, 16 // pool, 16 // pool)
+    assert backbone.channels(32) == channels
+
+
+def test_stacked_tokens_tell_the_patches_of_a_block_apart() -> None:
+    """The same patch content in two patches of one 2x2 block: averaging gives the same token,
+    stacking does not, and keeps the content intact."""
+    first, second = torch.zeros(1, 8, 16, 16), torch.zeros(1, 8, 16, 16)
+    first[0, :, 0, 0] = second[0, :, 0, 1] = torch.arange(1.0, 9.0)
+    mean, stack = FeatureMapPassThrough(2, "mean"), FeatureMapPassThrough(2, "stack")
+    torch.testing.assert_close(mean(first)["feature_map"], mean(second)["feature_map"])
+    a, b = stack(first)["feature_map"], stack(second)["feature_map"]
+    assert not torch.equal(a, b)
+    assert sorted(a[0, :, 0, 0].tolist()) == sorted(b[0, :, 0, 0].tolist())
+
+
+def test_an_unknown_token_merge_lists_the_valid_ones() -> None:
+    with pytest.raises(ValueError, match="valid: stack, mean"):
+        PolicySize(token_merge="max")
 
 
 def test_training_steps_reduce_the_loss(demos: Demonstrations) -> None:
@@ -115,6 +132,20 @@ def test_training_steps_reduce_the_loss(demos: Demonstrations) -> None:
     result = run_training(demos, size, TrainConfig(steps=30, batch_size=8, lr=1e-3))
     assert len(result.losses) == 30
     assert np.mean(result.losses[-5:]) < np.mean(result.losses[:5])
+
+
+def test_state_noise_trains_deterministically_and_must_not_be_negative(
+    demos: Demonstrations,
+) -> None:
+    config = TrainConfig(steps=30, batch_size=8, lr=1e-3, state_noise=0.5)
+    first, again = (run_training(demos, TINY, config).losses for _ in range(2))
+    assert first == again
+    assert np.mean(first[-5:]) < np.mean(first[:5])
+    plain_config = TrainConfig(steps=30, batch_size=8, lr=1e-3, state_noise=0.0)
+    plain = run_training(demos, TINY, plain_config).losses
+    assert plain[0] != first[0]  # the noise changes training from the first step on
+    with pytest.raises(ValueError, match="state_noise >= 0"):
+        TrainConfig(state_noise=-0.1)
 
 
 def train_and_save(folder: Path, demos: Demonstrations, identity: str) -> TrainResult:

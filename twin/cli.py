@@ -114,10 +114,13 @@ def _encoder(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     return Encoder(args.encoder, weights=args.encoder_weights)
 
 
-def _policy_size(name: str):  # type: ignore[no-untyped-def]
+def _policy_size(name: str, token_merge: str | None = None):  # type: ignore[no-untyped-def]
+    import dataclasses
+
     from policy.dino_act import TINY, PolicySize
 
-    return TINY if name == "tiny" else PolicySize()
+    size = TINY if name == "tiny" else PolicySize()
+    return dataclasses.replace(size, token_merge=token_merge) if token_merge else size
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
@@ -125,7 +128,12 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from twin.policy_runs import train_policy_run
 
     encoder = _encoder(args)
-    given = {"steps": args.steps, "batch_size": args.batch_size, "seed": args.seed}
+    given = {
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "seed": args.seed,
+        "state_noise": args.state_noise,
+    }
     config = TrainConfig(**{k: v for k, v in given.items() if v is not None})
     out = train_policy_run(
         args.task,
@@ -133,7 +141,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         out=args.out,
         encoder=encoder,
-        size=_policy_size(args.size),
+        size=_policy_size(args.size, args.token_merge),
         config=config,
     )
     print(f"policy for {args.task} written to {out} (encoder {encoder.identity})")
@@ -376,6 +384,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train_policy.add_argument("--batch-size", type=_positive_int, help="(default: the build's)")
     train_policy.add_argument("--seed", type=_non_negative_int, default=0)
+    train_policy.add_argument(
+        "--state-noise",
+        type=float,
+        help="std of noise on the normalised state in training (default: 0.5; 0: none)",
+    )
+    train_policy.add_argument(
+        "--token-merge",
+        choices=("stack", "mean"),  # policy.dino_act.TOKEN_MERGES (not imported: lerobot is slow)
+        help="how each 2x2 block of patches becomes one token: its channels averaged (default) "
+        "or stacked",
+    )
     train_policy.set_defaults(handler=_cmd_train_policy)
 
     evaluate = sub.add_parser("eval", help="evaluate a model").add_subparsers(
