@@ -89,8 +89,7 @@ def test_backbone_swap_gives_actions_of_the_right_shape(demos: Demonstrations) -
     policy, pre, post = new_policy(32, (16, 16), TINY, stats_of(demos))
     assert isinstance(policy, DinoACTPolicy)
     assert isinstance(policy.model.backbone, FeatureMapPassThrough)
-    # 2x2 blocks of patches, their channels stacked
-    assert policy.model.encoder_img_feat_input_proj.in_channels == 32 * TINY.token_pool**2
+    assert policy.model.encoder_img_feat_input_proj.in_channels == 32  # 2x2 blocks averaged
     batch = pre(
         {k: v for k, v in demos.batch(np.array([3]), TINY.chunk_size).items() if "action" not in k}
     )
