@@ -17,23 +17,13 @@ written.
 
 from __future__ import annotations
 
-import argparse
 import platform
-import warnings
 
 import numpy as np
+from stored_study import open_stored_study, stored_study_parser
 
-from monitor.scoring import SCORERS
 from twin.constants import CAMERA_NAMES
-from twin.encoder import Encoder
-from twin.monitor_runs import (
-    ALPHA,
-    CONTROLLERS,
-    Rollout,
-    StudyRollouts,
-    StudySetup,
-    thresholds_from,
-)
+from twin.monitor_runs import Rollout, thresholds_from
 from twin.tables import markdown_table
 
 
@@ -50,21 +40,10 @@ def before_after(rollout: Rollout, scorer: str, view: str) -> tuple[float, float
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="ring_over_post")
-    parser.add_argument("--controller", default="act", choices=CONTROLLERS)
-    parser.add_argument("--per-mode", type=int, default=10)
-    parser.add_argument("--nominal", type=int, default=20)
-    parser.add_argument("--calibration", type=int, default=19)
-    parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
+    parser = stored_study_parser(__doc__.splitlines()[0])
     parser.add_argument("--view", default="wrist", choices=CAMERA_NAMES)
-    parser.add_argument("--alpha", type=float, default=ALPHA)
     args = parser.parse_args()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
-    setup = StudySetup.build(args.task, encoder, args.controller, None, None)
-    study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
+    encoder, setup, study = open_stored_study(args)
     threshold = thresholds_from(study.calibration, args.alpha)[args.scorer][args.view]
     rows = []
     for mode, (failed, _) in study.failures.items():

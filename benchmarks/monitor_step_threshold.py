@@ -18,26 +18,18 @@ Nothing is written.
 
 from __future__ import annotations
 
-import argparse
 import platform
 import warnings
 
 import numpy as np
 import torch
+from stored_study import open_stored_study, stored_study_parser
 from tqdm import tqdm
 
 from monitor.calibration import conformal_threshold
-from monitor.scoring import SCORERS, SolverConfig, batch_scores, make_scorer
+from monitor.scoring import SolverConfig, batch_scores, make_scorer
 from twin.constants import CAMERA_NAMES
-from twin.encoder import Encoder
-from twin.monitor_runs import (
-    ALPHA,
-    CONTROLLERS,
-    Rollout,
-    StudyRollouts,
-    StudySetup,
-    monitor_demo_latents,
-)
+from twin.monitor_runs import Rollout, StudySetup, monitor_demo_latents
 from twin.tables import markdown_table
 
 
@@ -73,22 +65,11 @@ def ratio_peak(rollout: Rollout, scorer: str, view: str, medians: np.ndarray) ->
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="ring_over_post")
-    parser.add_argument("--controller", default="act", choices=CONTROLLERS)
-    parser.add_argument("--per-mode", type=int, default=10)
-    parser.add_argument("--nominal", type=int, default=20)
-    parser.add_argument("--calibration", type=int, default=19)
-    parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
+    parser = stored_study_parser(__doc__.splitlines()[0])
     parser.add_argument("--demos", type=int, default=50)
-    parser.add_argument("--alpha", type=float, default=ALPHA)
     args = parser.parse_args()
     torch.set_num_threads(2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
-    setup = StudySetup.build(args.task, encoder, args.controller, None, None)
-    study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
+    encoder, setup, study = open_stored_study(args)
     medians = step_medians(setup, args.scorer, args.demos)
     modes = list(study.failures)
     header = ["rule", "view", "false alarms", *modes, "FDR"]

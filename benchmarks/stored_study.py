@@ -1,0 +1,36 @@
+"""What the benchmarks that read a stored offline study share: their command-line options and
+opening the study's rollouts."""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+
+from monitor.scoring import SCORERS
+from twin.encoder import Encoder
+from twin.monitor_runs import ALPHA, CONTROLLERS, StudyRollouts, StudySetup
+
+
+def stored_study_parser(description: str) -> argparse.ArgumentParser:
+    """A parser with the options that name a stored study (as `twin study offline` ran it), the
+    scorer and the false-alarm level."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--task", default="ring_over_post")
+    parser.add_argument("--controller", default="act", choices=CONTROLLERS)
+    parser.add_argument("--per-mode", type=int, default=10)
+    parser.add_argument("--nominal", type=int, default=20)
+    parser.add_argument("--calibration", type=int, default=19)
+    parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
+    parser.add_argument("--alpha", type=float, default=ALPHA)
+    return parser
+
+
+def open_stored_study(args: argparse.Namespace) -> tuple[Encoder, StudySetup, StudyRollouts]:
+    """The encoder (its missing-weights warning silenced: the tables name its identity), the
+    study's setup and its stored rollouts for the options of `stored_study_parser`."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        encoder = Encoder()
+    setup = StudySetup.build(args.task, encoder, args.controller, None, None)
+    study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
+    return encoder, setup, study
