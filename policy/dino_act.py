@@ -117,7 +117,7 @@ class FeatureMapPassThrough(nn.Module):
     patches' channels stacked, `(B, C * pool**2, 16 / pool, 16 / pool)`, or (`merge="mean"`)
     averaged, `(B, C, 16 / pool, 16 / pool)`."""
 
-    def __init__(self, pool: int, merge: str = "stack") -> None:
+    def __init__(self, pool: int, merge: str = "mean") -> None:
         super().__init__()
         check_token_merge(merge)
         self.pool, self.merge = pool, merge

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,8 +37,11 @@ class TrainConfig:
     steps on this machine's AMX cores (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch_size < 1 or self.lr <= 0 or self.state_noise < 0:
-            raise ValueError("steps and batch_size must be >= 1, lr > 0 and state_noise >= 0")
+        noise_ok = math.isfinite(self.state_noise) and self.state_noise >= 0
+        if self.steps < 1 or self.batch_size < 1 or self.lr <= 0 or not noise_ok:
+            raise ValueError(
+                "steps and batch_size must be >= 1, lr > 0 and state_noise >= 0 (finite)"
+            )
 
 
 @dataclass(frozen=True)

@@ -143,8 +143,9 @@ def test_state_noise_trains_deterministically_and_must_not_be_negative(
     plain_config = TrainConfig(steps=30, batch_size=8, lr=1e-3, state_noise=0.0)
     plain = run_training(demos, TINY, plain_config).losses
     assert plain[0] != first[0]  # the noise changes training from the first step on
-    with pytest.raises(ValueError, match="state_noise >= 0"):
-        TrainConfig(state_noise=-0.1)
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="state_noise >= 0"):
+            TrainConfig(state_noise=bad)
 
 
 def train_and_save(folder: Path, demos: Demonstrations, identity: str) -> TrainResult:
