@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -67,9 +66,7 @@ def main() -> None:
     if min(args.episodes, args.stride, args.samples) < 1 or args.samples < 2:
         parser.error("--episodes and --stride must be >= 1, --samples >= 2")
     torch.manual_seed(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
+    encoder = Encoder.quiet()
     monitor = args.monitor or default_monitor(args.task, encoder.identity)
     models = load_models(monitor, encoder.identity).eval()
     paths = sorted(args.rollouts.glob("*.npz"))

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import platform
 import time
-import warnings
 
 import numpy as np
 import torch
@@ -43,9 +42,7 @@ def main() -> None:
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--windows", type=int, default=200)
     args = parser.parse_args()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
+    encoder = Encoder.quiet()
     models = load_models(default_monitor(args.task, encoder.identity), encoder.identity)
     dataset = open_dataset(default_demos(args.task))
     cache = encode_dataset(dataset, encoder)

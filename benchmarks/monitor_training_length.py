@@ -21,7 +21,6 @@ import argparse
 import json
 import platform
 import time
-import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -64,9 +63,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, nargs="+", default=[3000, 4500])
     parser.add_argument("--alpha", type=float, default=ALPHA)
     args = parser.parse_args()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
+    encoder = Encoder.quiet()
     setup = StudySetup.build(args.task, encoder, "act", None, None)
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     done = int(meta["train"]["world_model_steps"])

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -174,9 +173,7 @@ def main() -> None:
     parser.add_argument("--expert", action="store_true", help="closed loop: the expert drives")
     parser.add_argument("--trace", action="store_true", help="print every closed-loop step")
     args = parser.parse_args()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
+    encoder = Encoder.quiet()
     loaded = load_policy(
         args.checkpoint or default_checkpoint(args.task, encoder.identity), encoder.identity
     )

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import platform
 import time
-import warnings
 
 import numpy as np
 import torch
@@ -32,9 +31,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--checkpoint", help="a trained policy (default: fresh default-size one)")
     args = parser.parse_args()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoders = {dtype: Encoder(dtype=dtype) for dtype in (torch.float32, torch.bfloat16)}
+    encoders = {dtype: Encoder.quiet(dtype=dtype) for dtype in (torch.float32, torch.bfloat16)}
     encoder = encoders[torch.bfloat16]
     if args.checkpoint:
         loaded = load_policy(args.checkpoint, encoder.identity)

@@ -4,7 +4,6 @@ opening the study's rollouts."""
 from __future__ import annotations
 
 import argparse
-import warnings
 
 from monitor.scoring import SCORERS
 from twin.encoder import Encoder
@@ -28,9 +27,7 @@ def stored_study_parser(description: str) -> argparse.ArgumentParser:
 def open_stored_study(args: argparse.Namespace) -> tuple[Encoder, StudySetup, StudyRollouts]:
     """The encoder (its missing-weights warning silenced: the tables name its identity), the
     study's setup and its stored rollouts for the options of `stored_study_parser`."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        encoder = Encoder()
+    encoder = Encoder.quiet()
     setup = StudySetup.build(args.task, encoder, args.controller, None, None)
     study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     return encoder, setup, study

@@ -30,13 +30,9 @@ def one_demo(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_encoder():  # type: ignore[no-untyped-def]
     """The test-size encoder (same ViT family, 32 channels), seeded initialisation."""
-    import warnings
-
     from twin.encoder import Encoder
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return Encoder("dinov2_tiny")
+    return Encoder.quiet("dinov2_tiny")
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +19,6 @@ from twin.encoder import (
 from twin.registry import UnknownNameError
 
 
-def quiet(*args, **kwargs) -> Encoder:  # type: ignore[no-untyped-def]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return Encoder(*args, **kwargs)
-
-
 def test_the_default_is_vit_small_patch14_dinov2_returning_16x16x384() -> None:
     with pytest.warns(UserWarning, match=r"dinov2_vits14\[random-init\]"):
         encoder = Encoder("dinov2_vits14")
@@ -38,7 +31,7 @@ def test_the_default_is_vit_small_patch14_dinov2_returning_16x16x384() -> None:
 
 
 def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:
-    again = quiet("dinov2_tiny")
+    again = Encoder.quiet("dinov2_tiny")
     assert again.identity == tiny_encoder.identity
     x = torch.rand(1, 3, 224, 224)
     torch.testing.assert_close(again(x), tiny_encoder(x))

@@ -207,12 +207,22 @@ class Encoder(torch.nn.Module):
         return self.name, self.weights
 
     @staticmethod
+    def quiet(
+        name: str = "dinov2_vits14",
+        weights: str | Path | None = None,
+        dtype: torch.dtype = torch.bfloat16,
+    ) -> Encoder:
+        """The encoder without the missing-weights warning, for a caller that names its
+        `identity` with every result it prints (benchmarks) or whose process has warned."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return Encoder(name, weights=weights, dtype=dtype)
+
+    @staticmethod
     def from_spec(spec: tuple[str, Path | None]) -> Encoder:
         """The encoder of `spec`, without repeating the start-up warning (the process that
         made the spec has given it)."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return Encoder(spec[0], weights=spec[1])
+        return Encoder.quiet(spec[0], weights=spec[1])
 
     @torch.inference_mode()
     def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
