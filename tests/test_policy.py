@@ -25,7 +25,13 @@ from policy.dino_act import (
 from policy.train import Demonstrations, TrainConfig, TrainResult, run_training, stats_of
 from twin.encoder import Encoder
 from twin.features import cache_dir, encode_dataset
-from twin.policy_runs import EvalSpec, eval_policy_run, load_demonstrations, open_dataset
+from twin.policy_runs import (
+    EvalSpec,
+    eval_policy_run,
+    load_demonstrations,
+    open_dataset,
+    paired_success,
+)
 
 
 @pytest.fixture(scope="module")
@@ -260,3 +266,16 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
         str(tmp_path / "eval2"),
     )
     assert refused.returncode == 1 and "made with encoder" in refused.stderr.splitlines()[-1]
+
+
+def test_paired_success_counts_the_discordant_seeds_and_their_sign_test() -> None:
+    outcomes = [(True, True)] * 4 + [(False, True)] * 12 + [(True, False)] * 3 + [(False, False)]
+    a = [{"seed": s, "success": x} for s, (x, _) in enumerate(outcomes)]
+    b = [{"seed": s, "success": y} for s, (_, y) in reversed(list(enumerate(outcomes)))]
+    paired = paired_success(a, b)
+    assert (paired.seeds, paired.a, paired.b, paired.gained, paired.lost) == (20, 7, 16, 12, 3)
+    # exact two-sided sign test: 2 * P(X <= 3), X ~ Binomial(15, 1/2)
+    assert paired.p_value == pytest.approx(2 * (1 + 15 + 105 + 455) / 2**15, abs=1e-12)
+    assert paired_success(a, a).p_value == 1.0
+    with pytest.raises(ValueError, match="different seeds"):
+        paired_success(a, b[1:])

@@ -235,3 +235,39 @@ def eval_policy_run(
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+@dataclass(frozen=True)
+class PairedSuccess:
+    """Two policies' outcomes on the same seeds: how many each succeeded on, on how many only
+    `b` succeeded (`gained`) or only `a` (`lost`), and the exact two-sided sign test's p-value
+    on those discordant seeds (1.0 when there are none)."""
+
+    seeds: int
+    a: int
+    b: int
+    gained: int
+    lost: int
+    p_value: float
+
+
+def paired_success(a: list[dict], b: list[dict]) -> PairedSuccess:
+    """Compare two evaluations' `per_episode` lists (dicts with `seed` and `success`), which
+    must cover the same seeds."""
+    from scipy.stats import binomtest
+
+    first = {int(r["seed"]): bool(r["success"]) for r in a}
+    second = {int(r["seed"]): bool(r["success"]) for r in b}
+    if first.keys() != second.keys():
+        only = sorted(first.keys() ^ second.keys())
+        raise ValueError(
+            f"the two evaluations cover different seeds ({len(first)} and {len(second)}; "
+            f"{len(only)} in one only, e.g. {only[:5]}): evaluate both with the same --seed "
+            "and --episodes"
+        )
+    gained = sum(second[s] and not first[s] for s in first)
+    lost = sum(first[s] and not second[s] for s in first)
+    p = binomtest(gained, gained + lost, 0.5).pvalue if gained + lost else 1.0
+    return PairedSuccess(
+        len(first), sum(first.values()), sum(second.values()), gained, lost, float(p)
+    )
