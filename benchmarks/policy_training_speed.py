@@ -51,7 +51,7 @@ def main() -> None:
     print("|---|---|---|---|")
     base = None
     for bf16 in (False, True):
-        config = TrainConfig(steps=args.steps + 5, bf16=bf16)
+        config = TrainConfig(steps=args.steps + 5, state_noise=0.5, bf16=bf16)
         times = step_times(demos, config)
         median = float(np.median(times))
         base = base or median

@@ -27,17 +27,20 @@ class TrainConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 10.0
     seed: int = 0
-    state_noise: float = 0.5
+    state_noise: float | None = None
     """Std of Gaussian noise added to the normalised `observation.state` of every training batch
-    (0: none). Noise hides from the policy how far along its path the demonstrating expert's arm
+    (0: none; None: the task's default, which `twin.policy_runs.train_policy_run` fills in before
+    training). Noise hides from the policy how far along its path the demonstrating expert's arm
     already is, so that it must read the object's place from the views instead of continuing the
-    motion its own state suggests (needle pickup: 16/40 successes with 0.5, 7/40 without)."""
+    motion its own state suggests; it helps on one task and hurts on another (README, "Why the
+    state is noised")."""
     bf16: bool = True
     """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32): 1.7x faster
     steps on this machine's AMX cores (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
-        noise_ok = math.isfinite(self.state_noise) and self.state_noise >= 0
+        noise = self.state_noise
+        noise_ok = noise is None or (math.isfinite(noise) and noise >= 0)
         if self.steps < 1 or self.batch_size < 1 or self.lr <= 0 or not noise_ok:
             raise ValueError(
                 "steps and batch_size must be >= 1, lr > 0 and state_noise >= 0 (finite)"
@@ -119,6 +122,8 @@ def run_training(
 ) -> TrainResult:
     """Train a fresh DINOv2-ACT on `demos`; writes one JSON line per step to `log_path` and
     calls `on_step()` before every step."""
+    if config.state_noise is None:
+        raise ValueError("TrainConfig.state_noise is None: give the task's default (0: none)")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     policy, preprocessor, postprocessor = new_policy(

@@ -26,11 +26,13 @@ from policy.train import Demonstrations, TrainConfig, TrainResult, run_training,
 from twin.encoder import Encoder
 from twin.features import cache_dir, encode_dataset
 from twin.policy_runs import (
+    STATE_NOISE,
     EvalSpec,
     eval_policy_run,
     load_demonstrations,
     open_dataset,
     paired_success,
+    with_task_defaults,
 )
 
 
@@ -134,7 +136,7 @@ def test_an_unknown_token_merge_lists_the_valid_ones() -> None:
 
 def test_training_steps_reduce_the_loss(demos: Demonstrations) -> None:
     size = PolicySize(**{**TINY.__dict__, "dropout": 0.0})
-    result = run_training(demos, size, TrainConfig(steps=30, batch_size=8, lr=1e-3))
+    result = run_training(demos, size, TrainConfig(steps=30, batch_size=8, lr=1e-3, state_noise=0))
     assert len(result.losses) == 30
     assert np.mean(result.losses[-5:]) < np.mean(result.losses[:5])
 
@@ -152,11 +154,22 @@ def test_state_noise_trains_deterministically_and_must_not_be_negative(
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="state_noise >= 0"):
             TrainConfig(state_noise=bad)
+    with pytest.raises(ValueError, match="state_noise is None"):
+        run_training(demos, TINY, TrainConfig(steps=1))
+
+
+def test_each_task_gets_its_default_state_noise_unless_one_is_given() -> None:
+    unset = TrainConfig(steps=1)
+    assert with_task_defaults("needle_pickup", unset).state_noise == STATE_NOISE["needle_pickup"]
+    assert with_task_defaults("ring_over_post", unset).state_noise == STATE_NOISE["ring_over_post"]
+    assert with_task_defaults("a_task_not_listed", unset).state_noise == 0.0
+    given = TrainConfig(steps=1, state_noise=0.25)
+    assert with_task_defaults("needle_pickup", given) == given
 
 
 def train_and_save(folder: Path, demos: Demonstrations, identity: str) -> TrainResult:
     """Two tiny training steps, saved as a checkpoint made with encoder `identity`."""
-    result = run_training(demos, TINY, TrainConfig(steps=2, batch_size=4))
+    result = run_training(demos, TINY, TrainConfig(steps=2, batch_size=4, state_noise=0))
     meta = {"encoder": identity}
     save_policy(folder, result.policy, result.preprocessor, result.postprocessor, meta)
     return result
@@ -236,6 +249,7 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
     assert trained.returncode == 0, trained.stderr[-2000:]
     meta = json.loads((tmp_path / "policy" / "twin_policy.json").read_text())
     assert meta["encoder"].startswith("dinov2_tiny[random-init]@") and meta["episodes"] == 1
+    assert meta["train"]["state_noise"] == STATE_NOISE["needle_pickup"]  # the task's default
     assert len((tmp_path / "policy" / "train_log.jsonl").read_text().splitlines()) == 3
     evaluated = twin(
         "eval",

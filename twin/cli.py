@@ -387,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     train_policy.add_argument(
         "--state-noise",
         type=float,
-        help="std of noise on the normalised state in training (default: 0.5; 0: none)",
+        help="std of noise on the normalised state in training (0: none; default: the task's, "
+        "twin.policy_runs.STATE_NOISE)",
     )
     train_policy.add_argument(
         "--token-merge",

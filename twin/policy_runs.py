@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,20 @@ from twin.video import side_by_side, write_mp4
 
 EVAL_SEED_OFFSET = 100_000
 """Evaluation seeds start here, far from the demonstration seeds (which start at 0)."""
+
+
+STATE_NOISE: dict[str, float] = {"needle_pickup": 0.5, "ring_over_post": 0.1}
+"""Each task's default `TrainConfig.state_noise`, the best measured on the same 40 held-out
+seeds (README, "Why the state is noised"): needle pickup 16/40 with 0.5, 7/40 without; ring over
+post 19/40 with 0.1, 12/40 without, 10/40 with 0.5. A task not listed trains without noise, as
+lerobot's ACT does."""
+
+
+def with_task_defaults(task: str, config: TrainConfig) -> TrainConfig:
+    """`config` with the task's default state noise where it leaves it unset (None)."""
+    if config.state_noise is not None:
+        return config
+    return replace(config, state_noise=STATE_NOISE.get(task, 0.0))
 
 
 def default_demos(task: str) -> Path:
@@ -102,6 +116,7 @@ def train_policy_run(
     data = load_demonstrations(demos, encoder)
     out = out or default_checkpoint(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
+    config = with_task_defaults(task, config)
     result = run_training(data, size, config, out / "train_log.jsonl", on_step)
     meta = {
         "encoder": encoder.identity,
