@@ -23,6 +23,8 @@ def per_episode(folders: list[Path]) -> tuple[list[dict], set[str]]:
     episodes: list[dict] = []
     checkpoints: set[str] = set()
     for folder in folders:
+        if not (folder / "metrics.json").is_file():
+            raise SystemExit(f"{folder} holds no metrics.json: give twin eval policy --out folders")
         metrics = json.loads((folder / "metrics.json").read_text())
         episodes += metrics["per_episode"]
         checkpoints.add(f"{metrics['checkpoint']} ({metrics['encoder']})")
