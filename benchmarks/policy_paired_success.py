@@ -27,7 +27,8 @@ def per_episode(folders: list[Path]) -> tuple[list[dict], set[str]]:
             raise SystemExit(f"{folder} holds no metrics.json: give twin eval policy --out folders")
         metrics = json.loads((folder / "metrics.json").read_text())
         episodes += metrics["per_episode"]
-        checkpoints.add(f"{metrics['checkpoint']} ({metrics['encoder']})")
+        names = metrics.get("checkpoints") or [metrics["checkpoint"]]  # one, before ensembles
+        checkpoints.add(f"{' + '.join(names)} ({metrics['encoder']})")
     return episodes, checkpoints
 
 

@@ -213,6 +213,57 @@ class LoadedPolicy:
         return action.squeeze(0).numpy().astype(np.float64)
 
 
+@dataclass
+class PolicyEnsemble:
+    """Policies trained for one task on the same data with different seeds, acting as one: each
+    member predicts its chunks and ensembles them in time as usual, and the action is the mean of
+    the members' actions. Temporal ensembling and the unnormaliser are linear, so this is ACT's
+    temporal ensembling of the members' averaged chunks; members that chunk or ensemble
+    differently are refused."""
+
+    members: list[LoadedPolicy]
+
+    def __post_init__(self) -> None:
+        if not self.members:
+            raise CheckpointError("an ensemble needs at least one policy")
+        tasks = {member.meta.get("task") for member in self.members}
+        if len(tasks) > 1:
+            raise CheckpointError(
+                f"policies of an ensemble must share a task, not {sorted(map(str, tasks))}"
+            )
+        first = self.members[0].policy.config
+        for member in self.members[1:]:
+            config = member.policy.config
+            execution = (config.chunk_size, config.n_action_steps, config.temporal_ensemble_coeff)
+            expected = (first.chunk_size, first.n_action_steps, first.temporal_ensemble_coeff)
+            if execution != expected:
+                raise CheckpointError(
+                    "policies of an ensemble must share chunk size, action steps and temporal "
+                    f"ensembling: {expected} and {execution}"
+                )
+
+    @property
+    def config(self) -> DinoACTConfig:
+        """The first member's config (the execution settings are the same for all)."""
+        return self.members[0].policy.config
+
+    def reset(self) -> None:
+        for member in self.members:
+            member.reset()
+
+    def set_execution(self, temporal_ensemble_coeff: float | None, n_action_steps: int = 1) -> None:
+        """`LoadedPolicy.set_execution` for every member."""
+        for member in self.members:
+            member.set_execution(temporal_ensemble_coeff, n_action_steps)
+
+    def select_action(
+        self, fixed: torch.Tensor, wrist: torch.Tensor, state: np.ndarray
+    ) -> np.ndarray:
+        """Patch features `(16, 16, C)` of each view and the state `(7,)` -> mean action `(7,)`."""
+        actions = [member.select_action(fixed, wrist, state) for member in self.members]
+        return np.mean(actions, axis=0)
+
+
 def save_policy(
     directory: Path,
     policy: DinoACTPolicy,

@@ -17,6 +17,7 @@ from policy.dino_act import (
     CheckpointError,
     DinoACTPolicy,
     FeatureMapPassThrough,
+    PolicyEnsemble,
     PolicySize,
     load_policy,
     new_policy,
@@ -167,9 +168,12 @@ def test_each_task_gets_its_default_state_noise_unless_one_is_given() -> None:
     assert with_task_defaults("needle_pickup", given) == given
 
 
-def train_and_save(folder: Path, demos: Demonstrations, identity: str) -> TrainResult:
+def train_and_save(
+    folder: Path, demos: Demonstrations, identity: str, seed: int = 0
+) -> TrainResult:
     """Two tiny training steps, saved as a checkpoint made with encoder `identity`."""
-    result = run_training(demos, TINY, TrainConfig(steps=2, batch_size=4, state_noise=0))
+    config = TrainConfig(steps=2, batch_size=4, state_noise=0, seed=seed)
+    result = run_training(demos, TINY, config)
     meta = {"encoder": identity}
     save_policy(folder, result.policy, result.preprocessor, result.postprocessor, meta)
     return result
@@ -213,11 +217,35 @@ def test_mismatched_or_corrupt_checkpoints_are_refused(
         load_policy(tmp_path / "nothing", tiny_encoder.identity)
 
 
+def test_an_ensemble_acts_with_the_mean_of_its_members_actions(
+    tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
+) -> None:
+    for seed in (0, 1):
+        train_and_save(tmp_path / str(seed), demos, tiny_encoder.identity, seed=seed)
+    members = [load_policy(tmp_path / str(seed), tiny_encoder.identity) for seed in (0, 1)]
+    alone = [load_policy(tmp_path / str(seed), tiny_encoder.identity) for seed in (0, 1)]
+    ensemble = PolicyEnsemble(members)
+    for k in range(3):  # a few steps, so that temporal ensembling mixes several chunks
+        fixed = torch.from_numpy(np.asarray(demos.fixed[k], dtype=np.float32))
+        wrist = torch.from_numpy(np.asarray(demos.wrist[k], dtype=np.float32))
+        each = [policy.select_action(fixed, wrist, demos.states[k]) for policy in alone]
+        assert not np.allclose(each[0], each[1])  # two trainings, two policies
+        np.testing.assert_allclose(
+            ensemble.select_action(fixed, wrist, demos.states[k]), np.mean(each, axis=0)
+        )
+    members[1].set_execution(None, 5)
+    with pytest.raises(CheckpointError, match="must share chunk size"):
+        PolicyEnsemble(members)
+    members[1].meta["task"] = "ring_over_post"
+    with pytest.raises(CheckpointError, match="must share a task"):
+        PolicyEnsemble(members)
+
+
 def test_evaluation_in_two_processes_equals_evaluation_in_one(
     tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
 ) -> None:
     train_and_save(tmp_path / "policy", demos, tiny_encoder.identity)
-    spec = EvalSpec("needle_pickup", tmp_path / "policy", tiny_encoder.spec)
+    spec = EvalSpec("needle_pickup", (tmp_path / "policy",), tiny_encoder.spec)
     one = eval_policy_run(spec, 2, 0, tmp_path / "one", tiny_encoder, videos=2, workers=1)
     two = eval_policy_run(spec, 2, 0, tmp_path / "two", tiny_encoder, videos=2, workers=2)
     assert one["seeds"] == two["seeds"] == [100_000, 100_001]

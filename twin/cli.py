@@ -155,13 +155,13 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     from twin.policy_runs import EvalSpec, default_checkpoint, eval_policy_run
 
     encoder = _encoder(args)
-    checkpoint = args.checkpoint or default_checkpoint(args.task, encoder.identity)
+    checkpoints = tuple(args.checkpoint or [default_checkpoint(args.task, encoder.identity)])
     stamp = datetime.datetime.now().strftime("%Y-%m-%d/%H%M%S")
     out = args.out or Path("runs") / "eval" / args.task / stamp
     execution = None
     if args.ensemble is not None:
         execution = (None if args.ensemble == "none" else float(args.ensemble), args.action_steps)
-    spec = EvalSpec(args.task, checkpoint, encoder.spec, execution)
+    spec = EvalSpec(args.task, checkpoints, encoder.spec, execution)
     metrics = eval_policy_run(
         spec, args.episodes, args.seed, out, encoder, workers=args.workers or default_workers()
     )
@@ -405,7 +405,13 @@ def build_parser() -> argparse.ArgumentParser:
     eval_policy.add_argument("--task", type=_task, required=True)
     eval_policy.add_argument("--episodes", type=_positive_int, default=20)
     eval_policy.add_argument("--seed", type=_non_negative_int, default=0)
-    eval_policy.add_argument("--checkpoint", type=Path, help="policy folder (default: the task's)")
+    eval_policy.add_argument(
+        "--checkpoint",
+        type=Path,
+        nargs="+",
+        help="policy folder (default: the task's); several act as one, their actions averaged "
+        "(trainings of one configuration with different --seed)",
+    )
     eval_policy.add_argument("--out", type=Path, help="folder for metrics.json and videos")
     eval_policy.add_argument(
         "--ensemble",

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policy.dino_act import LoadedPolicy, PolicySize, load_policy, save_policy
+from policy.dino_act import LoadedPolicy, PolicyEnsemble, PolicySize, load_policy, save_policy
 from policy.train import Demonstrations, TrainConfig, run_training
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
@@ -134,7 +134,7 @@ def train_policy_run(
     return out
 
 
-def policy_controller(loaded: LoadedPolicy, encoder: Encoder):  # type: ignore[no-untyped-def]
+def policy_controller(loaded: LoadedPolicy | PolicyEnsemble, encoder: Encoder):  # type: ignore[no-untyped-def]
     """A `(scenario, observation) -> action` callable: both views in one encoder call."""
 
     def act(scenario: Scenario, observation: dict[str, np.ndarray]) -> np.ndarray:
@@ -146,21 +146,24 @@ def policy_controller(loaded: LoadedPolicy, encoder: Encoder):  # type: ignore[n
 
 @dataclass(frozen=True)
 class EvalSpec:
-    """What an evaluation process needs (plain, picklable data): the policy checkpoint, the
-    encoder spec and how chunks become actions (see `LoadedPolicy.set_execution`)."""
+    """What an evaluation process needs (plain, picklable data): the policy checkpoints (several
+    act as one `PolicyEnsemble`), the encoder spec and how chunks become actions (see
+    `LoadedPolicy.set_execution`)."""
 
     task: str
-    checkpoint: Path
+    checkpoints: tuple[Path, ...]
     encoder: tuple[str, Path | None]
     execution: tuple[float | None, int] | None = None
 
 
 class Evaluator:
-    """The loaded policy on the task's nominal scenario; `episode(seed)` rolls one out."""
+    """The loaded policies on the task's nominal scenario; `episode(seed)` rolls one out."""
 
     def __init__(self, spec: EvalSpec, encoder: Encoder | None = None) -> None:
         self.encoder = encoder or Encoder.from_spec(spec.encoder)
-        self.loaded = load_policy(spec.checkpoint, self.encoder.identity)
+        self.loaded = PolicyEnsemble(
+            [load_policy(checkpoint, self.encoder.identity) for checkpoint in spec.checkpoints]
+        )
         if spec.execution is not None:
             self.loaded.set_execution(*spec.execution)
         self.controller = policy_controller(self.loaded, self.encoder)
@@ -230,10 +233,11 @@ def eval_policy_run(
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     success = sum(r["success"] for r in results)
-    config = here.loaded.policy.config
+    config = here.loaded.config
+    members = [member.meta for member in here.loaded.members]
     metrics = {
         "task": spec.task,
-        "checkpoint": str(spec.checkpoint),
+        "checkpoints": [str(checkpoint) for checkpoint in spec.checkpoints],
         "encoder": encoder.identity,
         "encoder_pretrained": encoder.pretrained,
         "episodes": episodes,
@@ -241,8 +245,8 @@ def eval_policy_run(
         "success_rate": success / max(episodes, 1),
         "seeds": [r["seed"] for r in results],
         "per_episode": results,
-        "demonstrations": here.loaded.meta.get("episodes"),
-        "training_seconds": here.loaded.meta.get("training_seconds"),
+        "demonstrations": [meta.get("episodes") for meta in members],
+        "training_seconds": [meta.get("training_seconds") for meta in members],
         "temporal_ensemble_coeff": config.temporal_ensemble_coeff,
         "n_action_steps": config.n_action_steps,
         "eval_seconds": round(time.time() - start, 1),
