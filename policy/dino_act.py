@@ -34,6 +34,9 @@ Processor = Callable[[Any], Any]
 normalised batch, the postprocessor takes normalised actions `(B, 7)` and returns joint targets."""
 
 TWIN_META = "twin_policy.json"
+ENSEMBLE_META = "twin_ensemble.json"
+"""In a policy folder that holds several trainings of one configuration (`PolicyEnsemble`): the
+names of their subfolders, `{"members": [...]}`."""
 
 
 @dataclass(frozen=True)
@@ -292,6 +295,36 @@ def _temporary_files_removed() -> Iterator[None]:
             tempfile.tempdir = previous
 
 
+def is_policy_folder(directory: Path) -> bool:
+    """Whether `directory` holds a trained policy: one checkpoint or an ensemble of them."""
+    return (directory / TWIN_META).exists() or (directory / ENSEMBLE_META).exists()
+
+
+def ensemble_members(directory: Path) -> list[Path]:
+    """The checkpoint folders of a policy folder: the members its `ENSEMBLE_META` lists, or the
+    folder itself when it is one checkpoint."""
+    meta_path = Path(directory) / ENSEMBLE_META
+    if not meta_path.exists():
+        return [Path(directory)]
+    try:
+        names = json.loads(meta_path.read_text())["members"]
+    except (json.JSONDecodeError, KeyError, TypeError) as error:
+        raise CheckpointError(f"{meta_path} is corrupt: {error!r}") from None
+    return [Path(directory) / str(name) for name in names]
+
+
+def save_ensemble(directory: Path, members: list[str]) -> None:
+    """Mark `directory` as an ensemble of the checkpoints in its subfolders `members`."""
+    (directory / ENSEMBLE_META).write_text(json.dumps({"members": members}, indent=2))
+
+
+def load_policies(directories: list[Path], encoder_identity: str) -> PolicyEnsemble:
+    """Every checkpoint of the policy folders `directories` (see `ensemble_members`) as one
+    `PolicyEnsemble`; each refused as `load_policy` refuses it."""
+    members = [m for directory in directories for m in ensemble_members(directory)]
+    return PolicyEnsemble([load_policy(member, encoder_identity) for member in members])
+
+
 def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
     """Load a checkpoint; refuse one that is missing, corrupt or made with another encoder."""
     from lerobot.processor import PolicyProcessorPipeline
@@ -304,6 +337,12 @@ def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
 
     directory = Path(directory)
     meta_path = directory / TWIN_META
+    if not meta_path.exists() and (directory / ENSEMBLE_META).exists():
+        members = ", ".join(str(m) for m in ensemble_members(directory))
+        raise CheckpointError(
+            f"{directory} holds an ensemble of policies ({ENSEMBLE_META}); give one of its "
+            f"members ({members})"
+        )
     if not meta_path.exists():
         raise CheckpointError(f"{directory} is not a dvrk-twin policy checkpoint (no {TWIN_META})")
     try:

@@ -22,6 +22,7 @@ TINY_BUILD = BuildSizes(
     policy_train=TrainConfig(steps=3, batch_size=4),
     monitor_train=MonitorTrainConfig(3, 3, 3, 3, batch_size=4),
     world_model=WorldModelConfig(hidden=16, depth=1, heads=2),
+    policy_members=2,
 )
 
 
@@ -31,7 +32,10 @@ def test_policy_and_monitor_train_side_by_side(
     monkeypatch.chdir(tmp_path)
     shutil.copytree(one_demo, default_demos("needle_pickup"))
     built = build_models("needle_pickup", tiny_encoder, "act", 1, TINY_BUILD)
-    policy = json.loads((built.policy_dir / "twin_policy.json").read_text())
+    members = json.loads((built.policy_dir / "twin_ensemble.json").read_text())["members"]
+    assert members == ["seed_0", "seed_1"]  # two trainings, one policy
+    policy = json.loads((built.policy_dir / "seed_1" / "twin_policy.json").read_text())
+    assert policy["train"]["seed"] == 1
     monitor = json.loads((built.monitor_dir / "monitor.json").read_text())
     assert policy["encoder"] == monitor["encoder"] == tiny_encoder.identity
     assert monitor["train"]["vae_steps"] == 3

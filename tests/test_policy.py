@@ -19,6 +19,8 @@ from policy.dino_act import (
     FeatureMapPassThrough,
     PolicyEnsemble,
     PolicySize,
+    ensemble_members,
+    load_policies,
     load_policy,
     new_policy,
     save_policy,
@@ -33,6 +35,7 @@ from twin.policy_runs import (
     load_demonstrations,
     open_dataset,
     paired_success,
+    train_policy_run,
     with_task_defaults,
 )
 
@@ -241,6 +244,40 @@ def test_an_ensemble_acts_with_the_mean_of_its_members_actions(
         PolicyEnsemble(members)
 
 
+def test_an_ensemble_trains_its_members_once_and_loads_as_one_policy(
+    tmp_path: Path, one_demo: Path, tiny_encoder: Encoder
+) -> None:
+    def train(steps: int) -> Path:
+        config = TrainConfig(steps=steps, batch_size=4)
+        out = tmp_path / "policy"
+        return train_policy_run(
+            "needle_pickup",
+            demos=one_demo,
+            episodes=1,
+            out=out,
+            encoder=tiny_encoder,
+            size=TINY,
+            config=config,
+            members=2,
+        )
+
+    folder = train(2)
+    members = ensemble_members(folder)
+    seeds = [json.loads((m / "twin_policy.json").read_text())["train"]["seed"] for m in members]
+    assert seeds == [0, 1]
+    weights = [(m / "model.safetensors").stat().st_mtime_ns for m in members]
+    train(2)  # an interrupted build run again: the members already trained are kept
+    assert [(m / "model.safetensors").stat().st_mtime_ns for m in members] == weights
+    train(3)  # other settings: trained again
+    assert all(len((m / "train_log.jsonl").read_text().splitlines()) == 3 for m in members)
+    assert len(load_policies([folder], tiny_encoder.identity).members) == 2
+    with pytest.raises(CheckpointError, match="holds an ensemble of policies"):
+        load_policy(folder, tiny_encoder.identity)
+    (folder / "twin_ensemble.json").write_text("{")
+    with pytest.raises(CheckpointError, match="twin_ensemble.json is corrupt"):
+        load_policies([folder], tiny_encoder.identity)
+
+
 def test_evaluation_in_two_processes_equals_evaluation_in_one(
     tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
 ) -> None:
@@ -271,14 +308,19 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
         "3",
         "--size",
         "tiny",
+        "--members",
+        "2",
         "--out",
         str(tmp_path / "policy"),
     )
     assert trained.returncode == 0, trained.stderr[-2000:]
-    meta = json.loads((tmp_path / "policy" / "twin_policy.json").read_text())
+    members = ensemble_members(tmp_path / "policy")
+    assert [m.name for m in members] == ["seed_0", "seed_1"]
+    meta = json.loads((members[1] / "twin_policy.json").read_text())
     assert meta["encoder"].startswith("dinov2_tiny[random-init]@") and meta["episodes"] == 1
     assert meta["train"]["state_noise"] == STATE_NOISE["needle_pickup"]  # the task's default
-    assert len((tmp_path / "policy" / "train_log.jsonl").read_text().splitlines()) == 3
+    assert meta["train"]["seed"] == 1
+    assert len((members[1] / "train_log.jsonl").read_text().splitlines()) == 3
     evaluated = twin(
         "eval",
         "policy",

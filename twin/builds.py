@@ -23,7 +23,7 @@ import torch
 
 from monitor.train import MonitorTrainConfig
 from monitor.world_model import WorldModelConfig
-from policy.dino_act import PolicySize
+from policy.dino_act import PolicySize, is_policy_folder
 from policy.train import TrainConfig
 from twin.encoder import Encoder
 from twin.features import encode_dataset
@@ -60,6 +60,8 @@ class BuildSizes:
 
     policy: PolicySize = PolicySize()
     policy_train: TrainConfig = TrainConfig()
+    policy_members: int | None = None
+    """Trainings the policy averages (None: the task's, `twin.policy_runs.POLICY_MEMBERS`)."""
     monitor_train: MonitorTrainConfig = MonitorTrainConfig()
     world_model: WorldModelConfig = WorldModelConfig()
 
@@ -132,6 +134,7 @@ def _train_policy(
         encoder=encoder,
         size=sizes.policy,
         config=sizes.policy_train,
+        members=sizes.policy_members,
         on_step=on_step,
     )
 
@@ -190,7 +193,7 @@ def build_models(
         monitor_dir,
         thresholds_path(monitor_dir, driver),
     )
-    need_policy = driver == "act" and not (artifacts.policy_dir / "twin_policy.json").exists()
+    need_policy = driver == "act" and not is_policy_folder(artifacts.policy_dir)
     need_monitor = not (monitor_dir / "monitor.json").exists()
     if need_policy and need_monitor and (os.cpu_count() or 1) >= 2:
         _train_side_by_side(task, demonstrations, encoder, artifacts, sizes)

@@ -143,6 +143,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         encoder=encoder,
         size=_policy_size(args.size, args.token_merge),
         config=config,
+        members=args.members,
     )
     print(f"policy for {args.task} written to {out} (encoder {encoder.identity})")
     return 0
@@ -384,6 +385,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train_policy.add_argument("--batch-size", type=_positive_int, help="(default: the build's)")
     train_policy.add_argument("--seed", type=_non_negative_int, default=0)
+    train_policy.add_argument(
+        "--members",
+        type=_positive_int,
+        help="trainings with seeds --seed, --seed + 1, ... acting as one policy, their actions "
+        "averaged (default: the task's, twin.policy_runs.POLICY_MEMBERS)",
+    )
     train_policy.add_argument(
         "--state-noise",
         type=float,

@@ -32,7 +32,7 @@ from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, 
 from monitor.train import MonitorData, MonitorTrainConfig, train_monitor
 from monitor.vae import VAEConfig
 from monitor.world_model import WorldModelConfig
-from policy.dino_act import LoadedPolicy, load_policy
+from policy.dino_act import PolicyEnsemble, ensemble_members, load_policies
 from scenarios import Scenario
 from scenarios.scenario import failure_names
 from twin.constants import (
@@ -183,7 +183,7 @@ class Rollout:
 class Controller:
     """Who drives the arm in a rollout: the DINOv2-ACT policy, or (without one) the expert."""
 
-    policy: LoadedPolicy | None
+    policy: PolicyEnsemble | None
 
     def reset(self) -> None:
         if self.policy is not None:
@@ -249,13 +249,19 @@ def _file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
 
+def _policy_digest(policy_dir: Path) -> str:
+    """The digest of a policy folder's weights (of its members' digests for an ensemble)."""
+    digests = [_file_digest(m / "model.safetensors") for m in ensemble_members(policy_dir)]
+    if len(digests) == 1:
+        return digests[0]
+    return hashlib.sha256(" ".join(digests).encode()).hexdigest()[:12]
+
+
 def rollout_key(policy_dir: Path | None, monitor_dir: Path) -> str:
     """The folder name for rollouts of one driver under one monitor: `expert` or
     `act@<policy weights digest>`, then `monitor@<weights digest>`, so that rollouts of
     retrained weights are never mistaken for the old ones."""
-    driver = (
-        "expert" if policy_dir is None else f"act@{_file_digest(policy_dir / 'model.safetensors')}"
-    )
+    driver = "expert" if policy_dir is None else f"act@{_policy_digest(policy_dir)}"
     return f"{driver}_monitor@{_file_digest(monitor_dir / MONITOR_WEIGHTS)}"
 
 
@@ -287,7 +293,7 @@ class StudySetup:
         policy = None
         if controller == "act":
             policy_dir = policy_dir or default_checkpoint(task, encoder.identity)
-            policy = load_policy(policy_dir, encoder.identity)
+            policy = load_policies([policy_dir], encoder.identity)
         monitor_dir = monitor_dir or default_monitor(task, encoder.identity)
         models: MonitorModels = load_models(monitor_dir, encoder.identity)
         monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())

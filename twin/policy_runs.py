@@ -16,7 +16,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policy.dino_act import LoadedPolicy, PolicyEnsemble, PolicySize, load_policy, save_policy
+from policy.dino_act import (
+    ENSEMBLE_META,
+    TWIN_META,
+    LoadedPolicy,
+    PolicyEnsemble,
+    PolicySize,
+    load_policies,
+    save_ensemble,
+    save_policy,
+)
 from policy.train import Demonstrations, TrainConfig, run_training
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
@@ -35,6 +44,14 @@ STATE_NOISE: dict[str, float] = {"needle_pickup": 0.5, "ring_over_post": 0.1}
 seeds (README, "Why the state is noised"): needle pickup 16/40 and 15/40 with 0.5 (two training
 seeds), 7/40 without; ring over post 19/40 and 15/40 with 0.1 (two training seeds), 12/40
 without, 10/40 with 0.5. A task not listed trains without noise, as lerobot's ACT does."""
+
+
+POLICY_MEMBERS: dict[str, int] = {"ring_over_post": 2}
+"""Each task's default number of trainings (seeds `--seed`, `--seed` + 1, ...) that its policy
+averages (`PolicyEnsemble`), on the same 40 held-out seeds (README, "Why the ring's policy is two
+trainings"): on the ring the two 0.1-noise trainings alone 19/40 and 15/40, averaged 28/40; on
+the needle the two 0.5-noise trainings 16/40 and 15/40, averaged 15/40, so a task not listed
+trains one policy."""
 
 
 def with_task_defaults(task: str, config: TrainConfig) -> TrainConfig:
@@ -107,17 +124,23 @@ def train_policy_run(
     encoder: Encoder,
     size: PolicySize,
     config: TrainConfig,
+    members: int | None = None,
     on_step: Callable[[], None] | None = None,
 ) -> Path:
     """The whole `twin train policy` (`on_step()` before every training step); returns the
-    checkpoint folder."""
+    policy folder. With `members` > 1 (None: the task's `POLICY_MEMBERS`) the folder is a
+    `PolicyEnsemble` of that many trainings with seeds `config.seed`, `config.seed + 1`, ... in
+    subfolders `seed_<s>`; a member already trained with the same settings and data (an
+    interrupted build) is kept."""
+    members = POLICY_MEMBERS.get(task, 1) if members is None else members
+    if members < 1:
+        raise ValueError(f"members must be at least 1, not {members}")
     demos = demos or default_demos(task)
     count = ensure_demos(task, demos, episodes)
     data = load_demonstrations(demos, encoder)
     out = out or default_checkpoint(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
     config = with_task_defaults(task, config)
-    result = run_training(data, size, config, out / "train_log.jsonl", on_step)
     meta = {
         "encoder": encoder.identity,
         "encoder_pretrained": encoder.pretrained,
@@ -126,12 +149,46 @@ def train_policy_run(
         "episodes": count,
         "frames": int(len(data.states)),
         "size": asdict(size),
+    }
+    if members == 1:
+        (out / ENSEMBLE_META).unlink(missing_ok=True)
+        _train_member(out, data, size, config, meta, on_step)
+        return out
+    names = []
+    for k in range(members):
+        member = replace(config, seed=config.seed + k)
+        names.append(f"seed_{member.seed}")
+        print(f"training member {k + 1} of {members} ({names[-1]}) ...", flush=True)
+        _train_member(out / names[-1], data, size, member, meta, on_step)
+    save_ensemble(out, names)
+    return out
+
+
+def _train_member(
+    out: Path,
+    data: Demonstrations,
+    size: PolicySize,
+    config: TrainConfig,
+    meta: dict,
+    on_step: Callable[[], None] | None,
+) -> None:
+    """Train one checkpoint into `out`, unless `out` already holds one of the same `meta` and
+    `config`."""
+    if (out / TWIN_META).exists():
+        saved = json.loads((out / TWIN_META).read_text())
+        wanted = json.loads(json.dumps({**meta, "train": asdict(config)}, default=str))
+        if {k: saved.get(k) for k in wanted} == wanted:
+            print(f"{out} already holds this training; kept", flush=True)
+            return
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_training(data, size, config, out / "train_log.jsonl", on_step)
+    trained = {
+        **meta,
         "train": asdict(config),
         "training_seconds": round(result.seconds, 1),
         "final_loss_mean_last_100": float(np.mean(result.losses[-100:])),
     }
-    save_policy(out, result.policy, result.preprocessor, result.postprocessor, meta)
-    return out
+    save_policy(out, result.policy, result.preprocessor, result.postprocessor, trained)
 
 
 def policy_controller(loaded: LoadedPolicy | PolicyEnsemble, encoder: Encoder):  # type: ignore[no-untyped-def]
@@ -161,9 +218,7 @@ class Evaluator:
 
     def __init__(self, spec: EvalSpec, encoder: Encoder | None = None) -> None:
         self.encoder = encoder or Encoder.from_spec(spec.encoder)
-        self.loaded = PolicyEnsemble(
-            [load_policy(checkpoint, self.encoder.identity) for checkpoint in spec.checkpoints]
-        )
+        self.loaded = load_policies(list(spec.checkpoints), self.encoder.identity)
         if spec.execution is not None:
             self.loaded.set_execution(*spec.execution)
         self.controller = policy_controller(self.loaded, self.encoder)

@@ -382,14 +382,14 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (`twin.builds`)."""
     from monitor.artifacts import load_models
-    from policy.dino_act import load_policy
+    from policy.dino_act import load_policies
     from scenarios import resolve
     from twin.builds import build_missing
 
     task = resolve(config.scenario).task
     encoder = Encoder(config.encoder, weights=config.encoder_weights)
     built = build_missing(task, encoder, config.policy, demonstrations)
-    policy = load_policy(built.policy_dir, encoder.identity) if config.policy == "act" else None
+    policy = load_policies([built.policy_dir], encoder.identity) if config.policy == "act" else None
     models = load_models(built.monitor_dir, encoder.identity)
     thresholds = json.loads(built.thresholds.read_text())["thresholds"]
     monitor = OnlineMonitor(models, [config.scorer], solver=SolverConfig())
