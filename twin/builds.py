@@ -37,6 +37,7 @@ from twin.monitor_runs import (
 )
 from twin.parallel import ThreadsWhenDone, torch_threads
 from twin.policy_runs import (
+    POLICY_MEMBERS,
     default_checkpoint,
     default_demos,
     ensure_demos,
@@ -139,16 +140,22 @@ def _train_policy(
     )
 
 
+def _members(task: str, sizes: BuildSizes) -> int:
+    """How many trainings the task's policy averages in this build."""
+    return sizes.policy_members or POLICY_MEMBERS.get(task, 1)
+
+
 def _train_side_by_side(
     task: str, episodes: int, encoder: Encoder, artifacts: TaskArtifacts, sizes: BuildSizes
 ) -> None:
     cores = os.cpu_count() or 2
     threads = max(1, cores // 2)
+    members = _members(task, sizes)
     print(
-        f"training the DINOv2-ACT policy ({sizes.policy_train.steps} steps, into "
+        f"training the DINOv2-ACT policy ({members} x {sizes.policy_train.steps} steps, into "
         f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
         f"model, logpZO, RND, into {artifacts.monitor_dir}; its progress in progress.log there) "
-        f"side by side, {threads} thread(s) each: about 40 minutes on 2 cores ...",
+        f"side by side, {threads} thread(s) each: about {40 * members} minutes on 2 cores ...",
         flush=True,
     )
     # both trainings read the demonstrations and their cache: make them once, before they start
@@ -198,9 +205,10 @@ def build_models(
     if need_policy and need_monitor and (os.cpu_count() or 1) >= 2:
         _train_side_by_side(task, demonstrations, encoder, artifacts, sizes)
     elif need_policy:
+        members = _members(task, sizes)
         print(
-            f"training the DINOv2-ACT policy for {task} into {artifacts.policy_dir}: "
-            f"{sizes.policy_train.steps} steps (about 30 minutes on 2 cores) ...",
+            f"training the DINOv2-ACT policy for {task} into {artifacts.policy_dir}: {members} x "
+            f"{sizes.policy_train.steps} steps (about {30 * members} minutes on 2 cores) ...",
             flush=True,
         )
         _train_policy(task, demonstrations, artifacts.policy_dir, encoder, sizes)

@@ -42,8 +42,8 @@ EVAL_SEED_OFFSET = 100_000
 STATE_NOISE: dict[str, float] = {"needle_pickup": 0.5, "ring_over_post": 0.1}
 """Each task's default `TrainConfig.state_noise`, the best measured on the same 40 held-out
 seeds (README, "Why the state is noised"): needle pickup 16/40 and 15/40 with 0.5 (two training
-seeds), 7/40 without; ring over post 19/40 and 15/40 with 0.1 (two training seeds), 12/40
-without, 10/40 with 0.5. A task not listed trains without noise, as lerobot's ACT does."""
+seeds), 7/40 without; ring over post 19/40, 15/40 and 15/40 with 0.1 (three training seeds),
+12/40 without, 10/40 with 0.5. A task not listed trains without noise, as lerobot's ACT does."""
 
 
 POLICY_MEMBERS: dict[str, int] = {"ring_over_post": 2}
