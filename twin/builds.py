@@ -37,11 +37,11 @@ from twin.monitor_runs import (
 )
 from twin.parallel import ThreadsWhenDone, torch_threads
 from twin.policy_runs import (
-    POLICY_MEMBERS,
     default_checkpoint,
     default_demos,
     ensure_demos,
     open_dataset,
+    policy_members,
     train_policy_run,
 )
 
@@ -140,17 +140,12 @@ def _train_policy(
     )
 
 
-def _members(task: str, sizes: BuildSizes) -> int:
-    """How many trainings the task's policy averages in this build."""
-    return sizes.policy_members or POLICY_MEMBERS.get(task, 1)
-
-
 def _train_side_by_side(
     task: str, episodes: int, encoder: Encoder, artifacts: TaskArtifacts, sizes: BuildSizes
 ) -> None:
     cores = os.cpu_count() or 2
     threads = max(1, cores // 2)
-    members = _members(task, sizes)
+    members = policy_members(task, sizes.policy_members)
     print(
         f"training the DINOv2-ACT policy ({members} x {sizes.policy_train.steps} steps, into "
         f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
@@ -205,7 +200,7 @@ def build_models(
     if need_policy and need_monitor and (os.cpu_count() or 1) >= 2:
         _train_side_by_side(task, demonstrations, encoder, artifacts, sizes)
     elif need_policy:
-        members = _members(task, sizes)
+        members = policy_members(task, sizes.policy_members)
         print(
             f"training the DINOv2-ACT policy for {task} into {artifacts.policy_dir}: {members} x "
             f"{sizes.policy_train.steps} steps (about {30 * members} minutes on 2 cores) ...",

@@ -54,6 +54,11 @@ the needle the two 0.5-noise trainings 16/40 and 15/40, averaged 15/40, so a tas
 trains one policy."""
 
 
+def policy_members(task: str, members: int | None = None) -> int:
+    """`members`, or the task's default (`POLICY_MEMBERS`) where it is None."""
+    return POLICY_MEMBERS.get(task, 1) if members is None else members
+
+
 def with_task_defaults(task: str, config: TrainConfig) -> TrainConfig:
     """`config` with the task's default state noise where it leaves it unset (None)."""
     if config.state_noise is not None:
@@ -132,7 +137,7 @@ def train_policy_run(
     `PolicyEnsemble` of that many trainings with seeds `config.seed`, `config.seed + 1`, ... in
     subfolders `seed_<s>`; a member already trained with the same settings and data (an
     interrupted build) is kept."""
-    members = POLICY_MEMBERS.get(task, 1) if members is None else members
+    members = policy_members(task, members)
     if members < 1:
         raise ValueError(f"members must be at least 1, not {members}")
     demos = demos or default_demos(task)
