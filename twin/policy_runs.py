@@ -49,9 +49,9 @@ seeds), 7/40 without; ring over post 19/40, 15/40 and 15/40 with 0.1 (three trai
 POLICY_MEMBERS: dict[str, int] = {"ring_over_post": 2}
 """Each task's default number of trainings (seeds `--seed`, `--seed` + 1, ...) that its policy
 averages (`PolicyEnsemble`), on the same 40 held-out seeds (README, "Why the ring's policy is two
-trainings"): on the ring the two 0.1-noise trainings alone 19/40 and 15/40, averaged 28/40; on
-the needle the two 0.5-noise trainings 16/40 and 15/40, averaged 15/40, so a task not listed
-trains one policy."""
+trainings"): on the ring three 0.1-noise trainings alone 19/40, 15/40 and 15/40, two of them
+averaged 28/40 (seeds 0 and 1) and 21/40 (1 and 2), all three 26/40; on the needle two 0.5-noise
+trainings 16/40 and 15/40, averaged 15/40, so a task not listed trains one policy."""
 
 
 def policy_members(task: str, members: int | None = None) -> int:
