@@ -4,7 +4,8 @@
     .venv/bin/python benchmarks/policy_latency.py [--steps 200] [--checkpoint DIR]
 
 Without --checkpoint the policy has the default size and fresh weights (latency does not depend
-on the weights). Prints markdown tables with medians and p95 in milliseconds.
+on the weights); a policy folder of several trainings runs them all, as `twin run` does. Prints
+markdown tables with medians and p95 in milliseconds.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from policy.dino_act import PolicySize, load_policy, new_policy
+from policy.dino_act import LoadedPolicy, PolicyEnsemble, PolicySize, load_policies, new_policy
 from scenarios import Scenario
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import Encoder
@@ -34,15 +35,15 @@ def main() -> None:
     encoders = {dtype: Encoder.quiet(dtype=dtype) for dtype in (torch.float32, torch.bfloat16)}
     encoder = encoders[torch.bfloat16]
     if args.checkpoint:
-        loaded = load_policy(args.checkpoint, encoder.identity)
-        policy, pre, post = loaded.policy, loaded.preprocessor, loaded.postprocessor
+        acting = load_policies([args.checkpoint], encoder.identity)
     else:
         stats = {
             k: {"mean": np.zeros(7), "std": np.ones(7), "min": -np.ones(7), "max": np.ones(7)}
             for k in (OBS_STATE, "action")
         }
         policy, pre, post = new_policy(encoder.dim, encoder.grid, PolicySize(), stats)
-    policy.eval()
+        policy.eval()
+        acting = PolicyEnsemble([LoadedPolicy(policy, pre, post, {})])
     scenario = Scenario("ring_over_post")
     scenario.reset(0)
     times: dict[str, list[float]] = {"render": [], "encode": [], "policy": [], "encode+policy": []}
@@ -53,15 +54,7 @@ def main() -> None:
         t1 = time.perf_counter()
         tokens = encoder.encode_views([obs[OBS_IMAGE_FIXED], obs[OBS_IMAGE_WRIST]])
         t2 = time.perf_counter()
-        batch = pre(
-            {
-                OBS_IMAGE_FIXED: tokens[0].permute(2, 0, 1),
-                OBS_IMAGE_WRIST: tokens[1].permute(2, 0, 1),
-                OBS_STATE: torch.as_tensor(obs[OBS_STATE]),
-            }
-        )
-        with torch.no_grad():
-            post(policy.select_action(batch))
+        acting.select_action(tokens[0], tokens[1], obs[OBS_STATE])
         t3 = time.perf_counter()
         for key, value in zip(times, (t1 - t0, t2 - t1, t3 - t2, t3 - t1), strict=True):
             times[key].append(value)
@@ -83,7 +76,8 @@ def main() -> None:
             scenario.reset(step + 1)
     print(
         f"machine: {platform.node()} ({platform.machine()}), torch threads "
-        f"{torch.get_num_threads()}, encoder {encoder.identity}, {args.steps} steps"
+        f"{torch.get_num_threads()}, encoder {encoder.identity}, {args.steps} steps, "
+        f"{len(acting.members)} policy training(s)"
     )
     print("\n| stage | median ms | p95 ms |\n|---|---|---|")
     for key, values in times.items():
