@@ -234,15 +234,16 @@ class PolicyEnsemble:
             raise CheckpointError(
                 f"policies of an ensemble must share a task, not {sorted(map(str, tasks))}"
             )
-        first = self.members[0].policy.config
+
+        def execution(config: DinoACTConfig) -> tuple:
+            return (config.chunk_size, config.n_action_steps, config.temporal_ensemble_coeff)
+
+        expected = execution(self.members[0].policy.config)
         for member in self.members[1:]:
-            config = member.policy.config
-            execution = (config.chunk_size, config.n_action_steps, config.temporal_ensemble_coeff)
-            expected = (first.chunk_size, first.n_action_steps, first.temporal_ensemble_coeff)
-            if execution != expected:
+            if execution(member.policy.config) != expected:
                 raise CheckpointError(
                     "policies of an ensemble must share chunk size, action steps and temporal "
-                    f"ensembling: {expected} and {execution}"
+                    f"ensembling: {expected} and {execution(member.policy.config)}"
                 )
 
     @property
