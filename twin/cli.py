@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -45,6 +46,16 @@ def _non_negative_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
     return value
 
 
@@ -100,7 +111,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     name = args.scenario or f"{args.task}/nominal"
     out = args.out or Path("data") / "demos" / name.replace("/", "_")
     workers = args.workers or default_workers()
-    result = record(name, out, args.episodes, seed=args.seed, keep=args.keep, workers=workers)
+    result = record(
+        name,
+        out,
+        args.episodes,
+        seed=args.seed,
+        keep=args.keep,
+        workers=workers,
+        action_noise=args.action_noise_mm / 1000.0,
+    )
     print(
         f"kept {result.kept} of {result.attempted} episodes of {name}; {result.root} now holds "
         f"{result.total_episodes}"
@@ -367,6 +386,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--keep",
         choices=("success", "failure", "all"),
         help="outcomes to keep (default: success, or failure with an injected failure)",
+    )
+    demo.add_argument(
+        "--action-noise-mm",
+        type=_non_negative_float,
+        default=0.0,
+        help="execute the expert's targets with a random tool-tip offset of this std (mm), "
+        "labelled with the expert's own (DART; for policy training only)",
     )
     demo.add_argument(
         "--workers",

@@ -52,6 +52,7 @@ from twin.policy_runs import (
     ensure_demos,
     open_dataset,
 )
+from twin.recording import SIDECAR, recorded_action_noise
 from twin.tables import write_tables
 
 ALPHA = 0.05
@@ -77,6 +78,13 @@ def train_monitor_run(
     (`on_step()` before every training step)."""
     demos = demos or default_demos(task)
     ensure_demos(task, demos, episodes)
+    noise = recorded_action_noise(json.loads((demos / SIDECAR).read_text()))
+    if noise > 0.0:
+        raise ValueError(
+            f"{demos} was recorded with executed-action noise ({noise * 1000:g} mm): its actions "
+            "are not what the arm did, so a world model cannot learn from them; train the "
+            "monitor on demonstrations recorded without --action-noise-mm"
+        )
     dataset = open_dataset(demos)
     cache = encode_dataset(dataset, encoder)
     actions, frame_episodes = demo_actions(dataset)

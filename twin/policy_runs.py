@@ -32,7 +32,7 @@ from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
 from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
-from twin.recording import SIDECAR, Episode, record, rollout
+from twin.recording import SIDECAR, Episode, record, recorded_action_noise, rollout
 from twin.video import side_by_side, write_mp4
 
 EVAL_SEED_OFFSET = 100_000
@@ -155,6 +155,9 @@ def train_policy_run(
         "frames": int(len(data.states)),
         "size": asdict(size),
     }
+    noise = recorded_action_noise(json.loads((demos / SIDECAR).read_text()))
+    if noise > 0.0:
+        meta["demonstrations_action_noise"] = noise
     if members == 1:
         (out / ENSEMBLE_META).unlink(missing_ok=True)
         _train_member(out, data, size, config, meta, on_step)

@@ -25,6 +25,7 @@ import datasets
 import numpy as np
 from tqdm import tqdm
 
+from scenarios.action_noise import ActionNoise
 from scenarios.scenario import Scenario
 from twin.constants import (
     ACTION,
@@ -79,14 +80,25 @@ class Episode:
     failure_onset: int | None = None
 
 
-def rollout(scenario: Scenario, seed: int, policy: Policy = expert_policy) -> Episode:
-    """Run one episode of `scenario` for `seed`, observing every step."""
+def rollout(
+    scenario: Scenario,
+    seed: int,
+    policy: Policy = expert_policy,
+    noise: ActionNoise | None = None,
+) -> Episode:
+    """Run one episode of `scenario` for `seed`, observing every step. With `noise`, the arm
+    executes the policy's action moved by the episode's noise, and the frames keep the policy's
+    own action (see `scenarios.action_noise`)."""
     scenario.reset(seed)
     episode = Episode(seed)
+    episode_noise = noise.episode(seed) if noise is not None else None
     while not scenario.done:
         observation = scenario.observe()
         action = np.asarray(policy(scenario, observation), dtype=np.float32)
         episode.frames.append((observation, action))
+        if episode_noise is not None:
+            assert scenario.world is not None
+            action = episode_noise.executed(scenario.world.psm, action)
         scenario.step(action)
     episode.flags = scenario.evaluate()
     episode.failure_onset = scenario.failure_onset
@@ -104,7 +116,9 @@ class RecordingResult:
 class Recorder:
     """Appends episodes of one scenario to a LeRobotDataset at `root` (created if missing)."""
 
-    def __init__(self, root: Path, scenario_name: str, instruction: str) -> None:
+    def __init__(
+        self, root: Path, scenario_name: str, instruction: str, action_noise: float = 0.0
+    ) -> None:
         self.root = Path(root)
         self.scenario_name, self.instruction = scenario_name, instruction
         sidecar = self.root / SIDECAR
@@ -117,6 +131,12 @@ class Recorder:
                     f"{self.root} holds episodes of {self.meta['scenario']!r}; cannot append "
                     f"{scenario_name!r} (another task)"
                 )
+            if recorded_action_noise(self.meta) != action_noise:
+                raise ValueError(
+                    f"{self.root} was recorded with action noise "
+                    f"{recorded_action_noise(self.meta)} m; cannot append episodes with "
+                    f"{action_noise} m"
+                )
             self.dataset = _lerobot().resume(repo_id=self.meta["repo_id"], root=self.root)
         else:
             if self.root.exists() and any(self.root.iterdir()):
@@ -128,6 +148,7 @@ class Recorder:
                 "repo_id": repo_id,
                 "scenario": scenario_name,
                 "task": instruction,
+                "action_noise": action_noise,
                 "seeds": [],
             }
             self.dataset = _lerobot().create(
@@ -173,6 +194,11 @@ class Recorder:
         self.dataset.finalize()
 
 
+def recorded_action_noise(meta: dict) -> float:
+    """The executed-action noise (m) a recording's sidecar `meta` was made with (0 for none)."""
+    return float(meta.get("action_noise", 0.0))
+
+
 def _lerobot():  # type: ignore[no-untyped-def]
     logging.getLogger("lerobot").setLevel(logging.WARNING)
     datasets.disable_progress_bars()
@@ -184,32 +210,37 @@ def _lerobot():  # type: ignore[no-untyped-def]
 KEEP_CHOICES = ("success", "failure", "all")
 
 
-_worker: tuple[Scenario, Policy] | None = None
+_worker: tuple[Scenario, Policy, ActionNoise | None] | None = None
 
 
-def _start_worker(scenario_name: str, policy: Policy) -> None:
+def _start_worker(scenario_name: str, policy: Policy, noise: ActionNoise | None) -> None:
     import torch
 
     global _worker
     torch.set_num_threads(1)
-    _worker = (Scenario(scenario_name), policy)
+    _worker = (Scenario(scenario_name), policy, noise)
 
 
 def _worker_rollout(seed: int) -> Episode:
     assert _worker is not None, "recording worker not started"
-    return rollout(_worker[0], seed, _worker[1])
+    scenario, policy, noise = _worker
+    return rollout(scenario, seed, policy, noise)
 
 
 def _rollouts(
-    scenario: Scenario, seeds: Iterable[int], policy: Policy, workers: int
+    scenario: Scenario,
+    seeds: Iterable[int],
+    policy: Policy,
+    workers: int,
+    noise: ActionNoise | None = None,
 ) -> Generator[Episode, None, None]:
     """The episodes of `seeds`, in order; with `workers > 1` rolled out ahead by that many
     processes (`policy` must then be picklable, e.g. a module-level function)."""
     if workers <= 1:
         for seed in seeds:
-            yield rollout(scenario, seed, policy)
+            yield rollout(scenario, seed, policy, noise)
         return
-    with spawn_pool(workers, _start_worker, (str(scenario.name), policy)) as pool:
+    with spawn_pool(workers, _start_worker, (str(scenario.name), policy, noise)) as pool:
         yield from ordered_map(pool, _worker_rollout, seeds, 2 * workers)
 
 
@@ -223,6 +254,7 @@ def record(
     policy: Policy = expert_policy,
     max_attempts_factor: int = 3,
     workers: int = 1,
+    action_noise: float = 0.0,
 ) -> RecordingResult:
     """Record `episodes` kept episodes of `scenario_name` into `root`.
 
@@ -230,18 +262,21 @@ def record(
     skipping recorded ones. `keep` chooses which outcomes are saved: `success` (the default for
     nominal scenarios), `failure` (the default with an injected failure: rollouts that really
     failed) or `all`. `workers` processes roll the episodes out (see the module docstring).
+    `action_noise` > 0 records with executed-action noise of that std in metres
+    (`scenarios.action_noise`); a folder holds episodes of one noise only.
     """
     scenario = Scenario(scenario_name)
     if keep is None:
         keep = "failure" if scenario.name.failure else "success"
     if keep not in KEEP_CHOICES:
         raise ValueError(f"unknown keep {keep!r}; valid: {', '.join(KEEP_CHOICES)}")
-    recorder = Recorder(root, str(scenario.name), scenario.task_cls.instruction)
+    recorder = Recorder(root, str(scenario.name), scenario.task_cls.instruction, action_noise)
+    noise = ActionNoise(action_noise) if action_noise > 0.0 else None
     done = set(recorder.seeds)
     first = seed if seed is not None else (max(done) + 1 if done else 0)
     candidates = (s for s in count(first) if s not in done)
     episode_stream = _rollouts(
-        scenario, islice(candidates, max_attempts_factor * episodes), policy, workers
+        scenario, islice(candidates, max_attempts_factor * episodes), policy, workers, noise
     )
     kept = attempted = 0
     try:
