@@ -12,7 +12,10 @@ loop, on the evaluation seeds of `twin eval policy --seed S` (one torch thread, 
 outcomes are the evaluation's): the horizontal distance of the tool tip from the task's nominal
 grasp point when the policy first commands the jaw closed (the ring's expert grasps anywhere within
 2.4 mm along the rim of it, so up to 2.4 mm there is by design), its part across the rim (signed,
-outwards positive; a finger lands on the object when it is too large), the tip's height above the
+outwards positive; a finger lands on the object when it is too large), the tip's horizontal
+distance from the object's centre (`from centre`: the needle's arc centre, 8 mm inside the arc's
+middle, or the ring's centre; a policy that sees where the object is but not how it is turned
+closes there, where the grasp points of all headings average), the tip's height above the
 point (`tip height`; the expert closes 4.3-5.7 mm above it) and the angle
 between the jaws' closing plane and the object's tangent there (`jaw yaw error`; the expert's is
 0); for a task with a placement goal (`Task.goal_offset`), the object's horizontal distance from
@@ -91,10 +94,12 @@ def closed_loop(
             loaded.reset()
             point, tangent = scenario.task.grasp_point()
             outwards = np.cross(tangent, [0.0, 0.0, 1.0]) / np.linalg.norm(tangent)
-            if np.dot(outwards[:2], point[:2] - scenario.task.object_position()[:2]) < 0:
+            centre = scenario.task.object_position()
+            if np.dot(outwards[:2], point[:2] - centre[:2]) < 0:
                 outwards = -outwards
             row: dict = {"seed": seed, "step": None, "xy": np.nan, "across": np.nan}
-            row.update(height=np.nan, yaw=np.nan, release=None, goal_xy=np.nan, goal_height=np.nan)
+            row.update(centre=np.nan, height=np.nan, yaw=np.nan, release=None)
+            row.update(goal_xy=np.nan, goal_height=np.nan)
             row["trace"] = []
             held = False
             while not scenario.done:
@@ -109,6 +114,7 @@ def closed_loop(
                         step=scenario.steps,
                         xy=float(np.linalg.norm(offset[:2])) * 1e3,
                         across=float(np.dot(offset, outwards)) * 1e3,
+                        centre=float(np.linalg.norm(pose[:2, 3] - centre[:2])) * 1e3,
                         height=float(offset[2]) * 1e3,
                         yaw=float(np.degrees(np.arccos(min(along, 1.0)))),
                     )
@@ -196,7 +202,8 @@ def main() -> None:
         print("|---|---|---|")
         for name, values in errors.items():
             print(f"| {name} | {len(values)} | {np.median(values):.1f} |")
-    columns = ["seed", "closes at step", "xy error (mm)", "across the rim (mm)", "tip height (mm)"]
+    columns = ["seed", "closes at step", "xy error (mm)", "across the rim (mm)", "from centre (mm)"]
+    columns += ["tip height (mm)"]
     columns += ["jaw yaw error (deg)", "lets go at step", "from goal (mm)", "above goal (mm)"]
     columns += ["grasped", "success"]
     print(f"\nclosed loop, {'expert' if args.expert else 'policy'} driving")
@@ -205,7 +212,7 @@ def main() -> None:
     for row in rows:
         print(
             f"| {row['seed']} | {row['step']} | {row['xy']:.1f} | {row['across']:.1f} | "
-            f"{row['height']:.1f} | "
+            f"{row['centre']:.1f} | {row['height']:.1f} | "
             f"{row['yaw']:.0f} | {row['release']} | {row['goal_xy']:.1f} | "
             f"{row['goal_height']:.1f} | {row['grasped']} | {row['success']} |"
         )
@@ -214,7 +221,8 @@ def main() -> None:
             print_trace(row)
     success = sum(row["success"] for row in rows)
     print(
-        f"\nclosed loop: median grasp xy error {np.nanmedian([r['xy'] for r in rows]):.1f} mm, "
+        f"\nclosed loop: median grasp xy error {np.nanmedian([r['xy'] for r in rows]):.1f} mm "
+        f"({np.nanmedian([r['centre'] for r in rows]):.1f} mm from the object's centre), "
         f"median distance from the goal when letting go "
         f"{np.nanmedian([r['goal_xy'] for r in rows]):.1f} mm, success {success}/{len(rows)}"
     )
