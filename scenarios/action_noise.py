@@ -17,13 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scenarios.expert import IK_ITERATIONS
 from twin.arm import PSM
 from twin.constants import CONTROL_PERIOD
 from twin.kinematics import IKError
 
 NOISE_STREAM = 0xDA27
 """Mixed into the episode seed, so the noise never shares draws with the scene's randomisation."""
-IK_ITERATIONS = 30
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,7 @@ from twin.policy_runs import (
     ensure_demos,
     open_dataset,
 )
-from twin.recording import SIDECAR, recorded_action_noise
+from twin.recording import recorded_action_noise, recording_meta
 from twin.tables import write_tables
 
 ALPHA = 0.05
@@ -78,7 +78,7 @@ def train_monitor_run(
     (`on_step()` before every training step)."""
     demos = demos or default_demos(task)
     ensure_demos(task, demos, episodes)
-    noise = recorded_action_noise(json.loads((demos / SIDECAR).read_text()))
+    noise = recorded_action_noise(recording_meta(demos))
     if noise > 0.0:
         raise ValueError(
             f"{demos} was recorded with executed-action noise ({noise * 1000:g} mm): its actions "

@@ -32,7 +32,14 @@ from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
 from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
-from twin.recording import SIDECAR, Episode, record, recorded_action_noise, rollout
+from twin.recording import (
+    SIDECAR,
+    Episode,
+    record,
+    recorded_action_noise,
+    recording_meta,
+    rollout,
+)
 from twin.video import side_by_side, write_mp4
 
 EVAL_SEED_OFFSET = 100_000
@@ -77,15 +84,13 @@ def default_checkpoint(task: str, identity: str) -> Path:
 def open_dataset(root: Path):  # type: ignore[no-untyped-def]
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    meta = json.loads((root / SIDECAR).read_text())
+    meta = recording_meta(root)
     return LeRobotDataset(meta["repo_id"], root=root)
 
 
 def ensure_demos(task: str, root: Path, episodes: int) -> int:
     """Record nominal expert demonstrations into `root` until it holds `episodes`."""
-    have = (
-        len(json.loads((root / SIDECAR).read_text())["seeds"]) if (root / SIDECAR).exists() else 0
-    )
+    have = len(recording_meta(root)["seeds"]) if (root / SIDECAR).exists() else 0
     if have < episodes:
         workers = default_workers()
         print(
@@ -155,7 +160,7 @@ def train_policy_run(
         "frames": int(len(data.states)),
         "size": asdict(size),
     }
-    noise = recorded_action_noise(json.loads((demos / SIDECAR).read_text()))
+    noise = recorded_action_noise(recording_meta(demos))
     if noise > 0.0:
         meta["demonstrations_action_noise"] = noise
     if members == 1:

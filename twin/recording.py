@@ -194,6 +194,11 @@ class Recorder:
         self.dataset.finalize()
 
 
+def recording_meta(root: Path) -> dict:
+    """The sidecar (`SIDECAR`) of the recording at `root`: repo id, scenario, task, noise, seeds."""
+    return json.loads((Path(root) / SIDECAR).read_text())
+
+
 def recorded_action_noise(meta: dict) -> float:
     """The executed-action noise (m) a recording's sidecar `meta` was made with (0 for none)."""
     return float(meta.get("action_noise", 0.0))
