@@ -1,5 +1,6 @@
 """`twin run`'s first build: with both missing, the policy and the monitor train side by side
-(the monitor in a second process) from the task's demonstrations."""
+(the monitor in a second process) from the task's demonstrations (the policy's recorded with the
+task's executed-action noise where it has one)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ from policy.dino_act import TINY
 from policy.train import TrainConfig
 from twin.builds import BuildSizes, build_models
 from twin.encoder import Encoder
-from twin.policy_runs import default_demos
+from twin.policy_runs import default_demos, default_policy_demos
+from twin.recording import recorded_action_noise, recording_meta
 
 TINY_BUILD = BuildSizes(
     policy=TINY,
@@ -30,13 +32,20 @@ def test_policy_and_monitor_train_side_by_side(
     one_demo: Path, tiny_encoder: Encoder, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("twin.policy_runs.POLICY_ACTION_NOISE", {"needle_pickup": 0.002})
     shutil.copytree(one_demo, default_demos("needle_pickup"))
     built = build_models("needle_pickup", tiny_encoder, "act", 1, TINY_BUILD)
+    dart = default_policy_demos("needle_pickup")
+    assert dart != default_demos("needle_pickup") and "2mm" in dart.name
+    assert recorded_action_noise(recording_meta(dart)) == 0.002
     members = json.loads((built.policy_dir / "twin_ensemble.json").read_text())["members"]
     assert members == ["seed_0", "seed_1"]  # two trainings, one policy
     policy = json.loads((built.policy_dir / "seed_1" / "twin_policy.json").read_text())
     assert policy["train"]["seed"] == 1
+    assert policy["demonstrations"] == str(dart)
+    assert policy["demonstrations_action_noise"] == 0.002
     monitor = json.loads((built.monitor_dir / "monitor.json").read_text())
+    assert monitor["demonstrations"] == str(default_demos("needle_pickup"))  # clean
     assert policy["encoder"] == monitor["encoder"] == tiny_encoder.identity
     assert monitor["train"]["vae_steps"] == 3
     assert "world model" in (built.monitor_dir / "progress.log").read_text()

@@ -1,6 +1,8 @@
 """What `twin run` builds for a task on first use, each stage announced with its rough duration:
-the expert demonstrations (recorded by one process per core), their feature cache, the DINOv2-ACT
-policy and the FoMo-FD monitor, and the calibration of the thresholds.
+the expert demonstrations (recorded by one process per core; for a task whose policy learns from
+demonstrations with executed-action noise, `twin.policy_runs.POLICY_ACTION_NOISE`, a second
+recording for the policy), their feature caches, the DINOv2-ACT policy and the FoMo-FD monitor, and
+the calibration of the thresholds.
 
 When both the policy and the monitor are missing they train side by side: the policy in this
 process, the monitor in a second one, each on half the cores (two small models train faster side
@@ -39,8 +41,10 @@ from twin.parallel import ThreadsWhenDone, torch_threads
 from twin.policy_runs import (
     default_checkpoint,
     default_demos,
+    default_policy_demos,
     ensure_demos,
     open_dataset,
+    policy_action_noise,
     policy_members,
     train_policy_run,
 )
@@ -153,10 +157,14 @@ def _train_side_by_side(
         f"side by side, {threads} thread(s) each: about {40 * members} minutes on 2 cores ...",
         flush=True,
     )
-    # both trainings read the demonstrations and their cache: make them once, before they start
-    demos = default_demos(task)
-    ensure_demos(task, demos, episodes)
-    encode_dataset(open_dataset(demos), encoder)
+    # the trainings read the demonstrations and their caches (one folder where the policy learns
+    # without action noise): make them once, before they start
+    for demos, noise in {
+        default_demos(task): 0.0,
+        default_policy_demos(task): policy_action_noise(task),
+    }.items():
+        ensure_demos(task, demos, episodes, noise)
+        encode_dataset(open_dataset(demos), encoder)
     context = multiprocessing.get_context("spawn")
     policy_done, monitor_done = context.Event(), context.Event()
     with ProcessPoolExecutor(

@@ -1,8 +1,10 @@
 """`twin train policy` and `twin eval policy`: demonstrations -> feature cache -> DINOv2-ACT ->
 closed-loop rollouts on held-out seeds.
 
-Default folders: demonstrations in `data/demos/<task>_nominal`, checkpoints in
-`artifacts/policy/<task>/<encoder identity>`, evaluations in `runs/eval/<task>/<time>`.
+Default folders: demonstrations in `data/demos/<task>_nominal` (the policy's in
+`data/demos/<task>_nominal_dart<mm>mm` for a task with executed-action noise,
+`POLICY_ACTION_NOISE`), checkpoints in `artifacts/policy/<task>/<encoder identity>`, evaluations in
+`runs/eval/<task>/<time>`.
 """
 
 from __future__ import annotations
@@ -61,6 +63,14 @@ averaged 28/40 (seeds 0 and 1) and 21/40 (1 and 2), all three 26/40; on the need
 trainings 16/40 and 15/40, averaged 15/40, so a task not listed trains one policy."""
 
 
+POLICY_ACTION_NOISE: dict[str, float] = {"ring_over_post": 0.0015}
+"""Each task's default executed-action noise (metres, `scenarios.action_noise`) of the policy's
+demonstrations (DART; the monitor keeps clean ones), on the same 40 held-out seeds (README, "DART
+demonstrations"): on the ring 1.5 mm gave 34/40 from one training against 19/40 for the same
+training on clean demonstrations; on the needle 2 mm gave 8/40 against 16/40, so a task not
+listed trains on clean demonstrations."""
+
+
 def policy_members(task: str, members: int | None = None) -> int:
     """`members`, or the task's default (`POLICY_MEMBERS`) where it is None."""
     return POLICY_MEMBERS.get(task, 1) if members is None else members
@@ -74,7 +84,22 @@ def with_task_defaults(task: str, config: TrainConfig) -> TrainConfig:
 
 
 def default_demos(task: str) -> Path:
+    """The task's clean nominal demonstrations (the monitor's, and the policy's without noise)."""
     return Path("data") / "demos" / f"{task}_nominal"
+
+
+def policy_action_noise(task: str) -> float:
+    """The executed-action noise (metres) of the task's policy demonstrations."""
+    return POLICY_ACTION_NOISE.get(task, 0.0)
+
+
+def default_policy_demos(task: str) -> Path:
+    """The policy's default demonstrations: `default_demos`, or for a task with action noise
+    (`POLICY_ACTION_NOISE`) a folder of its own named after the noise."""
+    noise = policy_action_noise(task)
+    if noise == 0.0:
+        return default_demos(task)
+    return default_demos(task).with_name(f"{task}_nominal_dart{noise * 1000:g}mm")
 
 
 def default_checkpoint(task: str, identity: str) -> Path:
@@ -88,17 +113,19 @@ def open_dataset(root: Path):  # type: ignore[no-untyped-def]
     return LeRobotDataset(meta["repo_id"], root=root)
 
 
-def ensure_demos(task: str, root: Path, episodes: int) -> int:
-    """Record nominal expert demonstrations into `root` until it holds `episodes`."""
+def ensure_demos(task: str, root: Path, episodes: int, action_noise: float = 0.0) -> int:
+    """Record nominal expert demonstrations into `root` until it holds `episodes`, with
+    executed-action noise `action_noise` (metres; a folder holds one noise only)."""
     have = len(recording_meta(root)["seeds"]) if (root / SIDECAR).exists() else 0
     if have < episodes:
         workers = default_workers()
+        noise = f" with {action_noise * 1000:g} mm executed-action noise" if action_noise else ""
         print(
-            f"recording {episodes - have} demonstrations of {task} into {root} (~10 s each on "
-            f"one core; {workers} processes) ...",
+            f"recording {episodes - have} demonstrations of {task}{noise} into {root} (~10 s "
+            f"each on one core; {workers} processes) ...",
             flush=True,
         )
-        record(f"{task}/nominal", root, episodes - have, workers=workers)
+        record(f"{task}/nominal", root, episodes - have, workers=workers, action_noise=action_noise)
     return max(have, episodes)
 
 
@@ -138,15 +165,16 @@ def train_policy_run(
     on_step: Callable[[], None] | None = None,
 ) -> Path:
     """The whole `twin train policy` (`on_step()` before every training step); returns the
-    policy folder. With `members` > 1 (None: the task's `POLICY_MEMBERS`) the folder is a
-    `PolicyEnsemble` of that many trainings with seeds `config.seed`, `config.seed + 1`, ... in
-    subfolders `seed_<s>`; a member already trained with the same settings and data (an
-    interrupted build) is kept."""
+    policy folder. Missing demonstrations (`demos`, None: `default_policy_demos`) are recorded
+    with the task's `POLICY_ACTION_NOISE`. With `members` > 1 (None: the task's
+    `POLICY_MEMBERS`) the folder is a `PolicyEnsemble` of that many trainings with seeds
+    `config.seed`, `config.seed + 1`, ... in subfolders `seed_<s>`; a member already trained
+    with the same settings and data (an interrupted build) is kept."""
     members = policy_members(task, members)
     if members < 1:
         raise ValueError(f"members must be at least 1, not {members}")
-    demos = demos or default_demos(task)
-    count = ensure_demos(task, demos, episodes)
+    demos = demos or default_policy_demos(task)
+    count = ensure_demos(task, demos, episodes, policy_action_noise(task))
     data = load_demonstrations(demos, encoder)
     out = out or default_checkpoint(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
