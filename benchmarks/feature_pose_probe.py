@@ -1,0 +1,166 @@
+"""Can the object's pose be read off the views? Linear probes from the first frame of recorded
+demonstrations to where the object lies and how it is turned.
+
+    .venv/bin/python benchmarks/feature_pose_probe.py --task needle_pickup [--demos DIR]
+        [--episodes 200] [--folds 5]
+
+At an episode's first frame the arm is at its fixed start pose, so only the views tell where the
+object is. For every episode of the demonstrations (`twin demo` folder with its feature cache) the
+scene of its seed is rebuilt to read the object's position, heading (yaw) and grasp point (where
+the expert closes the jaws: the needle's arc middle, 8 mm from its centre); ridge regressions
+(linear kernel, the ridge strength chosen by an inner cross-validation on each training fold)
+predict them from the frame's encoder features of each view (all 16x16 patch tokens, and averaged
+2x2 as the policy's tokens are) and, for reference, from the view's pixels (RGB, 4x4 averaged to
+56x56). Printed per input: the median held-out error of the centre and the grasp point (mm) and
+of the heading (degrees, predicted as its cosine and sine; a guess of the mean heading errs by 90
+degrees on a heading uniform over a full turn; `fixed` for a task that does not turn its object),
+over `--folds` outer folds. A probe is linear and the policy is not: what a probe reads is in the
+inputs, what it misses may still be there, read nonlinearly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scenarios import Scenario
+from twin.arm import link_pose
+from twin.constants import CAMERA_NAMES
+from twin.encoder import Encoder
+from twin.features import VIEW_KEYS, encode_dataset
+from twin.policy_runs import default_demos, demo_actions, open_dataset
+from twin.recording import recording_meta
+from twin.tables import markdown_table
+
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+"""Ridge strengths tried, relative to the mean diagonal of the training kernel."""
+
+
+def object_poses(task: str, seeds: list[int]) -> np.ndarray:
+    """`(N, 5)`: the object's x, y (m), heading (rad) and its grasp point's x, y (m; where the
+    expert closes the jaws, `Task.grasp_point`) at the start of each seed's episode."""
+    scenario = Scenario(f"{task}/nominal")
+    poses = []
+    try:
+        for seed in seeds:
+            scenario.reset(seed)
+            pose = link_pose(scenario.task.world.client, scenario.task.object, -1)
+            grasp, _ = scenario.task.grasp_point()
+            yaw = np.arctan2(pose[1, 0], pose[0, 0])
+            poses.append([pose[0, 3], pose[1, 3], yaw, grasp[0], grasp[1]])
+    finally:
+        scenario.close()
+    return np.asarray(poses)
+
+
+def ridge_predict(
+    train: np.ndarray, y: np.ndarray, test: np.ndarray, ridges: tuple[float, ...]
+) -> list[np.ndarray]:
+    """Kernel ridge regression with a linear kernel on standardised inputs, one prediction
+    `(m, k)` per ridge strength: `train (n, d)`, `y (n, k)`, `test (m, d)`."""
+    mean, std = train.mean(0), train.std(0) + 1e-6
+    a, b = (train - mean) / std, (test - mean) / std
+    kernel, cross = a @ a.T, b @ a.T
+    offset = y.mean(0)
+    size = float(np.trace(kernel)) / len(a)
+    return [
+        cross @ np.linalg.solve(kernel + ridge * size * np.eye(len(a)), y - offset) + offset
+        for ridge in ridges
+    ]
+
+
+def folds_of(n: int, folds: int, rng: np.random.Generator) -> list[np.ndarray]:
+    return np.array_split(rng.permutation(n), folds)
+
+
+def cross_validated(x: np.ndarray, y: np.ndarray, folds: int, seed: int = 0) -> np.ndarray:
+    """Held-out predictions `(n, k)` of `y` from `x`, the ridge chosen per outer fold by an inner
+    cross-validation on its training part."""
+    rng = np.random.default_rng(seed)
+    predicted = np.zeros_like(y)
+    for test in folds_of(len(x), folds, rng):
+        train = np.setdiff1d(np.arange(len(x)), test)
+        errors = np.zeros(len(RIDGES))
+        for held in folds_of(len(train), folds - 1, rng):
+            fit = np.setdiff1d(np.arange(len(train)), held)
+            guesses = ridge_predict(x[train[fit]], y[train[fit]], x[train[held]], RIDGES)
+            errors += [float(((g - y[train[held]]) ** 2).sum()) for g in guesses]
+        best = RIDGES[int(np.argmin(errors))]
+        predicted[test] = ridge_predict(x[train], y[train], x[test], (best,))[0]
+    return predicted
+
+
+def position_error(x: np.ndarray, points: np.ndarray, folds: int) -> float:
+    """Median held-out error (mm) of a probe on `x (n, d)` for the points `(n, 2)` (m)."""
+    predicted = cross_validated(x, points * 1000.0, folds)
+    return float(np.median(np.linalg.norm(predicted - points * 1000.0, axis=1)))
+
+
+def heading_error(x: np.ndarray, yaw: np.ndarray, folds: int) -> float:
+    """Median held-out error (degrees) of a probe on `x (n, d)` for the headings `(n,)`."""
+    predicted = cross_validated(x, np.stack([np.cos(yaw), np.sin(yaw)], axis=1), folds)
+    angle = np.arctan2(predicted[:, 1], predicted[:, 0]) - yaw
+    return float(np.degrees(np.median(np.abs((angle + np.pi) % (2 * np.pi) - np.pi))))
+
+
+def pooled(tokens: np.ndarray, size: int) -> np.ndarray:
+    """`(n, H, W, C)` averaged over `size` x `size` cells, flattened to `(n, H*W*C/size^2)`."""
+    n, h, w, c = tokens.shape
+    cells = tokens.reshape(n, h // size, size, w // size, size, c).mean(axis=(2, 4))
+    return cells.reshape(n, -1)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--demos", type=Path)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--encoder-weights", type=Path, help="pretrained DINOv2 weights file")
+    args = parser.parse_args()
+    root = args.demos or default_demos(args.task)
+    encoder = Encoder.quiet("dinov2_vits14", args.encoder_weights)
+    dataset = open_dataset(root)
+    cache = encode_dataset(dataset, encoder)
+    _, episodes = demo_actions(dataset)
+    starts = np.flatnonzero(np.r_[True, episodes[1:] != episodes[:-1]])[: args.episodes]
+    seeds = [int(s) for s in recording_meta(root)["seeds"][: len(starts)]]
+    poses = object_poses(args.task, seeds)
+    rows = []
+    for view in CAMERA_NAMES:
+        tokens = np.asarray(cache.views[view][starts], dtype=np.float32)
+        images = torch.stack([dataset[int(i)][VIEW_KEYS[view]] for i in starts]).float()
+        pixels = torch.nn.functional.avg_pool2d(images, 4).flatten(1).numpy()
+        inputs = {
+            "pixels (56x56 RGB)": pixels,
+            "features, every patch token": tokens.reshape(len(tokens), -1),
+            "features, 2x2 tokens averaged (the policy's)": pooled(tokens, 2),
+        }
+        for name, x in inputs.items():
+            centre = position_error(x, poses[:, :2], args.folds)
+            grasp = position_error(x, poses[:, 3:5], args.folds)
+            turned = np.ptp(np.unwrap(poses[:, 2])) > 1e-6
+            heading = f"{heading_error(x, poses[:, 2], args.folds):.0f}" if turned else "fixed"
+            rows.append([view, name, f"{centre:.1f}", f"{grasp:.1f}", heading])
+    spread = np.linalg.norm(poses[:, :2] - poses[:, :2].mean(0), axis=1) * 1000.0
+    print(
+        f"\n{args.task}: {len(starts)} demonstrations of {root}, first frames; encoder "
+        f"{encoder.identity}; {platform.node()}; objects {np.median(spread):.1f} mm (median) "
+        "from their mean position"
+    )
+    header = [
+        "view",
+        "input",
+        "object centre error (mm, median)",
+        "grasp point error (mm, median)",
+        "heading error (deg, median)",
+    ]
+    print("\n".join(markdown_table(header, rows)))
+
+
+if __name__ == "__main__":
+    main()
