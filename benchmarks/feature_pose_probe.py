@@ -130,6 +130,7 @@ def main() -> None:
     starts = np.flatnonzero(np.r_[True, episodes[1:] != episodes[:-1]])[: args.episodes]
     seeds = [int(s) for s in recording_meta(root)["seeds"][: len(starts)]]
     poses = object_poses(args.task, seeds)
+    turned = np.ptp(np.unwrap(poses[:, 2])) > 1e-6
     rows = []
     for view in CAMERA_NAMES:
         tokens = np.asarray(cache.views[view][starts], dtype=np.float32)
@@ -143,7 +144,6 @@ def main() -> None:
         for name, x in inputs.items():
             centre = position_error(x, poses[:, :2], args.folds)
             grasp = position_error(x, poses[:, 3:5], args.folds)
-            turned = np.ptp(np.unwrap(poses[:, 2])) > 1e-6
             heading = f"{heading_error(x, poses[:, 2], args.folds):.0f}" if turned else "fixed"
             rows.append([view, name, f"{centre:.1f}", f"{grasp:.1f}", heading])
     spread = np.linalg.norm(poses[:, :2] - poses[:, :2].mean(0), axis=1) * 1000.0

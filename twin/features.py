@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder, check_identity
-from twin.recording import SIDECAR
+from twin.recording import SIDECAR, recording_meta
 
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
 
@@ -47,8 +47,9 @@ class FeatureCache:
 
 
 def _recorded_seeds(dataset_root: Path) -> list[int] | None:
-    sidecar = Path(dataset_root) / SIDECAR
-    return json.loads(sidecar.read_text())["seeds"] if sidecar.exists() else None
+    if not (Path(dataset_root) / SIDECAR).exists():
+        return None
+    return recording_meta(dataset_root)["seeds"]
 
 
 def _cache_meta(dataset_root: Path, identity: str) -> dict | None:

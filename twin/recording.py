@@ -125,7 +125,7 @@ class Recorder:
         if (self.root / "meta" / "info.json").exists():
             if not sidecar.exists():
                 raise ValueError(f"{self.root} holds a dataset that dvrk-twin did not record")
-            self.meta = json.loads(sidecar.read_text())
+            self.meta = recording_meta(self.root)
             if self.meta["task"] != instruction:
                 raise ValueError(
                     f"{self.root} holds episodes of {self.meta['scenario']!r}; cannot append "
