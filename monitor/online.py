@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from monitor.calibration import JOINT_VIEW, joint_scores
 from monitor.scoring import MonitorModels, Scorer, SolverConfig, Window, make_scorer
 
 
@@ -30,7 +31,9 @@ class OnlineMonitor:
     `update(latents, action)` takes the latents `{view: (H, W, Z)}` of the observation at step t
     and the action commanded at step t; the window scored at step t is (history ending at t - K,
     actions t-K .. t-1, endpoint z_t), so the first score comes at step L + K - 1.
-    `thresholds[scorer][view]` turns scores into alarms (no threshold, no alarm).
+    `thresholds[scorer][view]` turns scores into alarms (no threshold, no alarm). With
+    `scales[scorer]` (`{view: scale}`, `twin.monitor_runs.score_scales`) the step also gets the
+    scorer's joint score under the view `"both"` (`monitor.calibration.joint_scores`).
     """
 
     def __init__(
@@ -39,12 +42,14 @@ class OnlineMonitor:
         scorers: list[str],
         thresholds: dict[str, dict[str, float]] | None = None,
         solver: SolverConfig | None = None,
+        scales: dict[str, dict[str, float]] | None = None,
     ) -> None:
         self.models = models.eval()
         self.scorers: dict[str, Scorer] = {
             name: make_scorer(name, models, solver) for name in scorers
         }
         self.thresholds = thresholds or {}
+        self.scales = scales or {}
         self.window = models.history + models.horizon
         self.reset()
 
@@ -63,10 +68,15 @@ class OnlineMonitor:
         result = MonitorStep(self.step)
         ready = self.step >= self.window - 1
         for name, scorer in self.scorers.items():
-            result.scores[name], result.alarms[name] = {}, {}
-            for view in self.models.views:
-                value = float(scorer.score(view, self._window(view))[0]) if ready else None
-                result.scores[name][view] = value
+            scores: dict[str, float | None] = dict.fromkeys(self.models.views)
+            if ready:
+                views = {v: float(scorer.score(v, self._window(v))[0]) for v in self.models.views}
+                scores.update(views)
+            if name in self.scales:
+                scale = self.scales[name]
+                scores[JOINT_VIEW] = float(joint_scores(views, scale)) if ready else None
+            result.scores[name], result.alarms[name] = scores, {}
+            for view, value in scores.items():
                 limit = self.thresholds.get(name, {}).get(view)
                 result.alarms[name][view] = (
                     value is not None and limit is not None and value > limit

@@ -31,8 +31,13 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         json.loads(line)["stage"] for line in (monitor / "train_log.jsonl").read_text().splitlines()
     }
     assert stages == {"vae/fixed", "vae/wrist", "world model", "logpzo", "rnd"}
-    thresholds = json.loads((monitor / "thresholds_expert.json").read_text())["thresholds"]
-    assert set(thresholds) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
+    calibration = json.loads((monitor / "thresholds_expert.json").read_text())
+    thresholds, scales = calibration["thresholds"], calibration["scales"]
+    assert set(thresholds) == set(scales) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
+    assert all(set(t) == {"fixed", "wrist", "both"} for t in thresholds.values())
+    assert all(set(s) == {"fixed", "wrist"} and min(s.values()) > 0 for s in scales.values())
+    kept = json.loads((monitor / "score_scales.json").read_text())
+    assert kept["scales"] == scales and kept["episodes_scored"] == 1
     rollouts = sorted((tmp_path / "runs" / "study").rglob("*.npz"))
     assert len(rollouts) == 1  # the calibration rollout
     stamp = rollouts[0].stat().st_mtime_ns
@@ -55,7 +60,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     assert rollouts[0].stat().st_mtime_ns == stamp  # the calibration rollout was reused, not re-run
     root = rollouts[0].parent.parent.parent
     table = list(csv.reader((root / "table.csv").open()))
-    assert table[0][:3] == ["failure mode", "wm-nc fixed", "wm-nc wrist"]
+    assert table[0][:4] == ["failure mode", "wm-nc fixed", "wm-nc wrist", "wm-nc both"]
     assert len(table) == 1 + 6 + 6  # header, six failure modes, then the other rows
     assert [row[0] for row in table[-6:]] == [
         "nominal, failed by itself (no failure injected; 0 of 1 run)",
@@ -150,6 +155,7 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     (monitor,) = (tmp_path / "artifacts" / "monitor" / "needle_pickup").iterdir()
     path = thresholds_path(monitor, "expert")
+    calibrated = json.loads(path.read_text())["rollouts"]
     assert stale_thresholds(path, None, monitor) is None  # calibrated on these very weights
     weights = monitor / WEIGHTS
     weights.write_bytes(weights.read_bytes() + b"\0")  # as if the monitor had been retrained
@@ -160,6 +166,34 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     del unrecorded["rollouts"]  # a file written before thresholds recorded their rollouts
     path.write_text(json.dumps(unrecorded))
     assert "does not say which rollouts" in str(stale_thresholds(path, None, monitor))
+    weights.write_bytes(weights.read_bytes()[:-1])
+    older = json.loads(path.read_text()) | {"rollouts": calibrated}
+    del older["scales"]  # a file written before the joint view had a threshold
+    path.write_text(json.dumps(older))
+    assert "no threshold for both views" in str(stale_thresholds(path, None, monitor))
+
+
+def test_joint_scales_are_kept_with_their_monitor(
+    tmp_path: Path, tiny_monitored: Path, tiny_encoder: Encoder, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from monitor.calibration import joint_scores
+    from twin.monitor_runs import StudySetup, score_scales
+
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    monkeypatch.chdir(tmp_path)
+    setup = StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+    path = setup.monitor_dir / "score_scales.json"
+    computed = json.loads(path.read_text())  # written by the calibration
+    marked = computed | {"scales": {"wm-nc": {"fixed": 1.0, "wrist": 2.0}}}
+    path.write_text(json.dumps(marked))
+    assert score_scales(setup) == marked["scales"]  # the same monitor's: read back, not redone
+    path.write_text(json.dumps(computed | {"monitor": "0" * 12}))  # another monitor's
+    assert score_scales(setup) == computed["scales"]  # scored again
+    (rollout,), _ = setup.collect("nominal", 200_000, 1, True, 1)  # the calibration's, stored
+    views = {v: rollout.scores["rnd"][v] for v in ("fixed", "wrist")}
+    np.testing.assert_array_equal(
+        rollout.scores["rnd"]["both"], joint_scores(views, computed["scales"]["rnd"])
+    )
 
 
 def test_time_to_detection_counts_from_the_onset() -> None:
@@ -180,10 +214,10 @@ def test_table_counts_each_set_against_its_threshold(tmp_path: Path, tiny_encode
 
     def rollout(seed: int, success: bool, onset: int, peak: float) -> Rollout:
         trace = np.array([np.nan, 0.5 * peak, peak, 0.5 * peak])
-        scores = {s: {v: trace for v in ("fixed", "wrist")} for s in SCORERS}
+        scores = {s: {v: trace for v in ("fixed", "wrist", "both")} for s in SCORERS}
         return Rollout("t/m", seed, success, onset, {}, np.zeros((4, 7)), scores)
 
-    thresholds = {s: {"fixed": 2.0, "wrist": 2.0} for s in SCORERS}
+    thresholds = {s: {"fixed": 2.0, "wrist": 2.0, "both": 2.0} for s in SCORERS}
     study = StudyRollouts(
         calibration=[rollout(0, True, -1, 1.0)],
         held_out=[rollout(1, True, -1, 3.0), rollout(2, True, -1, 1.0), rollout(3, True, -1, 1.5)],

@@ -27,6 +27,7 @@ def workdir(tmp_path_factory: pytest.TempPathFactory, tiny_monitored: Path) -> P
 @pytest.mark.parametrize("intervention", ["pause", "retract", "handoff", "none"])
 def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> None:
     out = workdir / f"run_{intervention}"
+    view = "both" if intervention == "pause" else "wrist"  # both views' joint score alarms
     result = twin(
         workdir,
         "run",
@@ -40,6 +41,8 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
         "dinov2_tiny",
         "--seed",
         "2",
+        "--view",
+        view,
         "--out",
         str(out),
         "--json",
@@ -51,8 +54,21 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
         assert (out / name).stat().st_size > 0, name
     config = json.loads((out / "config.json").read_text())
     assert config["scenario"] == "needle_pickup/needle_drop" and config["seed"] == 2
+    assert config["view"] == view and set(config["thresholds"]["wm-nc"]) == {
+        "fixed",
+        "wrist",
+        "both",
+    }
     rows = list(csv.DictReader((out / "scores.csv").open()))
-    assert len(rows) >= 60 and set(rows[0]) == {"step", "mode", "wm-nc_fixed", "wm-nc_wrist"}
+    columns = {"step", "mode", "wm-nc_fixed", "wm-nc_wrist", "wm-nc_both"}
+    assert len(rows) >= 60 and set(rows[0]) == columns
+    limit = config["thresholds"]["wm-nc"][view]
+    above = [
+        int(r["step"]) for r in rows if r[f"wm-nc_{view}"] and float(r[f"wm-nc_{view}"]) > limit
+    ]
+    assert metrics["alarm_step"] == (above[0] if above else None)  # the first score above it
+    if above:
+        assert metrics["alarm_reason"].startswith(f"wm-nc {view} score")
     assert metrics["encoder"].startswith("dinov2_tiny[random-init]@")
     assert metrics["failure_onset_step"] is None or metrics["failure_onset_step"] >= 21
     if metrics["alarm_step"] is not None and intervention != "none":

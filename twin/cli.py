@@ -350,7 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_non_negative_int, default=0)
     run.add_argument("--policy", choices=("act", "expert"), default="act", help="who drives")
     run.add_argument(
-        "--view", choices=("wrist", "fixed", "any"), default="wrist", help="alarm view"
+        "--view",
+        choices=("wrist", "fixed", "both"),
+        default="wrist",
+        help="alarm view (both: the two views' joint score, one threshold)",
     )
     run.add_argument("--scorer", choices=("wm-nc", "wm-pe", "logpzo", "rnd"), default="wm-nc")
     run.add_argument("--retract-distance", type=float, default=0.020, help="m (retract)")
@@ -514,7 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--per-mode", type=_positive_int, default=10, help="episodes per mode")
     online.add_argument("--nominal", type=_positive_int, default=10, help="nominal episodes")
     online.add_argument("--controller", choices=("act", "expert"), default="act", help="who drives")
-    online.add_argument("--view", choices=("wrist", "fixed", "any"), default="wrist")
+    online.add_argument("--view", choices=("wrist", "fixed", "both"), default="wrist")
     online.add_argument(
         "--workers", type=_positive_int, help="episode processes (default: one per CPU core)"
     )

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
 from monitor.artifacts import load_models, save_models
-from monitor.calibration import conformal_threshold
+from monitor.calibration import JOINT_VIEW, conformal_threshold, joint_scores
 from monitor.evaluation import auroc, rate_upper_bound
 from monitor.online import OnlineMonitor
 from monitor.rnd import RNDConfig
@@ -56,6 +56,11 @@ from twin.recording import recorded_action_noise, recording_meta
 from twin.tables import write_tables
 
 ALPHA = 0.05
+MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
+"""The views a threshold is calibrated for: each camera and both together."""
+SCALE_DEMOS = 20
+"""Demonstrations whose median peak score scales each view in the joint score."""
+SCALE_STATISTIC = "median episode peak"
 CALIBRATION_SEEDS, NOMINAL_SEEDS, FAILURE_SEEDS = 200_000, 300_000, 400_000
 
 
@@ -174,6 +179,14 @@ class Rollout:
                 scores,
             )
 
+    def add_joint(self, scales: dict[str, dict[str, float]]) -> None:
+        """Add each scorer's joint score (`monitor.calibration.joint_scores`) as the view
+        `"both"`, derived from the stored camera views' scores (never saved)."""
+        for scorer, scale in scales.items():
+            if scorer in self.scores:
+                views = {v: self.scores[scorer][v] for v in CAMERA_NAMES}
+                self.scores[scorer][JOINT_VIEW] = joint_scores(views, scale)
+
     def peak(self, scorer: str, view: str) -> float:
         return float(np.nanmax(self.scores[scorer][view]))
 
@@ -242,12 +255,61 @@ def policy_rollout(
 
 
 def thresholds_from(calibration: list[Rollout], alpha: float) -> dict[str, dict[str, float]]:
+    """`{scorer: {view: threshold}}` for every view of `MONITOR_VIEWS` (the rollouts need their
+    joint scores: `Rollout.add_joint`)."""
     return {
         s: {
-            v: conformal_threshold([r.peak(s, v) for r in calibration], alpha) for v in CAMERA_NAMES
+            v: conformal_threshold([r.peak(s, v) for r in calibration], alpha)
+            for v in MONITOR_VIEWS
         }
         for s in SCORERS
     }
+
+
+def score_scales(setup: StudySetup, demos: int = SCALE_DEMOS) -> dict[str, dict[str, float]]:
+    """`{scorer: {view: scale}}` for the joint score: the median over the first `demos`
+    demonstrations the monitor was trained on of each one's peak score, per scorer and camera
+    view (peaks, as the threshold is calibrated on peaks: scaled so, the two views' tails meet;
+    the median window score instead let WM-PE's fixed view, light-bodied and heavy-tailed, decide
+    alone). Fitted on the demonstrations, not on calibration rollouts, so the joint threshold's
+    guarantee holds. Kept in the monitor's folder as `score_scales.json` with the monitor
+    weights' digest; computed again when the weights or the statistic differ."""
+    path = setup.monitor_dir / "score_scales.json"
+    digest = _file_digest(setup.monitor_dir / MONITOR_WEIGHTS)
+    if path.exists():
+        stored = json.loads(path.read_text())
+        wanted = {"monitor": digest, "first_demonstrations": demos, "statistic": SCALE_STATISTIC}
+        if all(stored.get(k) == x for k, x in wanted.items()):
+            return stored["scales"]
+    latents, actions, episodes = monitor_demo_latents(setup, demos)
+    chosen = np.unique(episodes)
+    traces: dict[str, dict[str, list[np.ndarray]]] = {
+        s: {v: [] for v in CAMERA_NAMES} for s in SCORERS
+    }
+    scorers = {s: make_scorer(s, setup.monitor.models, SolverConfig()) for s in SCORERS}
+    bar = tqdm(chosen, desc="scoring demonstrations for the joint view's scales", unit="episode")
+    for episode in bar:
+        frames = torch.from_numpy(np.flatnonzero(episodes == episode))
+        for s, score in scorers.items():
+            for v in CAMERA_NAMES:
+                trace = batch_scores(score, v, latents[v][frames], actions[frames]).numpy()
+                traces[s][v].append(trace)
+    scales = {
+        s: {
+            v: float(np.median([np.nanmax(t) for t in traces[s][v] if np.isfinite(t).any()]))
+            for v in CAMERA_NAMES
+        }
+        for s in SCORERS
+    }
+    record = {
+        "monitor": digest,
+        "first_demonstrations": demos,
+        "statistic": SCALE_STATISTIC,
+        "episodes_scored": len(chosen),
+        "scales": scales,
+    }
+    path.write_text(json.dumps(record, indent=2))
+    return scales
 
 
 CONTROLLERS = ("act", "expert")
@@ -287,6 +349,14 @@ class StudySetup:
     policy_dir: Path | None
     workers: int = field(default_factory=default_workers)
     _pool: ProcessPoolExecutor | None = field(default=None, repr=False)
+    _scales: dict[str, dict[str, float]] | None = field(default=None, repr=False)
+
+    @property
+    def scales(self) -> dict[str, dict[str, float]]:
+        """The joint score's per-view scales of this setup's monitor (`score_scales`)."""
+        if self._scales is None:
+            self._scales = score_scales(self)
+        return self._scales
 
     @staticmethod
     def build(
@@ -328,9 +398,11 @@ class StudySetup:
     ) -> tuple[list[Rollout], list[Rollout]]:
         """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
         `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
-        rollouts of the other outcome. Missing rollouts run in `self.workers` processes (kept until
+        rollouts of the other outcome, with their joint scores (`Rollout.add_joint`). Missing
+        rollouts run in `self.workers` processes (kept until
         `close()`), each on one thread, so that they do not depend on how many run at once."""
         name = f"{self.task}/{scenario}"
+        scales = self.scales
         folder = self.root / "rollouts" / name.replace("/", "__")
         seeds = range(first_seed, first_seed + attempts)
         missing = ((name, seed) for seed in seeds if not (folder / f"{seed}.npz").exists())
@@ -353,6 +425,7 @@ class StudySetup:
                         rollout = next(fresh)
                         assert rollout.seed == seed, (rollout.seed, seed)
                         rollout.save(path)
+                    rollout.add_joint(scales)
                     if rollout.success == want_success:
                         kept.append(rollout)
                         bar.update(1)
@@ -459,6 +532,8 @@ def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> 
     current = rollout_key(policy_dir, monitor_dir)
     if calibrated != current:
         return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
+    if "scales" not in json.loads(path.read_text()):
+        return f"{path} has no threshold for both views together (calibrated before they had one)"
     return None
 
 
@@ -477,6 +552,7 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
         "encoder": setup.encoder.identity,
         "rollouts": setup.root.name,
         "thresholds": thresholds_from(calibration, alpha),
+        "scales": setup.scales,
     }
     out.write_text(json.dumps(record, indent=2))
     return out
@@ -558,7 +634,7 @@ def write_table(
     rule, also before the onset); the time to detection counts only alarms at or after it. The
     nominal seeds the controller failed on its own get their own row, left out of FDR and FAR."""
     cal, held, failures = study.calibration, study.held_out, study.failures
-    pairs = [(s, v) for s in SCORERS for v in CAMERA_NAMES]
+    pairs = [(s, v) for s in SCORERS for v in MONITOR_VIEWS]
     header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
 
     def detected(rollouts: list[Rollout], pair: tuple[str, str]) -> int:
@@ -669,18 +745,21 @@ def rescored_peaks(models: MonitorModels, rollout: Rollout, scorer: str) -> dict
 
 
 def monitor_demo_latents(
-    setup: StudySetup,
+    setup: StudySetup, first: int | None = None
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
-    """The demonstrations the setup's monitor was trained on, through its frozen VAEs: latents
-    `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of every frame `(N,)`."""
+    """The demonstrations the setup's monitor was trained on (all, or the `first` episodes),
+    through its frozen VAEs: latents `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of
+    every frame `(N,)`."""
     from monitor.train import demo_latents
 
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     dataset = open_dataset(Path(meta["demonstrations"]))
     cache = encode_dataset(dataset, setup.encoder)
     actions, episodes = demo_actions(dataset)
-    latents = demo_latents(setup.monitor.models.vaes, dict(cache.views))
-    return latents, torch.from_numpy(actions), episodes
+    frames = np.isin(episodes, np.unique(episodes)[:first]) if first else slice(None)
+    features = {v: np.asarray(x[frames]) for v, x in cache.views.items()}
+    latents = demo_latents(setup.monitor.models.vaes, features)
+    return latents, torch.from_numpy(actions[frames]), episodes[frames]
 
 
 def ablation_run(

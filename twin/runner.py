@@ -22,6 +22,7 @@ import numpy as np
 from intervene.controllers import JointLimits, JointSample, Pause, Retract
 from intervene.handoff import make_operator
 from intervene.supervisor import Mode, Supervisor
+from monitor.calibration import JOINT_VIEW
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, SolverConfig
 from scenarios import Scenario
@@ -46,7 +47,8 @@ from twin.video import side_by_side, write_mp4
 PSM_LIMITS = JointLimits(
     JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS
 )
-VIEW_CHOICES = ("wrist", "fixed", "any")
+VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
+"""The alarm views: one camera, or both together (`monitor.calibration.joint_scores`)."""
 HANDOFF_EXTRA_STEPS = 60
 """The operator gets 6 s beyond the policy's episode limit to finish the task."""
 
@@ -101,8 +103,11 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     parts.monitor.reset()
     budget = config.latency_budget if config.latency_budget is not None else float("inf")
     supervisor = Supervisor(config.intervene, latency_budget=budget)
-    views = CAMERA_NAMES if config.view == "any" else (config.view,)
+    view = config.view
     limits = parts.thresholds.get(config.scorer, {})
+    if view not in limits:
+        raise ValueError(f"no {config.scorer} threshold for the view {view!r}: recalibrate")
+    shown = (*CAMERA_NAMES, JOINT_VIEW) if parts.monitor.scales else CAMERA_NAMES
     rows: list[dict] = []
     frames: list[np.ndarray] = []
     latencies: list[float] = []
@@ -112,7 +117,6 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     operator = None
     action = np.append(psm.setpoint_js().position, psm.jaw.setpoint_js().position)
     rest_step = None
-    alarm_view: dict[str, str | None] = {"view": None}
 
     def monitor_step(step: int, tokens, action: np.ndarray) -> dict[str, float | None]:  # type: ignore[no-untyped-def]
         start = time.perf_counter()
@@ -123,17 +127,11 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
         result = supervisor.watch(step, "monitor", partial(parts.monitor.update, latents, action))
         latencies.append(time.perf_counter() - start)
         if result is None:
-            return {v: None for v in CAMERA_NAMES}
+            return dict.fromkeys(shown)
         score = result.scores[config.scorer]
-        alarmed = [
-            v for v in views if score[v] is not None and v in limits and score[v] > limits[v]
-        ]
-        if alarmed:
-            v = alarmed[0]
-            if supervisor.mode is Mode.NOMINAL:
-                alarm_view["view"] = v
+        if score[view] is not None and score[view] > limits[view]:
             supervisor.report(
-                step, True, f"{config.scorer} {v} score {score[v]:.3g} > {limits[v]:.3g}"
+                step, True, f"{config.scorer} {view} score {score[view]:.3g} > {limits[view]:.3g}"
             )
         return score
 
@@ -176,15 +174,15 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
             {
                 "step": step,
                 "mode": supervisor.mode.value,
-                **{f"{config.scorer}_{v}": score[v] for v in CAMERA_NAMES},
+                **{f"{config.scorer}_{v}": score[v] for v in shown},
             }
         )
-        frames.append(_annotate(obs, config.scorer, score, limits, supervisor))
+        frames.append(_annotate(obs, config.scorer, score, limits, supervisor, shown))
     flags = scenario.evaluate()
     metrics = _metrics(
         config, parts, scenario, supervisor, flags, latencies, tip_path, setpoints, rest_step
-    ) | {"alarm_view": alarm_view["view"]}
-    _write(out, config, parts, metrics, rows, frames, limits)
+    )
+    _write(out, config, parts, metrics, rows, frames, limits, shown)
     scenario.close()
     return metrics
 
@@ -271,10 +269,10 @@ def _metrics(
     }
 
 
-def _annotate(obs, scorer, score, limits, supervisor) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _annotate(obs, scorer, score, limits, supervisor, shown) -> np.ndarray:  # type: ignore[no-untyped-def]
     frame = side_by_side(obs[f"observation.images.{v}"] for v in CAMERA_NAMES)
     strip = np.full((40, frame.shape[1], 3), 255, dtype=np.uint8)
-    for i, view in enumerate(CAMERA_NAMES):
+    for i, view in enumerate(shown):
         value = score[view]
         text = (
             f"{scorer} {view}: "
@@ -284,7 +282,7 @@ def _annotate(obs, scorer, score, limits, supervisor) -> np.ndarray:  # type: ig
         cv2.putText(
             strip,
             text,
-            (6 + 224 * i, 25),
+            (6 + frame.shape[1] * i // len(shown), 25),
             cv2.FONT_HERSHEY_SIMPLEX,
             0.42,
             (0, 0, 0),
@@ -301,7 +299,7 @@ def _annotate(obs, scorer, score, limits, supervisor) -> np.ndarray:  # type: ig
     return image
 
 
-def _write(out, config, parts, metrics, rows, frames, limits) -> None:  # type: ignore[no-untyped-def]
+def _write(out, config, parts, metrics, rows, frames, limits, shown) -> None:  # type: ignore[no-untyped-def]
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
         json.dumps(
@@ -320,8 +318,8 @@ def _write(out, config, parts, metrics, rows, frames, limits) -> None:  # type: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.2), sharex=True)
-    for ax, view in zip(axes, CAMERA_NAMES, strict=True):
+    fig, axes = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.2), sharex=True)
+    for ax, view in zip(axes, shown, strict=True):
         values = [
             np.nan if r[f"{config.scorer}_{view}"] is None else r[f"{config.scorer}_{view}"]
             for r in rows
@@ -335,7 +333,7 @@ def _write(out, config, parts, metrics, rows, frames, limits) -> None:  # type: 
             )
         if metrics["alarm_step"] is not None:
             ax.axvline(metrics["alarm_step"], color="red", ls="-", label="alarm")
-        ax.set_title(f"{view} view")
+        ax.set_title("both views (joint)" if view == JOINT_VIEW else f"{view} view")
         ax.set_xlim(0, len(rows))
         ax.set_xlabel("control step (0.1 s)")
     axes[0].legend(fontsize=7)
@@ -391,11 +389,14 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     built = build_missing(task, encoder, config.policy, demonstrations)
     policy = load_policies([built.policy_dir], encoder.identity) if config.policy == "act" else None
     models = load_models(built.monitor_dir, encoder.identity)
-    thresholds = json.loads(built.thresholds.read_text())["thresholds"]
-    monitor = OnlineMonitor(models, [config.scorer], solver=SolverConfig())
+    calibration = json.loads(built.thresholds.read_text())
+    scales = calibration["scales"][config.scorer]
+    monitor = OnlineMonitor(
+        models, [config.scorer], solver=SolverConfig(), scales={config.scorer: scales}
+    )
     artifacts = {
         "policy": str(built.policy_dir) if policy else "scripted expert",
         "monitor": str(built.monitor_dir),
         "thresholds": str(built.thresholds),
     }
-    return RunParts(encoder, Controller(policy), monitor, thresholds, artifacts)
+    return RunParts(encoder, Controller(policy), monitor, calibration["thresholds"], artifacts)
