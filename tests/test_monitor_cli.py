@@ -124,16 +124,22 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     )
 
 
-def test_rollouts_in_two_processes_equal_rollouts_in_one(
+@pytest.fixture
+def expert_setup(  # type: ignore[no-untyped-def]
     tmp_path: Path, tiny_monitored: Path, tiny_encoder: Encoder, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    from dataclasses import replace
-
+):
+    """The expert's `StudySetup` in a copy of the monitored folder, the working directory."""
     from twin.monitor_runs import StudySetup
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)
-    setup = StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+    return StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+
+
+def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_setup) -> None:  # type: ignore[no-untyped-def]
+    from dataclasses import replace
+
+    setup = expert_setup
     runs = {}
     for workers in (1, 2):
         with replace(setup, root=tmp_path / f"workers{workers}", workers=workers) as one:
@@ -173,15 +179,11 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     assert "no threshold for both views" in str(stale_thresholds(path, None, monitor))
 
 
-def test_joint_scales_are_kept_with_their_monitor(
-    tmp_path: Path, tiny_monitored: Path, tiny_encoder: Encoder, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_joint_scales_are_kept_with_their_monitor(expert_setup) -> None:  # type: ignore[no-untyped-def]
     from monitor.calibration import joint_scores
-    from twin.monitor_runs import StudySetup, score_scales
+    from twin.monitor_runs import score_scales
 
-    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
-    monkeypatch.chdir(tmp_path)
-    setup = StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+    setup = expert_setup
     path = setup.monitor_dir / "score_scales.json"
     computed = json.loads(path.read_text())  # written by the calibration
     marked = computed | {"scales": {"wm-nc": {"fixed": 1.0, "wrist": 2.0}}}
