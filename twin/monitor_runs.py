@@ -399,8 +399,8 @@ class StudySetup:
         """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
         `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
         rollouts of the other outcome, with their joint scores (`Rollout.add_joint`). Missing
-        rollouts run in `self.workers` processes (kept until
-        `close()`), each on one thread, so that they do not depend on how many run at once."""
+        rollouts run in `self.workers` processes (kept until `close()`), each on one thread, so
+        that they do not depend on how many run at once."""
         name = f"{self.task}/{scenario}"
         scales = self.scales
         folder = self.root / "rollouts" / name.replace("/", "__")

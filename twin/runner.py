@@ -96,6 +96,10 @@ def _intervention(kind: str, distance: float) -> Pause | Retract:
 
 def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     """Run one episode, write the run folder, return the metrics."""
+    view = config.view
+    limits = parts.thresholds.get(config.scorer, {})
+    if view not in limits:
+        raise ValueError(f"no {config.scorer} threshold for the view {view!r}: recalibrate")
     scenario = Scenario(config.scenario)
     world = scenario.reset(config.seed)
     psm = world.psm
@@ -103,10 +107,6 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     parts.monitor.reset()
     budget = config.latency_budget if config.latency_budget is not None else float("inf")
     supervisor = Supervisor(config.intervene, latency_budget=budget)
-    view = config.view
-    limits = parts.thresholds.get(config.scorer, {})
-    if view not in limits:
-        raise ValueError(f"no {config.scorer} threshold for the view {view!r}: recalibrate")
     shown = (*CAMERA_NAMES, JOINT_VIEW) if parts.monitor.scales else CAMERA_NAMES
     rows: list[dict] = []
     frames: list[np.ndarray] = []
