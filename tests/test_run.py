@@ -143,6 +143,7 @@ def test_study_online_writes_its_table(workdir: Path) -> None:
     )
     assert result.returncode == 0, result.stderr[-3000:]
     tables = list((workdir / "runs" / "study_online").rglob("table.csv"))
+    assert tables[0].parent.name == "wm-nc_wrist"  # another scorer or view: other episodes
     rows = list(csv.DictReader(tables[0].open()))
     assert [r["scenario"] for r in rows][:2] == ["nominal", "blood_occlusion"] and len(rows) == 7
     assert (tables[0].parent / "ttd.png").stat().st_size > 0

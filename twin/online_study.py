@@ -85,7 +85,8 @@ def online_study(
     parts = parts_for(base)
     policy_dir = Path(parts.artifacts["policy"]) if parts.controller.policy else None
     key = rollout_key(policy_dir, Path(parts.artifacts["monitor"]))
-    root = Path("runs") / "study_online" / task / slug(parts.encoder.identity) / key
+    alarm = f"{base.scorer}_{base.view}"  # episodes of another scorer or view are other episodes
+    root = Path("runs") / "study_online" / task / slug(parts.encoder.identity) / key / alarm
     modes = ["nominal", *failure_names(task)]
     plan: dict[tuple[str, str], list[Episode]] = {}
     for intervention in interventions:
