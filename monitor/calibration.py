@@ -45,6 +45,5 @@ def joint_scores(
     rollouts) this is one more score per step, so its conformal threshold keeps a new success's
     false-alarm rate within alpha for the two views together, where an alarm from either view's
     own threshold only keeps it within 2 alpha."""
-    ratios = [np.asarray(scores[v], dtype=float) / scales[v] for v in scales]
-    joint = np.max(np.stack(ratios), axis=0)
-    return np.where(np.any(np.isnan(np.stack(ratios)), axis=0), np.nan, joint)
+    ratios = np.stack([np.asarray(scores[v], dtype=float) / scales[v] for v in scales])
+    return np.where(np.any(np.isnan(ratios), axis=0), np.nan, np.max(ratios, axis=0))
