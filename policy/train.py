@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from policy.dino_act import DinoACTPolicy, PolicySize, Processor, new_policy
+from policy.dino_act import DinoACTPolicy, LoadedPolicy, PolicySize, Processor, new_policy
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 
 
@@ -119,16 +119,21 @@ def run_training(
     config: TrainConfig,
     log_path: Path | None = None,
     on_step: Callable[[], None] | None = None,
+    init: LoadedPolicy | None = None,
 ) -> TrainResult:
-    """Train a fresh DINOv2-ACT on `demos`; writes one JSON line per step to `log_path` and
-    calls `on_step()` before every step."""
+    """Train DINOv2-ACT on `demos`: a fresh one, or (`init`, of the same `size`) a trained
+    checkpoint continued with its own normalisation statistics and a fresh optimiser state.
+    Writes one JSON line per step to `log_path` and calls `on_step()` before every step."""
     if config.state_noise is None:
         raise ValueError("TrainConfig.state_noise is None: give the task's default (0: none)")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    policy, preprocessor, postprocessor = new_policy(
-        demos.fixed.shape[-1], demos.fixed.shape[1:3], size, stats_of(demos)
-    )
+    if init is None:
+        policy, preprocessor, postprocessor = new_policy(
+            demos.fixed.shape[-1], demos.fixed.shape[1:3], size, stats_of(demos)
+        )
+    else:
+        policy, preprocessor, postprocessor = init.policy, init.preprocessor, init.postprocessor
     policy.train()
     optimizer = torch.optim.AdamW(
         policy.get_optim_params(), lr=config.lr, weight_decay=config.weight_decay

@@ -278,6 +278,44 @@ def test_an_ensemble_trains_its_members_once_and_loads_as_one_policy(
         load_policies([folder], tiny_encoder.identity)
 
 
+def test_a_training_goes_on_from_a_checkpoint(
+    tmp_path: Path, one_demo: Path, tiny_encoder: Encoder
+) -> None:
+    def train(out: str, config: TrainConfig, **kwargs: object) -> Path:
+        kwargs.setdefault("size", TINY)
+        return train_policy_run(
+            "needle_pickup",
+            demos=one_demo,
+            episodes=1,
+            out=tmp_path / out,
+            encoder=tiny_encoder,
+            config=config,
+            **kwargs,  # type: ignore[arg-type]
+        )
+
+    first = train("first", TrainConfig(steps=2, batch_size=4))
+    assert json.loads((first / "twin_policy.json").read_text())["total_steps"] == 2
+    # a vanishing learning rate: the continued training starts from, and so keeps, the weights
+    again = train("again", TrainConfig(steps=1, batch_size=4, lr=1e-12), init=first)
+    before = load_policy(first, tiny_encoder.identity).policy.state_dict()
+    after = load_policy(again, tiny_encoder.identity).policy.state_dict()
+    assert before.keys() == after.keys()
+    for name, weight in before.items():
+        torch.testing.assert_close(after[name], weight, atol=1e-6, rtol=0)
+    meta = json.loads((again / "twin_policy.json").read_text())
+    assert meta["initialised_from"]["checkpoint"] == str(first)
+    assert meta["initialised_from"]["steps"] == 2 and meta["total_steps"] == 3
+    third = train("third", TrainConfig(steps=2, batch_size=4), init=again)
+    assert json.loads((third / "twin_policy.json").read_text())["total_steps"] == 5
+    fresh = load_policy(first, tiny_encoder.identity).policy.state_dict()
+    moved = load_policy(third, tiny_encoder.identity).policy.state_dict()
+    assert any(not torch.equal(moved[name], fresh[name]) for name in fresh)
+    with pytest.raises(ValueError, match="keeps its checkpoint's size"):
+        train("other", TrainConfig(steps=1), init=first, size=PolicySize(dim_model=32))
+    with pytest.raises(ValueError, match="is one policy, not 2"):
+        train("two", TrainConfig(steps=1), init=first, members=2)
+
+
 def test_evaluation_in_two_processes_equals_evaluation_in_one(
     tmp_path: Path, demos: Demonstrations, tiny_encoder: Encoder
 ) -> None:

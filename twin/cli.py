@@ -163,6 +163,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         size=_policy_size(args.size, args.token_merge),
         config=config,
         members=args.members,
+        init=args.init_from,
     )
     print(f"policy for {args.task} written to {out} (encoder {encoder.identity})")
     return 0
@@ -431,6 +432,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("stack", "mean"),  # policy.dino_act.TOKEN_MERGES (not imported: lerobot is slow)
         help="how each 2x2 block of patches becomes one token: its channels averaged (default) "
         "or stacked",
+    )
+    train_policy.add_argument(
+        "--init-from",
+        type=Path,
+        metavar="CKPT",
+        help="go on training this checkpoint (one training of the same size and encoder; its "
+        "normalisation kept) for --steps more steps instead of starting afresh",
     )
     train_policy.set_defaults(handler=_cmd_train_policy)
 
