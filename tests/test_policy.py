@@ -314,6 +314,8 @@ def test_a_training_goes_on_from_a_checkpoint(
         train("other", TrainConfig(steps=1), init=first, size=PolicySize(dim_model=32))
     with pytest.raises(ValueError, match="is one policy, not 2"):
         train("two", TrainConfig(steps=1), init=first, members=2)
+    with pytest.raises(ValueError, match="is the checkpoint to go on from"):
+        train("first", TrainConfig(steps=1), init=first)
 
 
 def test_evaluation_in_two_processes_equals_evaluation_in_one(

@@ -188,10 +188,14 @@ def train_policy_run(
                 f"{init} was trained with size {initial.meta.get('size')}, not {asdict(size)}: a "
                 "continued training keeps its checkpoint's size"
             )
+    out = out or default_checkpoint(task, encoder.identity)
+    if init is not None and out.resolve() == Path(init).resolve():
+        raise ValueError(
+            f"{out} is the checkpoint to go on from; give another --out for the new one"
+        )
     demos = demos or default_policy_demos(task)
     count = ensure_demos(task, demos, episodes, policy_action_noise(task))
     data = load_demonstrations(demos, encoder)
-    out = out or default_checkpoint(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
     config = with_task_defaults(task, config)
     meta = {
