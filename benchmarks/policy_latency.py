@@ -1,5 +1,6 @@
 """Per-step latency of the closed loop on this machine: render both views, encode both views
-(one batched call), DINOv2-ACT `select_action`; plus the encoder's bf16-vs-fp32 agreement.
+(one batched call), DINOv2-ACT `select_action`; plus the encoder's bf16-vs-fp32 agreement and the
+speed of the dtype this machine does not default to (bf16 only where the CPU has it natively).
 
     .venv/bin/python benchmarks/policy_latency.py [--steps 200] [--checkpoint DIR]
 
@@ -32,8 +33,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--checkpoint", help="a trained policy (default: fresh default-size one)")
     args = parser.parse_args()
-    encoders = {dtype: Encoder.quiet(dtype=dtype) for dtype in (torch.float32, torch.bfloat16)}
-    encoder = encoders[torch.bfloat16]
+    encoder = Encoder.quiet()  # bf16 where the CPU has it natively, fp32 elsewhere
+    other_dtype = torch.float32 if encoder.dtype == torch.bfloat16 else torch.bfloat16
+    other = Encoder.quiet(dtype=other_dtype)
     if args.checkpoint:
         acting = load_policies([args.checkpoint], encoder.identity)
     else:
@@ -47,7 +49,7 @@ def main() -> None:
     scenario = Scenario("ring_over_post")
     scenario.reset(0)
     times: dict[str, list[float]] = {"render": [], "encode": [], "policy": [], "encode+policy": []}
-    agreement, fp32_times = [], []
+    agreement, other_times = [], []
     for step in range(args.steps):
         t0 = time.perf_counter()
         obs = scenario.observe()
@@ -60,10 +62,8 @@ def main() -> None:
             times[key].append(value)
         if step % 10 == 0:
             t4 = time.perf_counter()
-            reference = encoders[torch.float32].encode_views(
-                [obs[OBS_IMAGE_FIXED], obs[OBS_IMAGE_WRIST]]
-            )
-            fp32_times.append(time.perf_counter() - t4)
+            reference = other.encode_views([obs[OBS_IMAGE_FIXED], obs[OBS_IMAGE_WRIST]])
+            other_times.append(time.perf_counter() - t4)
             agreement.append(
                 float(
                     torch.nn.functional.cosine_similarity(
@@ -82,10 +82,14 @@ def main() -> None:
     print("\n| stage | median ms | p95 ms |\n|---|---|---|")
     for key, values in times.items():
         print(f"| {key} | {ms(values)} |")
-    print("\n| encoder dtype (both views, one call) | median ms | p95 ms | cosine to fp32 (mean) |")
+    print(
+        "\n| encoder dtype (both views, one call) | median ms | p95 ms | cosine bf16-fp32 (mean) |"
+    )
     print("|---|---|---|---|")
-    print(f"| fp32 | {ms(fp32_times)} | 1 |")
-    print(f"| bf16 (default) | {ms(times['encode'])} | {np.mean(agreement):.6f} |")
+    cosine = f"{np.mean(agreement):.6f}"
+    default = str(encoder.dtype).removeprefix("torch.")
+    print(f"| {default} (default here) | {ms(times['encode'])} | {cosine} |")
+    print(f"| {str(other_dtype).removeprefix('torch.')} | {ms(other_times)} | {cosine} |")
 
 
 if __name__ == "__main__":

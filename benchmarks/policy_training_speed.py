@@ -4,8 +4,8 @@ autocast, on random features of the encoder's shape (the speed does not depend o
     .venv/bin/python benchmarks/policy_training_speed.py --steps 30 --threads 1
 
 Prints a markdown table: median and p95 step time per precision (the first 5 steps are warm-up),
-and the speed-up of bf16. One thread is what a policy gets in the first build (it trains beside
-the monitor).
+and the speed-up of bf16 (below 1 where the CPU has no native bf16: there fp32 is the default).
+One thread is what a policy gets in the first build (it trains beside the monitor).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import torch
 
 from policy.dino_act import PolicySize
 from policy.train import Demonstrations, TrainConfig, run_training
+from twin.encoder import native_bf16
 
 
 def synthetic_demos(frames: int, channels: int, seed: int) -> Demonstrations:
@@ -46,7 +47,11 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     demos = synthetic_demos(400, 384, seed=0)
-    print(f"machine: {platform.node()} ({os.cpu_count()} CPUs), {args.threads} torch thread(s)")
+    default = "bf16 autocast" if TrainConfig().bf16 else "fp32"
+    print(
+        f"machine: {platform.node()} ({os.cpu_count()} CPUs), {args.threads} torch thread(s), "
+        f"native bf16: {native_bf16()} (default here: {default})"
+    )
     print("| precision | median s / step | p95 s / step | speed-up |")
     print("|---|---|---|---|")
     base = None

@@ -6,7 +6,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from policy.dino_act import DinoACTPolicy, LoadedPolicy, PolicySize, Processor, new_policy
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.encoder import native_bf16
 
 
 @dataclass(frozen=True)
@@ -34,9 +35,10 @@ class TrainConfig:
     already is, so that it must read the object's place from the views instead of continuing the
     motion its own state suggests; it helps on one task and hurts on another (README, "Why the
     state is noised")."""
-    bf16: bool = True
-    """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32): 1.7x faster
-    steps on this machine's AMX cores (`benchmarks/policy_training_speed.py`)."""
+    bf16: bool = field(default_factory=native_bf16)
+    """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32). By default only
+    on a CPU with native bf16: 1.7x faster steps on AMX cores, 2.5x slower where torch emulates
+    it (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
         noise = self.state_noise

@@ -7,8 +7,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+import torch
 
 from twin.constants import JOINT_LOWER, JOINT_UPPER
+
+
+def pretend_native_bf16(monkeypatch: pytest.MonkeyPatch, native: bool) -> None:
+    """Make torch report a CPU with (or without) native bf16 (AVX512-BF16, AMX tiles)."""
+    for check in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"):
+        monkeypatch.setattr(torch.cpu, check, lambda: native)
 
 
 def random_joints(rng: np.random.Generator, n: int, margin: float = 0.05) -> np.ndarray:

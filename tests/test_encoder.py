@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import pretend_native_bf16
 from safetensors.torch import save_file
 
 from twin.encoder import (
@@ -15,6 +16,7 @@ from twin.encoder import (
     Encoder,
     EncoderWeightsError,
     check_identity,
+    native_bf16,
 )
 from twin.registry import UnknownNameError
 
@@ -28,6 +30,21 @@ def test_the_default_is_vit_small_patch14_dinov2_returning_16x16x384() -> None:
     tokens = encoder.encode_views(list(views))
     assert tokens.shape == (2, 16, 16, 384) and tokens.dtype == torch.float32
     assert not any(p.requires_grad for p in encoder.parameters())
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bf16_weights_only_where_the_cpu_computes_bf16_natively(
+    monkeypatch: pytest.MonkeyPatch, native: bool
+) -> None:
+    pretend_native_bf16(monkeypatch, native)
+    assert native_bf16() is native
+    expected = torch.bfloat16 if native else torch.float32
+    encoder = Encoder.quiet("dinov2_tiny")
+    assert encoder.dtype == expected
+    assert {p.dtype for p in encoder.vit.parameters()} == {expected}
+    forced = Encoder.quiet("dinov2_tiny", dtype=torch.float32)
+    assert {p.dtype for p in forced.vit.parameters()} == {torch.float32}
+    assert forced.identity == encoder.identity  # the identity names the weights, not the dtype
 
 
 def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import run_twin
+from helpers import pretend_native_bf16, run_twin
 
 from policy.dino_act import (
     TINY,
@@ -88,6 +88,15 @@ def test_appended_episodes_are_encoded_alone(
     fresh = tiny_encoder(frame["observation.images.wrist"][None])[0]
     cached = torch.from_numpy(grown.views["wrist"][90].astype(np.float32))
     torch.testing.assert_close(cached, fresh, atol=2e-3, rtol=2e-3)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_training_autocasts_to_bf16_only_where_the_cpu_computes_it_natively(
+    monkeypatch: pytest.MonkeyPatch, native: bool
+) -> None:
+    pretend_native_bf16(monkeypatch, native)
+    assert TrainConfig().bf16 is native
+    assert TrainConfig(bf16=not native).bf16 is not native
 
 
 def test_chunks_pad_past_the_episode_end(demos: Demonstrations) -> None:

@@ -60,6 +60,19 @@ class EncoderSpec:
 ENCODERS: Registry[EncoderSpec] = Registry("encoder")
 
 
+def native_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX tiles). Only there are bf16
+    weights faster than fp32; elsewhere torch emulates bf16 and it is slower (README, "The visual
+    encoder and its weights")."""
+    checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
+
+
+def default_dtype() -> torch.dtype:
+    """The encoder's weights by default: bf16 on a CPU with native bf16, fp32 elsewhere."""
+    return torch.bfloat16 if native_bf16() else torch.float32
+
+
 def _register(spec: EncoderSpec) -> None:
     ENCODERS.register(spec.name)(spec)
 
@@ -156,14 +169,15 @@ class Encoder(torch.nn.Module):
 
     `identity` names the encoder and its weights, e.g. `dinov2_vits14[lvd142m]@1a2b3c4d5e6f` or
     `dinov2_vits14[random-init]@...`; `pretrained` is False for the seeded initialisation;
-    `Encoder.from_spec(e.spec)` builds the same encoder again (in another process).
+    `Encoder.from_spec(e.spec)` builds the same encoder again (in another process). `dtype` is
+    its weights' (None: `default_dtype()`, bf16 where the CPU has it natively).
     """
 
     def __init__(
         self,
         name: str = "dinov2_vits14",
         weights: str | Path | None = None,
-        dtype: torch.dtype = torch.bfloat16,
+        dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
         spec = ENCODERS.get(name)
@@ -191,8 +205,8 @@ class Encoder(torch.nn.Module):
             )
             warnings.warn(message, stacklevel=2)
         self.vit.eval().requires_grad_(False)
-        self.vit.to(dtype)
-        self.dtype = dtype
+        self.dtype = dtype if dtype is not None else default_dtype()
+        self.vit.to(self.dtype)
         grid = self.vit.patch_embed.grid_size
         self.grid: tuple[int, int] = (int(grid[0]), int(grid[1]))
         self.dim: int = int(self.vit.embed_dim)
@@ -210,7 +224,7 @@ class Encoder(torch.nn.Module):
     def quiet(
         name: str = "dinov2_vits14",
         weights: str | Path | None = None,
-        dtype: torch.dtype = torch.bfloat16,
+        dtype: torch.dtype | None = None,
     ) -> Encoder:
         """The encoder without the missing-weights warning, for a caller that names its
         `identity` with every result it prints (benchmarks) or whose process has warned."""
