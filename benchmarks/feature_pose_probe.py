@@ -1,43 +1,53 @@
-"""Can the object's pose be read off the views? Linear probes from the first frame of recorded
-demonstrations to where the object lies and how it is turned.
+"""Can the object's pose be read off the views? Linear and Gaussian-kernel probes from the first
+frame of recorded demonstrations to where the object lies and how it is turned.
 
     .venv/bin/python benchmarks/feature_pose_probe.py --task needle_pickup [--demos DIR]
         [--episodes 200] [--folds 5]
 
 At an episode's first frame the arm is at its fixed start pose, so only the views tell where the
-object is. For every episode of the demonstrations (`twin demo` folder with its feature cache) the
-scene of its seed is rebuilt to read the object's position, heading (yaw) and grasp point (where
-the expert closes the jaws: the needle's arc middle, 8 mm from its centre); ridge regressions
-(linear kernel, the ridge strength chosen by an inner cross-validation on each training fold)
-predict them from the frame's encoder features of each view (all 16x16 patch tokens, and averaged
-2x2 as the policy's tokens are) and, for reference, from the view's pixels (RGB, 4x4 averaged to
-56x56). Printed per input: the median held-out error of the centre and the grasp point (mm) and
-of the heading (degrees, predicted as its cosine and sine; a guess of the mean heading errs by 90
-degrees on a heading uniform over a full turn; `fixed` for a task that does not turn its object),
-over `--folds` outer folds. A probe is linear and the policy is not: what a probe reads is in the
-inputs, what it misses may still be there, read nonlinearly.
+object is. For every episode of the demonstrations (a `twin demo` folder; its first frames are
+encoded here and rounded to float16 as the feature cache stores them) the scene of its seed is
+rebuilt to read the object's position, heading (yaw) and grasp point (where the expert closes the
+jaws: the needle's arc middle, 8 mm from its centre); kernel ridge regressions (a linear kernel,
+and a Gaussian one, a nonlinear read-out; the width and the ridge strength chosen by an inner
+cross-validation on each training fold) predict them from the frame's encoder features of each view
+(all 16x16 patch tokens, and averaged 2x2 as the policy's tokens are) and, for reference, from the
+view's pixels (RGB, 224x224 and averaged to 56x56, 28x28 and 14x14). Printed per input and kernel:
+the median held-out error of the centre and the grasp point (mm) and of the heading (degrees,
+predicted as its cosine and sine; a guess of the mean heading errs by 90 degrees on a heading
+uniform over a full turn; `fixed` for a task that does not turn its object), over `--folds` outer
+folds. What a probe reads is in the inputs; what both kernels miss may still be there for a model
+that learns its own read-out from more examples.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import platform
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch.nn.functional import avg_pool2d
 
 from scenarios import Scenario
 from twin.arm import link_pose
 from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder
-from twin.features import VIEW_KEYS, encode_dataset
+from twin.features import VIEW_KEYS
 from twin.policy_runs import default_demos, demo_actions, open_dataset
 from twin.recording import recording_meta
 from twin.tables import markdown_table
 
 RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 """Ridge strengths tried, relative to the mean diagonal of the training kernel."""
+PIXEL_POOLS = (1, 4, 8, 16)
+"""The pixels, for reference, as they are and averaged over 4x4, 8x8 and 16x16 cells (224, 56,
+28 and 14 pixels square): the coarser, the smoother the picture of a thin needle."""
+KERNELS: dict[str, tuple[float, ...]] = {"linear": (0.0,), "rbf": (0.5, 1.0, 2.0)}
+"""Kernels and their widths tried (RBF: relative to the median distance between training inputs;
+the linear kernel has none)."""
 
 
 def object_poses(task: str, seeds: list[int]) -> np.ndarray:
@@ -57,52 +67,70 @@ def object_poses(task: str, seeds: list[int]) -> np.ndarray:
     return np.asarray(poses)
 
 
+def kernel_pair(a: np.ndarray, b: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """The training kernel `(n, n)` of `a (n, d)` and the cross kernel `(m, n)` of `b (m, d)`:
+    linear for `width` 0, else Gaussian of that width relative to the median distance in `a`."""
+    if width == 0.0:
+        return a @ a.T, b @ a.T
+    norms_a, norms_b = (a * a).sum(1), (b * b).sum(1)
+    within = np.maximum(norms_a[:, None] + norms_a[None] - 2 * a @ a.T, 0.0)
+    across = np.maximum(norms_b[:, None] + norms_a[None] - 2 * b @ a.T, 0.0)
+    scale = 2.0 * width**2 * float(np.median(within[np.triu_indices(len(a), 1)]))
+    return np.exp(-within / scale), np.exp(-across / scale)
+
+
 def ridge_predict(
-    train: np.ndarray, y: np.ndarray, test: np.ndarray, ridges: tuple[float, ...]
+    train: np.ndarray, y: np.ndarray, test: np.ndarray, settings: list[tuple[float, float]]
 ) -> list[np.ndarray]:
-    """Kernel ridge regression with a linear kernel on standardised inputs, one prediction
-    `(m, k)` per ridge strength: `train (n, d)`, `y (n, k)`, `test (m, d)`."""
+    """Kernel ridge regression on standardised inputs, one prediction `(m, k)` per setting
+    `(kernel width, ridge strength)`: `train (n, d)`, `y (n, k)`, `test (m, d)`."""
     mean, std = train.mean(0), train.std(0) + 1e-6
     a, b = (train - mean) / std, (test - mean) / std
-    kernel, cross = a @ a.T, b @ a.T
     offset = y.mean(0)
-    size = float(np.trace(kernel)) / len(a)
-    return [
-        cross @ np.linalg.solve(kernel + ridge * size * np.eye(len(a)), y - offset) + offset
-        for ridge in ridges
-    ]
+    pairs = {width: kernel_pair(a, b, width) for width in {w for w, _ in settings}}
+    predictions = []
+    for width, ridge in settings:
+        kernel, cross = pairs[width]
+        size = float(np.trace(kernel)) / len(a)
+        solved = np.linalg.solve(kernel + ridge * size * np.eye(len(a)), y - offset)
+        predictions.append(cross @ solved + offset)
+    return predictions
 
 
 def folds_of(n: int, folds: int, rng: np.random.Generator) -> list[np.ndarray]:
     return np.array_split(rng.permutation(n), folds)
 
 
-def cross_validated(x: np.ndarray, y: np.ndarray, folds: int, seed: int = 0) -> np.ndarray:
-    """Held-out predictions `(n, k)` of `y` from `x`, the ridge chosen per outer fold by an inner
-    cross-validation on its training part."""
+def cross_validated(
+    x: np.ndarray, y: np.ndarray, folds: int, kernel: str, seed: int = 0
+) -> np.ndarray:
+    """Held-out predictions `(n, k)` of `y` from `x`, the kernel's width and the ridge chosen per
+    outer fold by an inner cross-validation on its training part."""
+    settings = [(width, ridge) for width in KERNELS[kernel] for ridge in RIDGES]
     rng = np.random.default_rng(seed)
     predicted = np.zeros_like(y)
     for test in folds_of(len(x), folds, rng):
         train = np.setdiff1d(np.arange(len(x)), test)
-        errors = np.zeros(len(RIDGES))
+        errors = np.zeros(len(settings))
         for held in folds_of(len(train), folds - 1, rng):
             fit = np.setdiff1d(np.arange(len(train)), held)
-            guesses = ridge_predict(x[train[fit]], y[train[fit]], x[train[held]], RIDGES)
+            guesses = ridge_predict(x[train[fit]], y[train[fit]], x[train[held]], settings)
             errors += [float(((g - y[train[held]]) ** 2).sum()) for g in guesses]
-        best = RIDGES[int(np.argmin(errors))]
-        predicted[test] = ridge_predict(x[train], y[train], x[test], (best,))[0]
+        best = settings[int(np.argmin(errors))]
+        predicted[test] = ridge_predict(x[train], y[train], x[test], [best])[0]
     return predicted
 
 
-def position_error(x: np.ndarray, points: np.ndarray, folds: int) -> float:
+def position_error(x: np.ndarray, points: np.ndarray, folds: int, kernel: str) -> float:
     """Median held-out error (mm) of a probe on `x (n, d)` for the points `(n, 2)` (m)."""
-    predicted = cross_validated(x, points * 1000.0, folds)
+    predicted = cross_validated(x, points * 1000.0, folds, kernel)
     return float(np.median(np.linalg.norm(predicted - points * 1000.0, axis=1)))
 
 
-def heading_error(x: np.ndarray, yaw: np.ndarray, folds: int) -> float:
+def heading_error(x: np.ndarray, yaw: np.ndarray, folds: int, kernel: str) -> float:
     """Median held-out error (degrees) of a probe on `x (n, d)` for the headings `(n,)`."""
-    predicted = cross_validated(x, np.stack([np.cos(yaw), np.sin(yaw)], axis=1), folds)
+    unit = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    predicted = cross_validated(x, unit, folds, kernel)
     angle = np.arctan2(predicted[:, 1], predicted[:, 0]) - yaw
     return float(np.degrees(np.median(np.abs((angle + np.pi) % (2 * np.pi) - np.pi))))
 
@@ -125,7 +153,6 @@ def main() -> None:
     root = args.demos or default_demos(args.task)
     encoder = Encoder.quiet("dinov2_vits14", args.encoder_weights)
     dataset = open_dataset(root)
-    cache = encode_dataset(dataset, encoder)
     _, episodes = demo_actions(dataset)
     starts = np.flatnonzero(np.r_[True, episodes[1:] != episodes[:-1]])[: args.episodes]
     seeds = [int(s) for s in recording_meta(root)["seeds"][: len(starts)]]
@@ -133,19 +160,23 @@ def main() -> None:
     turned = np.ptp(np.unwrap(poses[:, 2])) > 1e-6
     rows = []
     for view in CAMERA_NAMES:
-        tokens = np.asarray(cache.views[view][starts], dtype=np.float32)
         images = torch.stack([dataset[int(i)][VIEW_KEYS[view]] for i in starts]).float()
-        pixels = torch.nn.functional.avg_pool2d(images, 4).flatten(1).numpy()
+        tokens = torch.cat([encoder(batch) for batch in images.split(16)]).numpy()
+        tokens = tokens.astype(np.float16).astype(np.float32)  # as the cache stores them
+        side = images.shape[-1]
         inputs = {
-            "pixels (56x56 RGB)": pixels,
+            f"pixels ({side // k}x{side // k} RGB)": avg_pool2d(images, k).flatten(1).numpy()
+            for k in PIXEL_POOLS
+        } | {
             "features, every patch token": tokens.reshape(len(tokens), -1),
             "features, 2x2 tokens averaged (the policy's)": pooled(tokens, 2),
         }
-        for name, x in inputs.items():
-            centre = position_error(x, poses[:, :2], args.folds)
-            grasp = position_error(x, poses[:, 3:5], args.folds)
-            heading = f"{heading_error(x, poses[:, 2], args.folds):.0f}" if turned else "fixed"
-            rows.append([view, name, f"{centre:.1f}", f"{grasp:.1f}", heading])
+        for (name, x), kernel in itertools.product(inputs.items(), KERNELS):
+            centre = position_error(x, poses[:, :2], args.folds, kernel)
+            grasp = position_error(x, poses[:, 3:5], args.folds, kernel)
+            yaw = heading_error(x, poses[:, 2], args.folds, kernel) if turned else None
+            heading = "fixed" if yaw is None else f"{yaw:.0f}"
+            rows.append([view, name, kernel, f"{centre:.1f}", f"{grasp:.1f}", heading])
     spread = np.linalg.norm(poses[:, :2] - poses[:, :2].mean(0), axis=1) * 1000.0
     print(
         f"\n{args.task}: {len(starts)} demonstrations of {root}, first frames; encoder "
@@ -155,6 +186,7 @@ def main() -> None:
     header = [
         "view",
         "input",
+        "kernel",
         "object centre error (mm, median)",
         "grasp point error (mm, median)",
         "heading error (deg, median)",
