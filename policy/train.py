@@ -37,7 +37,7 @@ class TrainConfig:
     state is noised")."""
     bf16: bool = field(default_factory=native_bf16)
     """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32). By default only
-    on a CPU with native bf16: 1.7x faster steps on AMX cores, 2.5x slower where torch emulates
+    on a CPU with native bf16: 1.7x faster steps on AMX cores, 2.4-3x slower where torch emulates
     it (`benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
