@@ -17,6 +17,7 @@ from twin.encoder import (
     EncoderWeightsError,
     check_identity,
     native_bf16,
+    rough_minutes,
 )
 from twin.registry import UnknownNameError
 
@@ -45,6 +46,17 @@ def test_bf16_weights_only_where_the_cpu_computes_bf16_natively(
     forced = Encoder.quiet("dinov2_tiny", dtype=torch.float32)
     assert {p.dtype for p in forced.vit.parameters()} == {torch.float32}
     assert forced.identity == encoder.identity  # the identity names the weights, not the dtype
+
+
+def test_announced_durations_widen_on_a_cpu_without_native_bf16(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    pretend_native_bf16(monkeypatch, True)
+    assert rough_minutes(30) == "about 30 minutes on 2 cores"
+    assert rough_minutes(15, 20) == "about 15-20 minutes on 2 cores"
+    pretend_native_bf16(monkeypatch, False)  # as measured: 2.3x (training) to 4.8x (cache)
+    assert rough_minutes(30) == "about 60-150 minutes on 2 cores without native bf16"
+    assert rough_minutes(15, 20) == "about 30-100 minutes on 2 cores without native bf16"
 
 
 def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:

@@ -27,7 +27,7 @@ from monitor.train import MonitorTrainConfig
 from monitor.world_model import WorldModelConfig
 from policy.dino_act import PolicySize, is_policy_folder
 from policy.train import TrainConfig
-from twin.encoder import Encoder
+from twin.encoder import Encoder, rough_minutes
 from twin.features import encode_dataset
 from twin.monitor_runs import (
     StudySetup,
@@ -154,7 +154,7 @@ def _train_side_by_side(
         f"training the DINOv2-ACT policy ({members} x {sizes.policy_train.steps} steps, into "
         f"{artifacts.policy_dir}) and, in a second process, the FoMo-FD monitor (VAEs, world "
         f"model, logpZO, RND, into {artifacts.monitor_dir}; its progress in progress.log there) "
-        f"side by side, {threads} thread(s) each: about {40 * members} minutes on 2 cores ...",
+        f"side by side, {threads} thread(s) each: {rough_minutes(40 * members)} ...",
         flush=True,
     )
     # the trainings read the demonstrations and their caches (one folder where the policy learns
@@ -211,14 +211,14 @@ def build_models(
         members = policy_members(task, sizes.policy_members)
         print(
             f"training the DINOv2-ACT policy for {task} into {artifacts.policy_dir}: {members} x "
-            f"{sizes.policy_train.steps} steps (about {30 * members} minutes on 2 cores) ...",
+            f"{sizes.policy_train.steps} steps ({rough_minutes(30 * members)}) ...",
             flush=True,
         )
         _train_policy(task, demonstrations, artifacts.policy_dir, encoder, sizes)
     elif need_monitor:
         print(
             f"training the FoMo-FD monitor for {task} into {monitor_dir}: VAEs, world model, "
-            "logpZO, RND (about 30 minutes on 2 cores) ...",
+            f"logpZO, RND ({rough_minutes(30)}) ...",
             flush=True,
         )
         _train_monitor(task, demonstrations, monitor_dir, encoder, sizes)
@@ -234,7 +234,7 @@ def build_missing(task: str, encoder: Encoder, driver: str, demonstrations: int)
     if stale:
         print(
             f"calibrating the thresholds ({stale}) on 19 successful {driver} rollouts of {task} "
-            "(15-20 minutes on 2 cores; saved rollouts of the same weights are reused) ...",
+            f"({rough_minutes(15, 20)}; saved rollouts of the same weights are reused) ...",
             flush=True,
         )
         with StudySetup.build(task, encoder, driver, None, None) as setup:

@@ -68,6 +68,23 @@ def native_bf16() -> bool:
     return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
 
 
+SLOWER_WITHOUT_NATIVE_BF16 = (2, 5)
+"""How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
+they announce, measured on one with AMX (2026-12-14): on the 2026-12-16 VM a policy training
+step took 2.3x as long (fp32), a batch of the feature cache 4.8x (README, "Set-up")."""
+
+
+def rough_minutes(low: float, high: float | None = None) -> str:
+    """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
+    bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it."""
+    high = low if high is None else high
+    if native_bf16():
+        span = f"{low:.0f}" if high == low else f"{low:.0f}-{high:.0f}"
+        return f"about {span} minutes on 2 cores"
+    slow, slower = SLOWER_WITHOUT_NATIVE_BF16
+    return f"about {slow * low:.0f}-{slower * high:.0f} minutes on 2 cores without native bf16"
+
+
 def default_dtype() -> torch.dtype:
     """The encoder's weights by default: bf16 on a CPU with native bf16, fp32 elsewhere."""
     return torch.bfloat16 if native_bf16() else torch.float32

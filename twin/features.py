@@ -18,7 +18,7 @@ import torch
 from tqdm import tqdm
 
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
-from twin.encoder import Encoder, check_identity
+from twin.encoder import Encoder, check_identity, rough_minutes
 from twin.recording import SIDECAR, recording_meta
 
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
@@ -76,8 +76,8 @@ def _reusable_frames(meta: dict | None, seeds: list[int] | None, num_frames: int
 
 
 SECONDS_PER_FRAME = 0.075
-"""Both views of one frame through the default encoder on this project's 2-core machine (1.2 s
-per batch of 16 frames in the first build of 2026-12-14); for the announcement only."""
+"""Both views of one frame through the default encoder on 2 cores with native bf16 (1.2 s per
+batch of 16 frames in the first build of 2026-12-14); for the announcement only."""
 
 
 def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCache:  # type: ignore[no-untyped-def]
@@ -105,8 +105,7 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
     batches = range(reuse, n, batch_size)
     print(
         f"encoding {n - reuse} frames of {root_dataset} with {encoder.identity} into the feature "
-        f"cache (with dinov2_vits14 about {(n - reuse) * SECONDS_PER_FRAME / 60:.0f} minutes on 2 "
-        "cores) ...",
+        f"cache (with dinov2_vits14 {rough_minutes((n - reuse) * SECONDS_PER_FRAME / 60)}) ...",
         flush=True,
     )
     for start in tqdm(batches, desc="encoding frames", unit="batch"):
