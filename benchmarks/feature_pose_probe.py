@@ -11,8 +11,10 @@ rebuilt to read the object's position, heading (yaw) and grasp point (where the 
 jaws: the needle's arc middle, 8 mm from its centre); kernel ridge regressions (a linear kernel,
 and a Gaussian one, a nonlinear read-out; the width and the ridge strength chosen by an inner
 cross-validation on each training fold) predict them from the frame's encoder features of each view
-(all 16x16 patch tokens, and averaged 2x2 as the policy's tokens are) and, for reference, from the
-view's pixels (RGB, 224x224 and averaged to 56x56, 28x28 and 14x14). Printed per input and kernel:
+(all 16x16 patch tokens, and averaged 2x2 as the policy's tokens are; and each token read as its
+patch's mean colour by one linear map shared by every token, as the policy's own per-token
+projection could learn, a 16x16x3 picture, also averaged 2x2) and, for reference, from the view's
+pixels (RGB, 224x224 and averaged to 56x56, 28x28 and 14x14). Printed per input and kernel:
 the median held-out error of the centre and the grasp point (mm) and of the heading (degrees,
 predicted as its cosine and sine; a guess of the mean heading errs by 90 degrees on a heading
 uniform over a full turn; `fixed` for a task that does not turn its object), over `--folds` outer
@@ -135,6 +137,24 @@ def heading_error(x: np.ndarray, yaw: np.ndarray, folds: int, kernel: str) -> fl
     return float(np.degrees(np.median(np.abs((angle + np.pi) % (2 * np.pi) - np.pi))))
 
 
+def colour_readout(
+    tokens: np.ndarray, images: torch.Tensor, patch: int
+) -> tuple[np.ndarray, float]:
+    """Every token `(n, H, W, C)` read as its patch's mean colour by one ridge map (on standardised
+    channels) shared by all tokens, fitted on the even episodes' tokens (no poses involved):
+    `(n, H, W, 3)` and its R^2 on the odd episodes' patches."""
+    colour = avg_pool2d(images, patch).permute(0, 2, 3, 1).numpy()
+    fit = np.arange(len(tokens)) % 2 == 0
+    x, y = tokens[fit].reshape(-1, tokens.shape[-1]), colour[fit].reshape(-1, 3)
+    mean, std = x.mean(0), x.std(0) + 1e-6
+    x = (x - mean) / std
+    weights = np.linalg.solve(x.T @ x + np.eye(x.shape[1]), x.T @ (y - y.mean(0)))
+    read = ((tokens - mean) / std) @ weights + y.mean(0)
+    held, truth = read[~fit], colour[~fit]
+    r2 = 1.0 - ((held - truth) ** 2).sum() / ((truth - truth.mean((0, 1, 2))) ** 2).sum()
+    return read, float(r2)
+
+
 def pooled(tokens: np.ndarray, size: int) -> np.ndarray:
     """`(n, H, W, C)` averaged over `size` x `size` cells, flattened to `(n, H*W*C/size^2)`."""
     n, h, w, c = tokens.shape
@@ -158,18 +178,22 @@ def main() -> None:
     seeds = [int(s) for s in recording_meta(root)["seeds"][: len(starts)]]
     poses = object_poses(args.task, seeds)
     turned = np.ptp(np.unwrap(poses[:, 2])) > 1e-6
-    rows = []
+    rows, fits = [], []
     for view in CAMERA_NAMES:
         images = torch.stack([dataset[int(i)][VIEW_KEYS[view]] for i in starts]).float()
         tokens = torch.cat([encoder(batch) for batch in images.split(16)]).numpy()
         tokens = tokens.astype(np.float16).astype(np.float32)  # as the cache stores them
         side = images.shape[-1]
+        colours, r2 = colour_readout(tokens, images, side // tokens.shape[1])
+        fits.append(f"{view} {r2:.4f}")
         inputs = {
             f"pixels ({side // k}x{side // k} RGB)": avg_pool2d(images, k).flatten(1).numpy()
             for k in PIXEL_POOLS
         } | {
             "features, every patch token": tokens.reshape(len(tokens), -1),
             "features, 2x2 tokens averaged (the policy's)": pooled(tokens, 2),
+            "features read as patch colours (16x16x3)": colours.reshape(len(tokens), -1),
+            "features read as patch colours, 2x2 averaged (8x8x3)": pooled(colours, 2),
         }
         for (name, x), kernel in itertools.product(inputs.items(), KERNELS):
             centre = position_error(x, poses[:, :2], args.folds, kernel)
@@ -181,7 +205,7 @@ def main() -> None:
     print(
         f"\n{args.task}: {len(starts)} demonstrations of {root}, first frames; encoder "
         f"{encoder.identity}; {platform.node()}; objects {np.median(spread):.1f} mm (median) "
-        "from their mean position"
+        f"from their mean position; the colour read-out's held-out R^2: {', '.join(fits)}"
     )
     header = [
         "view",
