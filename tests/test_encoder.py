@@ -54,9 +54,11 @@ def test_announced_durations_widen_on_a_cpu_without_native_bf16(
     pretend_native_bf16(monkeypatch, True)
     assert rough_minutes(30) == "about 30 minutes on 2 cores"
     assert rough_minutes(15, 20) == "about 15-20 minutes on 2 cores"
+    assert rough_minutes(0.01) == "under a minute on 2 cores"  # a cache of a few frames
     pretend_native_bf16(monkeypatch, False)  # as measured: 2.3x (training) to 4.8x (cache)
     assert rough_minutes(30) == "about 60-150 minutes on 2 cores without native bf16"
     assert rough_minutes(15, 20) == "about 30-100 minutes on 2 cores without native bf16"
+    assert rough_minutes(0.01) == "under a minute on 2 cores without native bf16"
 
 
 def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:

@@ -8,8 +8,12 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 from helpers import run_twin
+
+from twin.monitor_runs import Rollout
 
 
 def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
@@ -81,29 +85,34 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
         assert metrics["final_mode"] in ("nominal", "alarm")
 
 
-def test_run_is_replayable_from_its_seed(workdir: Path) -> None:
-    outs = []
-    for k in range(2):
-        out = workdir / f"replay_{k}"
-        result = twin(
-            workdir,
-            "run",
-            "--scenario",
-            "needle_pickup/needle_slippage",
-            "--intervene",
-            "pause",
-            "--policy",
-            "expert",
-            "--encoder",
-            "dinov2_tiny",
-            "--seed",
-            "5",
-            "--out",
-            str(out),
-        )
-        assert result.returncode == 0, result.stderr[-3000:]
-        outs.append(out)
-    assert (outs[0] / "scores.csv").read_text() == (outs[1] / "scores.csv").read_text()
+def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> None:
+    """`twin run` on the seed of the calibration rollout (run by `twin calibrate` in another
+    process) scores every step exactly as stored, on whatever number of threads torch has."""
+    (stored,) = (workdir / "runs" / "study").rglob("needle_pickup__nominal/*.npz")
+    rollout = Rollout.load(stored)
+    out = workdir / "replay"
+    result = twin(
+        workdir,
+        "run",
+        *("--scenario", "needle_pickup", "--seed", str(rollout.seed), "--intervene", "none"),
+        *("--policy", "expert", "--encoder", "dinov2_tiny", "--view", "both", "--out", str(out)),
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = list(csv.DictReader((out / "scores.csv").open()))
+    assert len(rows) == len(rollout.actions)
+    for view in ("fixed", "wrist"):
+        replayed = [float(r[f"wm-nc_{view}"]) if r[f"wm-nc_{view}"] else np.nan for r in rows]
+        np.testing.assert_array_equal(replayed, rollout.scores["wm-nc"][view])
+    assert json.loads((out / "metrics.json").read_text())["task_success"] == rollout.success
+
+
+def test_an_episode_runs_on_one_torch_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    from twin import runner
+
+    before = torch.get_num_threads()
+    monkeypatch.setattr(runner, "_run_episode", lambda *_: {"threads": torch.get_num_threads()})
+    assert runner.run_episode(None, None, None) == {"threads": 1}  # type: ignore[arg-type]
+    assert torch.get_num_threads() == before
 
 
 @pytest.mark.parametrize(

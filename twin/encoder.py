@@ -78,11 +78,14 @@ def rough_minutes(low: float, high: float | None = None) -> str:
     """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
     bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it."""
     high = low if high is None else high
-    if native_bf16():
-        span = f"{low:.0f}" if high == low else f"{low:.0f}-{high:.0f}"
-        return f"about {span} minutes on 2 cores"
-    slow, slower = SLOWER_WITHOUT_NATIVE_BF16
-    return f"about {slow * low:.0f}-{slower * high:.0f} minutes on 2 cores without native bf16"
+    where = "on 2 cores"
+    if not native_bf16():
+        slow, slower = SLOWER_WITHOUT_NATIVE_BF16
+        low, high, where = slow * low, slower * high, f"{where} without native bf16"
+    if round(high) < 1:
+        return f"under a minute {where}"
+    span = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"
+    return f"about {span} minutes {where}"
 
 
 def default_dtype() -> torch.dtype:

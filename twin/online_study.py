@@ -23,7 +23,7 @@ from tqdm import tqdm
 from scenarios.scenario import failure_names
 from twin.features import slug
 from twin.monitor_runs import rollout_key
-from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
+from twin.parallel import default_workers, ordered_map, spawn_pool
 from twin.runner import RunConfig, RunParts, run_episode
 from twin.tables import write_tables
 
@@ -61,10 +61,9 @@ def _run_missing(episodes: list[Episode], parts: RunParts, base: RunConfig, work
                 for _ in ordered_map(pool, _worker_episode, missing, 2 * workers):
                     bar.update(1)
         else:
-            with torch_threads(1):
-                for config, folder in missing:
-                    run_episode(config, parts, folder)
-                    bar.update(1)
+            for config, folder in missing:
+                run_episode(config, parts, folder)  # on one torch thread, as in a worker
+                bar.update(1)
 
 
 def _percentile(values: list[float], q: float) -> float | None:

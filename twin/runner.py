@@ -42,6 +42,7 @@ from twin.constants import (
 )
 from twin.encoder import Encoder
 from twin.monitor_runs import Controller
+from twin.parallel import torch_threads
 from twin.video import side_by_side, write_mp4
 
 PSM_LIMITS = JointLimits(
@@ -95,7 +96,16 @@ def _intervention(kind: str, distance: float) -> Pause | Retract:
 
 
 def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
-    """Run one episode, write the run folder, return the metrics."""
+    """Run one episode on one torch thread, write the run folder, return the metrics.
+
+    One thread, as every study and evaluation rollout: more threads change floating-point
+    rounding, which the closed loop amplifies, so a run on two threads drifted from the stored
+    study rollout of its seed (WM-NC off by up to 29 from step 7 on); on one it is bit for bit."""
+    with torch_threads(1):
+        return _run_episode(config, parts, out)
+
+
+def _run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     view = config.view
     limits = parts.thresholds.get(config.scorer, {})
     if view not in limits:
