@@ -36,8 +36,22 @@ if [ ! -x $venv/bin/python ]; then
   echo "creating $venv with $py"
   "$py" -m venv $venv
 fi
+# PyBullet has no wheel for Python 3.12, so pip builds it; only with numpy importable at build
+# time does getCameraImage return numpy arrays instead of a tuple of 200,704 ints per picture.
+pybullet_has_numpy() {
+  $venv/bin/python -c 'import sys, pybullet; sys.exit(0 if pybullet.isNumpyEnabled() else 1)' >/dev/null 2>&1
+}
+build_pybullet_with_numpy() {
+  pybullet_has_numpy && return
+  echo "building PyBullet with numpy (about 4 minutes) ..."
+  $venv/bin/python -m pip install -q "numpy<2.3" setuptools wheel
+  $venv/bin/python -m pip install -q --no-build-isolation --no-cache-dir --force-reinstall --no-deps "pybullet>=3.2.6"
+}
 if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ]; then
+  build_pybullet_with_numpy
   echo "installing dvrk-twin and its dependencies into $venv (first time: about 6 minutes) ..."
   $venv/bin/python -m pip install --progress-bar on -q -e ".[dev]"
+  build_pybullet_with_numpy  # again, should the install have changed numpy
+  pybullet_has_numpy || { echo "error: PyBullet was built without numpy" >&2; exit 1; }
   touch $stamp
 fi

@@ -16,6 +16,14 @@ def test_views_are_224_rgb(world: World) -> None:
         assert image.std() > 5.0  # a scene, not a blank frame
 
 
+def test_the_set_up_built_pybullet_with_numpy() -> None:
+    """`scripts/bootstrap.sh` builds PyBullet with numpy, so a picture comes back as an array,
+    not as a tuple of 200,704 ints that costs more to convert than to render."""
+    from twin.bullet import pb
+
+    assert pb.isNumpyEnabled(), "rebuild PyBullet with numpy: rm .venv/.installed; make setup"
+
+
 def test_same_seed_same_images() -> None:
     frames = []
     for _ in range(2):
