@@ -43,13 +43,13 @@ pybullet_has_numpy() {
 }
 build_pybullet_with_numpy() {
   pybullet_has_numpy && return
-  echo "building PyBullet with numpy (about 4 minutes) ..."
+  echo "building PyBullet with numpy (4-15 minutes on 2 cores) ..."
   $venv/bin/python -m pip install -q "numpy<2.3" setuptools wheel
   $venv/bin/python -m pip install -q --no-build-isolation --no-cache-dir --force-reinstall --no-deps "pybullet>=3.2.6"
 }
 if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ]; then
   build_pybullet_with_numpy
-  echo "installing dvrk-twin and its dependencies into $venv (first time: about 6 minutes) ..."
+  echo "installing dvrk-twin and its dependencies into $venv (first time: about 3-5 minutes) ..."
   $venv/bin/python -m pip install --progress-bar on -q -e ".[dev]"
   build_pybullet_with_numpy  # again, should the install have changed numpy
   pybullet_has_numpy || { echo "error: PyBullet was built without numpy" >&2; exit 1; }
