@@ -55,7 +55,8 @@ def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path, tin
     assert trained.returncode == 0, trained.stderr[-3000:]
     written = sorted(str(p.relative_to(cwd)) for p in cwd.rglob("*"))
     assert (monitor / "monitor.json").exists(), (trained.stdout, written)
-    calibration = ["--controller", "expert", "--alpha", "0.5", "--episodes", "1"]
+    # one process: a pool's start-up costs more than one tiny rollout (workers: test_monitor_cli)
+    calibration = ["--controller", "expert", "--alpha", "0.5", "--episodes", "1", "--workers", "1"]
     calibrated = run_twin("calibrate", *common, *calibration, "--monitor", str(monitor), cwd=cwd)
     assert calibrated.returncode == 0, (calibrated.stderr[-3000:], written)
     return cwd

@@ -43,7 +43,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     stamp = rollouts[0].stat().st_mtime_ns
 
     common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
-    parts = [*common, "--controller", "expert", "--alpha", "0.5"]
+    parts = [*common, "--controller", "expert", "--alpha", "0.5", "--workers", "1"]
     study = twin(
         tmp_path,
         "study",
