@@ -219,7 +219,15 @@ class Controller:
 def policy_rollout(
     scenario: Scenario, seed: int, controller: Controller, encoder: Encoder, monitor: OnlineMonitor
 ) -> Rollout:
-    """Run the controller in closed loop with the monitor scoring every step."""
+    """Run the controller in closed loop with the monitor scoring every step, on one torch
+    thread (as every rollout: see `twin.runner.run_episode`)."""
+    with torch_threads(1):
+        return _policy_rollout(scenario, seed, controller, encoder, monitor)
+
+
+def _policy_rollout(
+    scenario: Scenario, seed: int, controller: Controller, encoder: Encoder, monitor: OnlineMonitor
+) -> Rollout:
     scenario.reset(seed)
     controller.reset()
     monitor.reset()
@@ -467,11 +475,7 @@ class StudySetup:
         scenario = Scenario(name)
         try:
             for _, seed in items:
-                with torch_threads(1):
-                    rollout = policy_rollout(
-                        scenario, seed, self.controller, self.encoder, self.monitor
-                    )
-                yield rollout
+                yield policy_rollout(scenario, seed, self.controller, self.encoder, self.monitor)
         finally:
             scenario.close()
 

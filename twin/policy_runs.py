@@ -34,7 +34,7 @@ from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder
 from twin.features import encode_dataset, slug
-from twin.parallel import default_workers, ordered_map, spawn_pool, torch_threads
+from twin.parallel import default_workers, ordered_map, spawn_pool
 from twin.recording import (
     SIDECAR,
     Episode,
@@ -295,8 +295,7 @@ class Evaluator:
     def episode(self, seed: int, video: bool) -> tuple[dict[str, bool], list[np.ndarray] | None]:
         """The outcome flags of seed `seed` and, with `video`, its side-by-side frames."""
         self.loaded.reset()
-        with torch_threads(1):
-            episode: Episode = rollout(self.scenario, seed, self.controller)
+        episode: Episode = rollout(self.scenario, seed, self.controller)  # on one thread
         frames = None
         if video:
             frames = [

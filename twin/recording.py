@@ -36,7 +36,7 @@ from twin.constants import (
     OBS_IMAGE_WRIST,
     OBS_STATE,
 )
-from twin.parallel import ordered_map, spawn_pool
+from twin.parallel import ordered_map, spawn_pool, torch_threads
 
 SIDECAR = "twin_recording.json"
 FPS = round(1.0 / CONTROL_PERIOD)
@@ -86,9 +86,15 @@ def rollout(
     policy: Policy = expert_policy,
     noise: ActionNoise | None = None,
 ) -> Episode:
-    """Run one episode of `scenario` for `seed`, observing every step. With `noise`, the arm
-    executes the policy's action moved by the episode's noise, and the frames keep the policy's
-    own action (see `scenarios.action_noise`)."""
+    """Run one episode of `scenario` for `seed`, observing every step, on one torch thread (as
+    every rollout: see `twin.runner.run_episode`). With `noise`, the arm executes the policy's
+    action moved by the episode's noise, and the frames keep the policy's own action (see
+    `scenarios.action_noise`)."""
+    with torch_threads(1):
+        return _rollout(scenario, seed, policy, noise)
+
+
+def _rollout(scenario: Scenario, seed: int, policy: Policy, noise: ActionNoise | None) -> Episode:
     scenario.reset(seed)
     episode = Episode(seed)
     episode_noise = noise.episode(seed) if noise is not None else None
