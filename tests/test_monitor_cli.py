@@ -139,14 +139,21 @@ def expert_setup(  # type: ignore[no-untyped-def]
 def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_setup) -> None:  # type: ignore[no-untyped-def]
     from dataclasses import replace
 
+    from twin.monitor_runs import Rollout
+
     setup = expert_setup
-    runs = {}
-    for workers in (1, 2):
-        with replace(setup, root=tmp_path / f"workers{workers}", workers=workers) as one:
-            runs[workers], succeeded = one.collect("needle_drop", 5, 2, False, 2)
-        assert succeeded == [] and len(runs[workers]) == 2
-        assert len(list((tmp_path / f"workers{workers}").rglob("*.npz"))) == 2
-    for a, b in zip(runs[1], runs[2], strict=True):
+    with replace(setup, root=tmp_path / "workers1", workers=1) as one:
+        here, succeeded = one.collect("needle_drop", 5, 2, False, 2)
+    assert succeeded == [] and [r.seed for r in here] == [5, 6]
+    with replace(setup, root=tmp_path / "workers2", workers=2) as two:
+        # One rollout is asked for; the second process has started seed 6 by then: it is kept.
+        (first,), succeeded = two.collect("needle_drop", 5, 1, False, 2)
+    saved = sorted((tmp_path / "workers2").rglob("*.npz"))
+    assert succeeded == [] and [path.name for path in saved] == ["5.npz", "6.npz"]
+    assert not list((tmp_path / "workers2").rglob("*.partial"))
+    kept_ahead = Rollout.load(saved[1])
+    kept_ahead.add_joint(two.scales)  # as collect does with the rollouts it returns
+    for a, b in zip(here, [first, kept_ahead], strict=True):
         assert (a.seed, a.success, a.failure_onset) == (b.seed, b.success, b.failure_onset)
         np.testing.assert_array_equal(a.actions, b.actions)
         for scorer in a.scores:

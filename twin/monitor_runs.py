@@ -153,7 +153,10 @@ class Rollout:
                 }
             )
         )
-        np.savez_compressed(path, actions=self.actions, meta=meta, **arrays)
+        partial = path.with_name(path.name + ".partial")  # an interrupted save leaves no rollout
+        with partial.open("wb") as file:
+            np.savez_compressed(file, actions=self.actions, meta=meta, **arrays)
+        partial.replace(path)
 
     @staticmethod
     def load(path: Path) -> Rollout:
@@ -408,14 +411,19 @@ class StudySetup:
         `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
         rollouts of the other outcome, with their joint scores (`Rollout.add_joint`). Missing
         rollouts run in `self.workers` processes (kept until `close()`), each on one thread, so
-        that they do not depend on how many run at once."""
+        that they do not depend on how many run at once; those computed ahead of the need are
+        saved too, for a later, larger run."""
         name = f"{self.task}/{scenario}"
         scales = self.scales
         folder = self.root / "rollouts" / name.replace("/", "__")
         seeds = range(first_seed, first_seed + attempts)
         missing = ((name, seed) for seed in seeds if not (folder / f"{seed}.npz").exists())
+
+        def keep_for_later(rollout: Rollout) -> None:  # computed ahead, not needed this time
+            rollout.save(folder / f"{rollout.seed}.npz")
+
         fresh = (
-            ordered_map(self._workers(), _study_rollout, missing, 2 * self.workers)
+            ordered_map(self._workers(), _study_rollout, missing, 2 * self.workers, keep_for_later)
             if self.workers > 1
             else self._rollouts_here(name, missing)
         )

@@ -60,11 +60,16 @@ def spawn_pool(
 
 
 def ordered_map[Item, Result](
-    pool: ProcessPoolExecutor, fn: Callable[[Item], Result], items: Iterable[Item], ahead: int
+    pool: ProcessPoolExecutor,
+    fn: Callable[[Item], Result],
+    items: Iterable[Item],
+    ahead: int,
+    unused: Callable[[Result], None] | None = None,
 ) -> Generator[Result, None, None]:
     """`fn(item)` for each item (`fn` module-level), computed in `pool` with at most `ahead`
-    items in flight and yielded in the items' order; closing the generator cancels the items
-    not started."""
+    items in flight and yielded in the items' order. Closing the generator cancels the items
+    not started; those already started (a pool cannot stop them) are waited for and, when they
+    succeeded, handed to `unused` if given, instead of being thrown away."""
     pending: deque[Future[Result]] = deque()
     todo = iter(items)
     try:
@@ -75,6 +80,13 @@ def ordered_map[Item, Result](
             for item in islice(todo, 1):
                 pending.append(pool.submit(fn, item))
             yield result
+    except GeneratorExit:
+        started = [future for future in pending if not future.cancel()]
+        if unused is not None:
+            for future in started:
+                if future.exception() is None:  # a failed one has nothing to keep
+                    unused(future.result())
+        raise
     finally:
         for future in pending:
             future.cancel()
