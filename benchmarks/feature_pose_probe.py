@@ -2,7 +2,7 @@
 frame of recorded demonstrations to where the object lies and how it is turned.
 
     .venv/bin/python benchmarks/feature_pose_probe.py --task needle_pickup [--demos DIR]
-        [--episodes 200] [--folds 5]
+        [--episodes 200] [--folds 5] [--smooth-filters SIGMA]
 
 At an episode's first frame the arm is at its fixed start pose, so only the views tell where the
 object is. For every episode of the demonstrations (a `twin demo` folder; its first frames are
@@ -18,7 +18,9 @@ pixels (RGB, 224x224 and averaged to 56x56, 28x28 and 14x14). Printed per input 
 the median held-out error of the centre and the grasp point (mm) and of the heading (degrees,
 predicted as its cosine and sine; a guess of the mean heading errs by 90 degrees on a heading
 uniform over a full turn; `fixed` for a task that does not turn its object), over `--folds` outer
-folds. What a probe reads is in the inputs; what both kernels miss may still be there for a model
+folds. `--smooth-filters` blurs the random-init encoder's patch filters first (what a smoother
+stand-in would keep; the encoder's identity then no longer describes it, as the header says).
+What a probe reads is in the inputs; what both kernels miss may still be there for a model
 that learns its own read-out from more examples.
 """
 
@@ -31,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.nn.functional import avg_pool2d
+from torch.nn.functional import avg_pool2d, conv2d
 
 from scenarios import Scenario
 from twin.arm import link_pose
@@ -155,6 +157,23 @@ def colour_readout(
     return read, float(r2)
 
 
+def smooth_patch_filters(encoder: Encoder, sigma: float) -> None:
+    """Blur each of the encoder's patch-embedding filters `(C, 3, p, p)` by a Gaussian of `sigma`
+    pixels (zero outside the patch), each filter kept at its norm: a seeded stand-in whose first
+    layer is spatially smooth, as a pretrained ViT's is, instead of white noise."""
+    proj = encoder.vit.patch_embed.proj
+    weight = proj.weight.detach().float()
+    radius = int(np.ceil(3 * sigma))
+    taps = torch.exp(-0.5 * (torch.arange(-radius, radius + 1) / sigma) ** 2)
+    taps = taps / taps.sum()
+    flat = weight.reshape(-1, 1, *weight.shape[-2:])
+    flat = conv2d(flat, taps.view(1, 1, -1, 1), padding=(radius, 0))
+    flat = conv2d(flat, taps.view(1, 1, 1, -1), padding=(0, radius))
+    smooth = flat.reshape(weight.shape)
+    norms = weight.flatten(1).norm(dim=1) / smooth.flatten(1).norm(dim=1)
+    proj.weight.copy_((smooth * norms.view(-1, 1, 1, 1)).to(proj.weight.dtype))
+
+
 def pooled(tokens: np.ndarray, size: int) -> np.ndarray:
     """`(n, H, W, C)` averaged over `size` x `size` cells, flattened to `(n, H*W*C/size^2)`."""
     n, h, w, c = tokens.shape
@@ -169,9 +188,21 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--encoder-weights", type=Path, help="pretrained DINOv2 weights file")
+    parser.add_argument(
+        "--smooth-filters",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="blur the encoder's patch filters by a Gaussian of SIGMA pixels (0: as built)",
+    )
     args = parser.parse_args()
     root = args.demos or default_demos(args.task)
     encoder = Encoder.quiet("dinov2_vits14", args.encoder_weights)
+    identity = encoder.identity
+    if args.smooth_filters > 0:
+        with torch.no_grad():
+            smooth_patch_filters(encoder, args.smooth_filters)
+        identity += f", its patch filters blurred by {args.smooth_filters} px"
     dataset = open_dataset(root)
     _, episodes = demo_actions(dataset)
     starts = np.flatnonzero(np.r_[True, episodes[1:] != episodes[:-1]])[: args.episodes]
@@ -204,7 +235,7 @@ def main() -> None:
     spread = np.linalg.norm(poses[:, :2] - poses[:, :2].mean(0), axis=1) * 1000.0
     print(
         f"\n{args.task}: {len(starts)} demonstrations of {root}, first frames; encoder "
-        f"{encoder.identity}; {platform.node()}; objects {np.median(spread):.1f} mm (median) "
+        f"{identity}; {platform.node()}; objects {np.median(spread):.1f} mm (median) "
         f"from their mean position; the colour read-out's held-out R^2: {', '.join(fits)}"
     )
     header = [
