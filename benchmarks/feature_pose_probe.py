@@ -157,6 +157,7 @@ def colour_readout(
     return read, float(r2)
 
 
+@torch.no_grad()
 def smooth_patch_filters(encoder: Encoder, sigma: float) -> None:
     """Blur each of the encoder's patch-embedding filters `(C, 3, p, p)` by a Gaussian of `sigma`
     pixels (zero outside the patch), each filter kept at its norm: a seeded stand-in whose first
@@ -200,8 +201,7 @@ def main() -> None:
     encoder = Encoder.quiet("dinov2_vits14", args.encoder_weights)
     identity = encoder.identity
     if args.smooth_filters > 0:
-        with torch.no_grad():
-            smooth_patch_filters(encoder, args.smooth_filters)
+        smooth_patch_filters(encoder, args.smooth_filters)
         identity += f", its patch filters blurred by {args.smooth_filters} px"
     dataset = open_dataset(root)
     _, episodes = demo_actions(dataset)
