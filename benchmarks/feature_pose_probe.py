@@ -197,6 +197,8 @@ def main() -> None:
         help="blur the encoder's patch filters by a Gaussian of SIGMA pixels (0: as built)",
     )
     args = parser.parse_args()
+    if not args.smooth_filters >= 0:  # also refuses NaN
+        parser.error(f"--smooth-filters must be >= 0 pixels, got {args.smooth_filters}")
     root = args.demos or default_demos(args.task)
     encoder = Encoder.quiet("dinov2_vits14", args.encoder_weights)
     identity = encoder.identity
