@@ -2,7 +2,7 @@
 frame of recorded demonstrations to where the object lies and how it is turned.
 
     .venv/bin/python benchmarks/feature_pose_probe.py --task needle_pickup [--demos DIR]
-        [--episodes 200] [--folds 5] [--smooth-filters SIGMA]
+        [--episodes 200] [--folds 5] [--encoder NAME] [--smooth-filters SIGMA]
 
 At an episode's first frame the arm is at its fixed start pose, so only the views tell where the
 object is. For every episode of the demonstrations (a `twin demo` folder; its first frames are
@@ -33,12 +33,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.nn.functional import avg_pool2d, conv2d
+from torch.nn.functional import avg_pool2d
 
 from scenarios import Scenario
 from twin.arm import link_pose
 from twin.constants import CAMERA_NAMES
-from twin.encoder import Encoder
+from twin.encoder import Encoder, blur_patch_filters
 from twin.features import VIEW_KEYS
 from twin.policy_runs import default_demos, demo_actions, open_dataset
 from twin.recording import recording_meta
@@ -158,23 +158,6 @@ def colour_readout(
 
 
 @torch.no_grad()
-def smooth_patch_filters(encoder: Encoder, sigma: float) -> None:
-    """Blur each of the encoder's patch-embedding filters `(C, 3, p, p)` by a Gaussian of `sigma`
-    pixels (zero outside the patch), each filter kept at its norm: a seeded stand-in whose first
-    layer is spatially smooth, as a pretrained ViT's is, instead of white noise."""
-    proj = encoder.vit.patch_embed.proj
-    weight = proj.weight.detach().float()
-    radius = int(np.ceil(3 * sigma))
-    taps = torch.exp(-0.5 * (torch.arange(-radius, radius + 1) / sigma) ** 2)
-    taps = taps / taps.sum()
-    flat = weight.reshape(-1, 1, *weight.shape[-2:])
-    flat = conv2d(flat, taps.view(1, 1, -1, 1), padding=(radius, 0))
-    flat = conv2d(flat, taps.view(1, 1, 1, -1), padding=(0, radius))
-    smooth = flat.reshape(weight.shape)
-    norms = weight.flatten(1).norm(dim=1) / smooth.flatten(1).norm(dim=1)
-    proj.weight.copy_((smooth * norms.view(-1, 1, 1, 1)).to(proj.weight.dtype))
-
-
 def pooled(tokens: np.ndarray, size: int) -> np.ndarray:
     """`(n, H, W, C)` averaged over `size` x `size` cells, flattened to `(n, H*W*C/size^2)`."""
     n, h, w, c = tokens.shape
@@ -188,6 +171,7 @@ def main() -> None:
     parser.add_argument("--demos", type=Path)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--encoder", default="dinov2_vits14", help="visual encoder (registry name)")
     parser.add_argument("--encoder-weights", type=Path, help="pretrained DINOv2 weights file")
     parser.add_argument(
         "--smooth-filters",
@@ -200,10 +184,10 @@ def main() -> None:
     if not args.smooth_filters >= 0:  # also refuses NaN
         parser.error(f"--smooth-filters must be >= 0 pixels, got {args.smooth_filters}")
     root = args.demos or default_demos(args.task)
-    encoder = Encoder.quiet("dinov2_vits14", args.encoder_weights)
+    encoder = Encoder.quiet(args.encoder, args.encoder_weights)
     identity = encoder.identity
     if args.smooth_filters > 0:
-        smooth_patch_filters(encoder, args.smooth_filters)
+        blur_patch_filters(encoder.vit, args.smooth_filters)
         identity += f", its patch filters blurred by {args.smooth_filters} px"
     dataset = open_dataset(root)
     _, episodes = demo_actions(dataset)

@@ -15,6 +15,7 @@ from twin.encoder import (
     WEIGHTS_ENV,
     Encoder,
     EncoderWeightsError,
+    blur_patch_filters,
     check_identity,
     native_bf16,
     rough_minutes,
@@ -143,3 +144,30 @@ def test_check_identity_names_both() -> None:
 
 def test_registry_has_the_default() -> None:
     assert "dinov2_vits14" in ENCODERS
+
+
+def neighbour_step(filters: torch.Tensor) -> float:
+    """Mean absolute difference between horizontally adjacent taps of `(C, 3, p, p)` filters."""
+    return float((filters[..., 1:] - filters[..., :-1]).abs().mean())
+
+
+def test_blurred_patch_filters_are_smooth_and_keep_their_norms() -> None:
+    vit = Encoder.quiet("dinov2_tiny", dtype=torch.float32).vit
+    before = vit.patch_embed.proj.weight.detach().clone()
+    blur_patch_filters(vit, 4.0)
+    after = vit.patch_embed.proj.weight.detach()
+    torch.testing.assert_close(after.flatten(1).norm(dim=1), before.flatten(1).norm(dim=1))
+    assert neighbour_step(after) < 0.3 * neighbour_step(before)
+
+
+def test_the_smooth_stand_in_differs_from_the_default_only_in_its_patch_filters() -> None:
+    plain = Encoder.quiet("dinov2_vits14", dtype=torch.float32)
+    smooth = Encoder.quiet("dinov2_vits14_smooth", dtype=torch.float32)
+    assert smooth.identity.startswith("dinov2_vits14_smooth[random-init]@")
+    assert smooth.identity.split("@")[1] != plain.identity.split("@")[1]
+    differ = [
+        key
+        for key, value in smooth.vit.state_dict().items()
+        if not torch.equal(value, plain.vit.state_dict()[key])
+    ]
+    assert differ == ["patch_embed.proj.weight"]

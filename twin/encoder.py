@@ -13,7 +13,8 @@ in inference mode. Pretrained weights come from, in this order:
 When none is available the same architecture is built from a fixed seeded initialisation and the
 encoder's identity says so: `dinov2_vits14[random-init]@<digest>` (a warning is logged). The
 identity always ends in a digest of the weights, so a checkpoint trained on one set of features
-is refused with another.
+is refused with another. `dinov2_vits14_smooth` is that seeded stand-in with spatially smooth
+patch filters (`EncoderSpec.filter_blur_px`), and has no pretrained weights of its own.
 """
 
 from __future__ import annotations
@@ -55,6 +56,9 @@ class EncoderSpec:
     build: Callable[[], VisionTransformer]
     hub_repo: str | None
     """The Hugging Face repository of its pretrained timm weights (None: none exist)."""
+    filter_blur_px: float = 0.0
+    """The seeded initialisation's patch filters blurred by a Gaussian of this many pixels (0:
+    white noise, as timm initialises them); loaded weights replace them."""
 
 
 ENCODERS: Registry[EncoderSpec] = Registry("encoder")
@@ -117,6 +121,35 @@ _register(
         None,
     )
 )
+
+
+_register(
+    EncoderSpec(
+        "dinov2_vits14_smooth",
+        # A stand-in only (no hub weights): smooth first-layer filters, as a pretrained ViT's are,
+        # keep the needle's heading in the features (benchmarks/feature_pose_probe.py, README).
+        lambda: ENCODERS.get("dinov2_vits14").build(),
+        None,
+        filter_blur_px=7.0,
+    )
+)
+
+
+@torch.no_grad()
+def blur_patch_filters(vit: VisionTransformer, sigma: float) -> None:
+    """Blur each patch-embedding filter `(C, 3, p, p)` of `vit` in place by a Gaussian of `sigma`
+    pixels (zero outside the patch), each kept at its norm."""
+    proj = vit.patch_embed.proj
+    weight = proj.weight.detach().float()
+    radius = int(np.ceil(3 * sigma))
+    taps = torch.exp(-0.5 * (torch.arange(-radius, radius + 1) / sigma) ** 2)
+    taps = taps / taps.sum()
+    flat = weight.reshape(-1, 1, *weight.shape[-2:])
+    flat = torch.nn.functional.conv2d(flat, taps.view(1, 1, -1, 1), padding=(radius, 0))
+    flat = torch.nn.functional.conv2d(flat, taps.view(1, 1, 1, -1), padding=(0, radius))
+    smooth = flat.reshape(weight.shape)
+    norms = weight.flatten(1).norm(dim=1) / smooth.flatten(1).norm(dim=1)
+    proj.weight.copy_((smooth * norms.view(-1, 1, 1, 1)).to(proj.weight.dtype))
 
 
 def _digest(model: torch.nn.Module) -> str:
@@ -204,6 +237,8 @@ class Encoder(torch.nn.Module):
         with torch.random.fork_rng():
             torch.manual_seed(INIT_SEED)
             self.vit = spec.build()
+        if spec.filter_blur_px > 0:
+            blur_patch_filters(self.vit, spec.filter_blur_px)
         weights = weights or os.environ.get(WEIGHTS_ENV) or None
         self.name, self.weights = name, None if weights is None else Path(weights)
         if weights is not None:
