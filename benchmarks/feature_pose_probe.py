@@ -2,7 +2,7 @@
 frame of recorded demonstrations to where the object lies and how it is turned.
 
     .venv/bin/python benchmarks/feature_pose_probe.py --task needle_pickup [--demos DIR]
-        [--episodes 200] [--folds 5] [--encoder NAME] [--smooth-filters SIGMA]
+        [--episodes 200] [--folds 5] [--encoder NAME] [--smooth-filters SIGMA] [--within DEG]
 
 At an episode's first frame the arm is at its fixed start pose, so only the views tell where the
 object is. For every episode of the demonstrations (a `twin demo` folder; its first frames are
@@ -17,9 +17,11 @@ projection could learn, a 16x16x3 picture, also averaged 2x2) and, for reference
 pixels (RGB, 224x224 and averaged to 56x56, 28x28 and 14x14). Printed per input and kernel:
 the median held-out error of the centre and the grasp point (mm) and of the heading (degrees,
 predicted as its cosine and sine; a guess of the mean heading errs by 90 degrees on a heading
-uniform over a full turn; `fixed` for a task that does not turn its object), over `--folds` outer
-folds. `--smooth-filters` blurs the random-init encoder's patch filters first (what a smoother
-stand-in would keep; the encoder's identity then no longer describes it, as the header says).
+uniform over a full turn; `fixed` for a task that does not turn its object), and the share of
+headings read within `--within` degrees (`benchmarks/needle_heading_error.py`: how far the
+needle's expert may misjudge it and still grasp), over `--folds` outer folds. `--smooth-filters`
+blurs the random-init encoder's patch filters first (what a smoother stand-in would keep; the
+encoder's identity then no longer describes it, as the header says).
 What a probe reads is in the inputs; what both kernels miss may still be there for a model
 that learns its own read-out from more examples.
 """
@@ -131,12 +133,12 @@ def position_error(x: np.ndarray, points: np.ndarray, folds: int, kernel: str) -
     return float(np.median(np.linalg.norm(predicted - points * 1000.0, axis=1)))
 
 
-def heading_error(x: np.ndarray, yaw: np.ndarray, folds: int, kernel: str) -> float:
-    """Median held-out error (degrees) of a probe on `x (n, d)` for the headings `(n,)`."""
+def heading_errors(x: np.ndarray, yaw: np.ndarray, folds: int, kernel: str) -> np.ndarray:
+    """Held-out errors `(n,)` (degrees, 0-180) of a probe on `x (n, d)` for the headings `(n,)`."""
     unit = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
     predicted = cross_validated(x, unit, folds, kernel)
     angle = np.arctan2(predicted[:, 1], predicted[:, 0]) - yaw
-    return float(np.degrees(np.median(np.abs((angle + np.pi) % (2 * np.pi) - np.pi))))
+    return np.degrees(np.abs((angle + np.pi) % (2 * np.pi) - np.pi))
 
 
 def colour_readout(
@@ -180,7 +182,17 @@ def main() -> None:
         metavar="SIGMA",
         help="blur the encoder's patch filters by a Gaussian of SIGMA pixels (0: as built)",
     )
+    parser.add_argument(
+        "--within",
+        type=float,
+        default=105.0,
+        metavar="DEG",
+        help="also print the share of headings read within DEG degrees (default 105: the needle "
+        "expert still grasps when misjudging its heading by that much)",
+    )
     args = parser.parse_args()
+    if not 0 < args.within <= 180:
+        parser.error(f"--within must be in (0, 180] degrees, got {args.within}")
     if not args.smooth_filters >= 0:  # also refuses NaN
         parser.error(f"--smooth-filters must be >= 0 pixels, got {args.smooth_filters}")
     root = args.demos or default_demos(args.task)
@@ -215,9 +227,11 @@ def main() -> None:
         for (name, x), kernel in itertools.product(inputs.items(), KERNELS):
             centre = position_error(x, poses[:, :2], args.folds, kernel)
             grasp = position_error(x, poses[:, 3:5], args.folds, kernel)
-            yaw = heading_error(x, poses[:, 2], args.folds, kernel) if turned else None
-            heading = "fixed" if yaw is None else f"{yaw:.0f}"
-            rows.append([view, name, kernel, f"{centre:.1f}", f"{grasp:.1f}", heading])
+            heading, within = "fixed", "-"
+            if turned:
+                yaw = heading_errors(x, poses[:, 2], args.folds, kernel)
+                heading, within = f"{np.median(yaw):.0f}", f"{np.mean(yaw <= args.within):.0%}"
+            rows.append([view, name, kernel, f"{centre:.1f}", f"{grasp:.1f}", heading, within])
     spread = np.linalg.norm(poses[:, :2] - poses[:, :2].mean(0), axis=1) * 1000.0
     print(
         f"\n{args.task}: {len(starts)} demonstrations of {root}, first frames; encoder "
@@ -231,6 +245,7 @@ def main() -> None:
         "object centre error (mm, median)",
         "grasp point error (mm, median)",
         "heading error (deg, median)",
+        f"headings within {args.within:g} deg",
     ]
     print("\n".join(markdown_table(header, rows)))
 

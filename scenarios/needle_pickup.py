@@ -58,16 +58,22 @@ class NeedlePickup(Task):
         """Put the needle (arc centre at `position`, heading `yaw`) into the scene."""
         self.attach_object(make_needle(self.world.client, position, yaw), self.pad)
 
-    def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
-        """World position of the middle of the needle's arc and the arc's tangent there."""
+    def grasp_point(self, heading_error: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """World position of the middle of the needle's arc and the arc's tangent there. With a
+        `heading_error` (radians): where the middle would be were the needle turned by that much
+        about its arc's centre (still on the wire while the error is under 90 degrees)."""
         body = link_pose(self.world.client, self.object, -1)
-        point = body[:3, :3] @ np.array([0.0, NEEDLE_RADIUS, 0.0]) + body[:3, 3]
-        tangent = body[:3, :3] @ np.array([1.0, 0.0, 0.0])
+        c, s = np.cos(heading_error), np.sin(heading_error)
+        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ body[:3, :3]
+        point = rotation @ np.array([0.0, NEEDLE_RADIUS, 0.0]) + body[:3, 3]
+        tangent = rotation @ np.array([1.0, 0.0, 0.0])
         return point, tangent
 
-    def expert(self, rng: np.random.Generator) -> WaypointExpert:
+    def expert(self, rng: np.random.Generator, heading_error: float = 0.0) -> WaypointExpert:
+        """The scripted grasp at the arc's middle; `heading_error` (radians) makes it misjudge the
+        needle's heading by that much (`benchmarks/needle_heading_error.py`)."""
         psm = self.world.psm
-        point, tangent = self.grasp_point()
+        point, tangent = self.grasp_point(heading_error)
         point = point + np.append(rng.normal(0.0, 0.0004, size=2), 0.0)
         rotation = top_down_grasp_rotation(tangent, psm.measured_cp()[:3, 0])
         depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scenarios import FAILURES, TASKS, Scenario, resolve
-from scenarios.objects import RING_RADIUS
+from scenarios.objects import NEEDLE_RADIUS, RING_RADIUS
 from scenarios.ring_over_post import GRASP_ARC
 from scenarios.scenario import scenario_names
 from twin.arm import CommandError
@@ -228,3 +228,21 @@ def test_ring_expert_grasps_along_the_rim_and_places_for_its_own_grasp() -> None
         np.testing.assert_allclose(target["lower"][:2] - post, grasp, atol=1e-12)
         angles.append(np.angle(complex(*grasp) / away))  # from the point away from the post
     assert np.abs(angles).max() <= GRASP_ARC + 0.01 and np.ptp(angles) > 0.3
+
+
+def test_needle_expert_misjudging_the_heading_aims_where_the_turned_middle_would_be() -> None:
+    s = start("needle_pickup")
+    centre = s.task.object_position()[:2]
+    middle, tangent = s.task.grasp_point()
+    assert abs(np.linalg.norm(middle[:2] - centre) - NEEDLE_RADIUS) < 1e-9
+    for error in (0.0, np.radians(60), -np.radians(150)):
+        point, turned = s.task.grasp_point(error)
+        # the middle turned by `error` about the arc's centre, the tangent with it
+        expected = complex(*(middle[:2] - centre)) * np.exp(1j * error)
+        np.testing.assert_allclose(point[:2] - centre, [expected.real, expected.imag], atol=1e-9)
+        assert point[2] == pytest.approx(middle[2])
+        assert np.angle(complex(*turned[:2]) / complex(*tangent[:2])) == pytest.approx(error)
+        expert = s.task.expert(np.random.default_rng(0), heading_error=error)
+        closing = {w.name: w.pose for w in expert.waypoints}["close"]
+        assert np.linalg.norm(closing[:2, 3] - point[:2]) < 0.002  # the expert's +-0.4 mm aim
+        assert abs(closing[:3, 1] @ turned) < 1e-9  # the jaws close across the turned tangent
