@@ -49,6 +49,7 @@ def main() -> None:
     start = time.time()
     errors = range(0, 181, args.step)
     scenario = Scenario("needle_pickup/nominal")
+    n = args.seeds
     rates: list[float] = []
     print(f"machine: {platform.node()} ({platform.processor() or platform.machine()})")
     print("| heading error (degrees) | success | grasp made | lifted |")
@@ -57,13 +58,12 @@ def main() -> None:
         for degrees in tqdm(errors, desc="heading errors"):
             flags = [
                 outcome(scenario, seed, np.radians(degrees if seed % 2 == 0 else -degrees))
-                for seed in range(args.seeds)
+                for seed in range(n)
             ]
             success, grasped, lifted = (
                 sum(f[key] for f in flags) for key in ("success", "grasped", "lifted")
             )
-            rates.append(success / args.seeds)
-            n = args.seeds
+            rates.append(success / n)
             print(f"| {degrees} | {success}/{n} | {grasped}/{n} | {lifted}/{n} |", flush=True)
     finally:
         scenario.close()
