@@ -12,7 +12,7 @@ from twin.monitor_runs import ALPHA, CONTROLLERS, StudyRollouts, StudySetup
 
 def stored_study_parser(description: str) -> argparse.ArgumentParser:
     """A parser with the options that name a stored study (as `twin study offline` ran it), the
-    scorer and the false-alarm level."""
+    scorer, the false-alarm level and the encoder the study ran with."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--controller", default="act", choices=CONTROLLERS)
@@ -21,13 +21,16 @@ def stored_study_parser(description: str) -> argparse.ArgumentParser:
     parser.add_argument("--calibration", type=int, default=19)
     parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
     parser.add_argument("--alpha", type=float, default=ALPHA)
+    parser.add_argument(
+        "--encoder", default="dinov2_vits14", help="the study's encoder (registry name)"
+    )
     return parser
 
 
 def open_stored_study(args: argparse.Namespace) -> tuple[Encoder, StudySetup, StudyRollouts]:
     """The encoder (its missing-weights warning silenced: the tables name its identity), the
     study's setup and its stored rollouts for the options of `stored_study_parser`."""
-    encoder = Encoder.quiet()
+    encoder = Encoder.quiet(args.encoder)
     setup = StudySetup.build(args.task, encoder, args.controller, None, None)
     study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     return encoder, setup, study
