@@ -4,7 +4,7 @@ threshold; against each view alone.
 
     .venv/bin/python benchmarks/monitor_either_view.py --task ring_over_post [--controller act]
         [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--alpha 0.05]
-        [--encoder dinov2_vits14]
+        [--encoder dinov2_vits14] [--encoder-weights PATH]
 
 Reads the study's stored rollouts (`twin study offline` with the same `--controller`,
 `--per-mode` and `--nominal` must have run; nothing is simulated or scored again), calibrates each

@@ -3,7 +3,7 @@ onset and after it, against the threshold.
 
     .venv/bin/python benchmarks/monitor_onset_scores.py --task needle_pickup [--controller expert]
         [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--view wrist]
-        [--encoder dinov2_vits14]
+        [--encoder dinov2_vits14] [--encoder-weights PATH]
 
 Reads the study's stored rollouts (`twin study offline` with the same `--controller`,
 `--per-mode` and `--nominal` must have run; nothing is simulated or scored again), calibrates the

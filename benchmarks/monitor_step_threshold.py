@@ -3,7 +3,7 @@ threshold against one on scores divided by the demonstrations' per-step median.
 
     .venv/bin/python benchmarks/monitor_step_threshold.py --task needle_pickup [--controller expert]
         [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--demos 50]
-        [--encoder dinov2_vits14]
+        [--encoder dinov2_vits14] [--encoder-weights PATH]
 
 Reads a stored study (`twin study offline` with the same `--controller`, `--per-mode` and
 `--nominal` must have run; nothing is simulated). Scores the first `--demos` demonstrations the

@@ -4,15 +4,16 @@ opening the study's rollouts."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from monitor.scoring import SCORERS
-from twin.encoder import Encoder
+from twin.encoder import ENCODERS, Encoder
 from twin.monitor_runs import ALPHA, CONTROLLERS, StudyRollouts, StudySetup
 
 
 def stored_study_parser(description: str) -> argparse.ArgumentParser:
     """A parser with the options that name a stored study (as `twin study offline` ran it), the
-    scorer, the false-alarm level and the encoder the study ran with."""
+    scorer, the false-alarm level and the encoder (and weights) the study ran with."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--controller", default="act", choices=CONTROLLERS)
@@ -21,16 +22,15 @@ def stored_study_parser(description: str) -> argparse.ArgumentParser:
     parser.add_argument("--calibration", type=int, default=19)
     parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
     parser.add_argument("--alpha", type=float, default=ALPHA)
-    parser.add_argument(
-        "--encoder", default="dinov2_vits14", help="the study's encoder (registry name)"
-    )
+    parser.add_argument("--encoder", default="dinov2_vits14", choices=ENCODERS.names())
+    parser.add_argument("--encoder-weights", type=Path, help="the study's pretrained weights file")
     return parser
 
 
 def open_stored_study(args: argparse.Namespace) -> tuple[Encoder, StudySetup, StudyRollouts]:
     """The encoder (its missing-weights warning silenced: the tables name its identity), the
     study's setup and its stored rollouts for the options of `stored_study_parser`."""
-    encoder = Encoder.quiet(args.encoder)
+    encoder = Encoder.quiet(args.encoder, weights=args.encoder_weights)
     setup = StudySetup.build(args.task, encoder, args.controller, None, None)
     study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     return encoder, setup, study
