@@ -15,7 +15,8 @@ run: setup
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy twin scenarios policy monitor intervene benchmarks
+	$(BIN)/mypy twin scenarios policy monitor intervene lab benchmarks
+	$(BIN)/lint-imports
 
 test: lint
 	$(BIN)/python -m pytest -q

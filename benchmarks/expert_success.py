@@ -9,20 +9,24 @@ injection and succeeds on the same seed without it.
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 
+from machine import describe
 from tqdm import tqdm
 
+from lab.episode import ExpertDriver, rollout
 from scenarios.base import TASKS
-from scenarios.scenario import Scenario, failure_names, run_expert_episode
+from scenarios.scenario import Scenario, failure_names
 
 
 def outcomes(name: str, seeds: range) -> list[bool]:
+    """Whether the scripted expert succeeded on each seed (no images rendered)."""
     scenario = Scenario(name)
+    expert = ExpertDriver()
     try:
         return [
-            run_expert_episode(scenario, s)["success"] for s in tqdm(seeds, desc=name, leave=False)
+            rollout(scenario, s, expert, images=False).flags["success"]
+            for s in tqdm(seeds, desc=name, leave=False)
         ]
     finally:
         scenario.close()
@@ -34,7 +38,7 @@ def main() -> None:
     parser.add_argument("--per-mode", type=int, default=20, help="seeds per failure mode")
     args = parser.parse_args()
     start = time.time()
-    print(f"machine: {platform.node()} ({platform.processor() or platform.machine()})")
+    print(describe())
     print("| scenario | seeds | expert success | task failed with injection, succeeded without |")
     print("|---|---|---|---|")
     for task in TASKS.names():

@@ -12,19 +12,19 @@ by a random other frame (so that the comparison covers high scores as well as no
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 
 import numpy as np
 import torch
+from machine import describe
 
+from lab.data.datasets import demo_actions, open_dataset
+from lab.data.features import encode_dataset
+from lab.paths import monitor_demos, monitor_dir
 from monitor.artifacts import load_models
 from monitor.scoring import SolverConfig, Window, make_scorer
 from monitor.train import demo_latents, window_ends
 from twin.encoder import Encoder
-from twin.features import encode_dataset
-from twin.monitor_runs import default_monitor
-from twin.policy_runs import default_demos, demo_actions, open_dataset
 
 
 def ranks(x: np.ndarray) -> np.ndarray:
@@ -43,8 +43,8 @@ def main() -> None:
     parser.add_argument("--windows", type=int, default=200)
     args = parser.parse_args()
     encoder = Encoder.quiet()
-    models = load_models(default_monitor(args.task, encoder.identity), encoder.identity)
-    dataset = open_dataset(default_demos(args.task))
+    models = load_models(monitor_dir(args.task, encoder.identity), encoder.identity)
+    dataset = open_dataset(monitor_demos(args.task))
     cache = encode_dataset(dataset, encoder)
     demo_action_array, episodes = demo_actions(dataset)
     actions = torch.from_numpy(demo_action_array)
@@ -62,7 +62,7 @@ def main() -> None:
         return Window(hist, actions[i - K : i][None], endpoint[None])
 
     reference = make_scorer("wm-nc", models, SolverConfig("rk4", 32))
-    print(f"machine: {platform.node()}, torch threads {torch.get_num_threads()}")
+    print(describe())
     print(f"encoder {encoder.identity}")
     print(f"{len(chosen)} demonstration windows (+ as many with a swapped endpoint)\n")
     print("| solver | both views, median ms | p95 ms | Spearman vs rk4-32 (wrist) | (fixed) |")

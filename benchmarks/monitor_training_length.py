@@ -19,28 +19,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from dataclasses import replace
 
 import numpy as np
-import torch
+from machine import describe
 from tqdm import tqdm
 
+from lab.defaults import ALPHA, CALIBRATION_EPISODES
+from lab.studies.ablation import rescored_peaks
+from lab.studies.calibration import monitor_demo_latents
+from lab.studies.offline import StudyRollouts
+from lab.studies.rollouts import Rollout
+from lab.studies.setup import StudySetup
+from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.train import MonitorTrainConfig, train_world_model
 from monitor.world_model import FlowWorldModel
 from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder
-from twin.monitor_runs import (
-    ALPHA,
-    Rollout,
-    StudyRollouts,
-    StudySetup,
-    monitor_demo_latents,
-    rescored_peaks,
-)
-from twin.tables import markdown_table
 
 
 def peaks(world_model: FlowWorldModel, setup: StudySetup, rollouts: list[Rollout]) -> np.ndarray:
@@ -59,12 +56,12 @@ def main() -> None:
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--per-mode", type=int, default=5)
     parser.add_argument("--nominal", type=int, default=10)
-    parser.add_argument("--calibration", type=int, default=19)
+    parser.add_argument("--calibration", type=int, default=CALIBRATION_EPISODES)
     parser.add_argument("--steps", type=int, nargs="+", default=[3000, 4500])
     parser.add_argument("--alpha", type=float, default=ALPHA)
     args = parser.parse_args()
     encoder = Encoder.quiet()
-    setup = StudySetup.build(args.task, encoder, "act", None, None)
+    setup = StudySetup.build(args.task, encoder, "act")
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     done = int(meta["train"]["world_model_steps"])
     if sorted(args.steps) != args.steps or args.steps[0] <= done:
@@ -130,7 +127,7 @@ def main() -> None:
             ]
         )
         print("\n".join(markdown_table(header, rows[-1:])), flush=True)
-    print(f"\nmachine: {platform.node()}, torch threads {torch.get_num_threads()}")
+    print(f"\n{describe()}")
     print(f"encoder {encoder.identity}; monitor {setup.monitor_dir}; rollouts {setup.root}")
     print(
         f"{n_cal} calibration and {n_held} held-out successes, {len(failed)} failed rollouts; "

@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from twin.policy_runs import paired_success
+from lab.evaluate import paired_success
 
 
 def per_episode(folders: list[Path]) -> tuple[list[dict], set[str]]:

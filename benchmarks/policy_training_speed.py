@@ -11,11 +11,10 @@ One thread is what a policy gets in the first build (it trains beside the monito
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 
 import numpy as np
 import torch
+from machine import describe
 
 from policy.dino_act import PolicySize
 from policy.train import Demonstrations, TrainConfig, run_training
@@ -48,10 +47,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     demos = synthetic_demos(400, 384, seed=0)
     default = "bf16 autocast" if TrainConfig().bf16 else "fp32"
-    print(
-        f"machine: {platform.node()} ({os.cpu_count()} CPUs), {args.threads} torch thread(s), "
-        f"native bf16: {native_bf16()} (default here: {default})"
-    )
+    print(f"{describe()}; native bf16: {native_bf16()} (default here: {default})")
     print("| precision | median s / step | p95 s / step | speed-up |")
     print("|---|---|---|---|")
     base = None

@@ -10,14 +10,14 @@ table: seconds in all, seconds per kept episode, and the speed-up over one proce
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import tempfile
 import time
 from pathlib import Path
 
-from twin.parallel import default_workers
-from twin.recording import record
+from machine import describe
+
+from lab.data.recording import record
+from lab.pool import default_workers
 
 
 def main() -> None:
@@ -28,7 +28,7 @@ def main() -> None:
         "--workers", type=int, nargs="+", default=sorted({1, default_workers()}), help="counts"
     )
     args = parser.parse_args()
-    print(f"machine: {platform.node()} ({os.cpu_count()} CPUs); task {args.task}")
+    print(f"{describe()}; task {args.task}")
     print("| processes | episodes | seconds | s / episode | speed-up |")
     print("|---|---|---|---|---|")
     base = None

@@ -3,9 +3,10 @@
     NOMINAL --alarm or watchdog--> ALARM --intervention--> INTERVENING
         --> PAUSED | RETRACTED | HANDED_OFF
 
-With the intervention `none` the alarm is recorded and the policy keeps control (the state stays
-ALARM). Every transition is logged with its control step and reason. The watchdog turns a failing
-component (an exception, a NaN output, or a step slower than its latency budget) into an alarm.
+The interventions are registered in `intervene.interventions`. With `none` the alarm is recorded
+and the policy keeps control (the state stays ALARM). Every transition is logged with its control
+step and reason. The watchdog turns a failing component (an exception, a NaN output, or a step
+slower than its latency budget) into an alarm.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-INTERVENTIONS = ("none", "pause", "retract", "handoff")
+from intervene.interventions import intervention_kind
 
 
 class Mode(Enum):
@@ -31,7 +32,6 @@ class Mode(Enum):
     HANDED_OFF = "handed_off"
 
 
-_FINAL = {"pause": Mode.PAUSED, "retract": Mode.RETRACTED, "handoff": Mode.HANDED_OFF}
 _ALLOWED = {
     Mode.NOMINAL: {Mode.ALARM},
     Mode.ALARM: {Mode.INTERVENING},
@@ -67,10 +67,7 @@ class Supervisor:
     alarm_reason: str | None = None
 
     def __post_init__(self) -> None:
-        if self.intervention not in INTERVENTIONS:
-            raise ValueError(
-                f"unknown intervention {self.intervention!r}; valid: {', '.join(INTERVENTIONS)}"
-            )
+        self.kind = intervention_kind(self.intervention)
         if self.latency_budget <= 0:
             raise ValueError("latency_budget must be > 0 s")
 
@@ -86,13 +83,13 @@ class Supervisor:
             return
         self.alarm_step, self.alarm_reason = step, reason
         self._go(step, Mode.ALARM, reason)
-        if self.intervention != "none":
+        if self.kind.motion is not None:
             self._go(step, Mode.INTERVENING, f"{self.intervention} engaged")
 
     def finished(self, step: int) -> None:
         """The intervention's motion is over: enter its final state."""
-        if self.mode is Mode.INTERVENING:
-            self._go(step, _FINAL[self.intervention], f"{self.intervention} complete")
+        if self.mode is Mode.INTERVENING and self.kind.final is not None:
+            self._go(step, Mode(self.kind.final), f"{self.intervention} complete")
 
     @property
     def policy_in_control(self) -> bool:

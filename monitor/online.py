@@ -32,8 +32,8 @@ class OnlineMonitor:
     and the action commanded at step t; the window scored at step t is (history ending at t - K,
     actions t-K .. t-1, endpoint z_t), so the first score comes at step L + K - 1.
     `thresholds[scorer][view]` turns scores into alarms (no threshold, no alarm). With
-    `scales[scorer]` (`{view: scale}`, `twin.monitor_runs.score_scales`) the step also gets the
-    scorer's joint score under the view `"both"` (`monitor.calibration.joint_scores`).
+    `scales[scorer]` (`{view: scale}`, `lab.studies.calibration.score_scales`) the step also gets
+    the scorer's joint score under the view `"both"` (`monitor.calibration.joint_scores`).
     """
 
     def __init__(

@@ -30,11 +30,11 @@ class TrainConfig:
     seed: int = 0
     state_noise: float | None = None
     """Std of Gaussian noise added to the normalised `observation.state` of every training batch
-    (0: none; None: the task's default, which `twin.policy_runs.train_policy_run` fills in before
+    (0: none; None: the task's default, which `lab.train.policy.train_policy_run` fills in before
     training). Noise hides from the policy how far along its path the demonstrating expert's arm
     already is, so that it must read the object's place from the views instead of continuing the
-    motion its own state suggests; it helps on one task and hurts on another (README, "Why the
-    state is noised")."""
+    motion its own state suggests; it helps on one task and hurts on another
+    (docs/results/policy.md)."""
     bf16: bool = field(default_factory=native_bf16)
     """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32). By default only
     on a CPU with native bf16: 1.7x faster steps on AMX cores, 2.4-3x slower where torch emulates

@@ -175,11 +175,3 @@ class Scenario:
         if self.world is not None:
             self.world.close()
             self.world = None
-
-
-def run_expert_episode(scenario: Scenario, seed: int) -> dict[str, bool]:
-    """Run the scripted expert for a whole episode without rendering; the final flags."""
-    scenario.reset(seed)
-    while not scenario.done:
-        scenario.step(scenario.expert_action())
-    return scenario.evaluate()

@@ -20,7 +20,7 @@ def world() -> Iterator[World]:
 @pytest.fixture(scope="session")
 def one_demo(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A dataset of one recorded needle-pickup expert episode (60 frames), shared read-only."""
-    from twin.recording import record
+    from lab.data.recording import record
 
     root = tmp_path_factory.mktemp("one_demo") / "needle"
     record("needle_pickup", root, 1, seed=0)
@@ -42,13 +42,13 @@ def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path, tin
     needle-pickup task and the tiny encoder. Shared: copy it before writing into it."""
     from helpers import run_twin
 
-    from twin.features import encode_dataset
-    from twin.monitor_runs import default_monitor
-    from twin.policy_runs import open_dataset
+    from lab.data.datasets import open_dataset
+    from lab.data.features import encode_dataset
+    from lab.paths import monitor_dir
 
     encode_dataset(open_dataset(one_demo), tiny_encoder)  # the cache the other tests read
     cwd = tmp_path_factory.mktemp("monitored")
-    monitor = cwd / default_monitor("needle_pickup", tiny_encoder.identity)
+    monitor = cwd / monitor_dir("needle_pickup", tiny_encoder.identity)
     common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
     demos = ["--demos", str(one_demo), "--episodes", "1", "--size", "tiny"]
     trained = run_twin("train", "monitor", *common, *demos, "--out", str(monitor), cwd=cwd)
@@ -56,7 +56,7 @@ def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path, tin
     written = sorted(str(p.relative_to(cwd)) for p in cwd.rglob("*"))
     assert (monitor / "monitor.json").exists(), (trained.stdout, written)
     # one process: a pool's start-up costs more than one tiny rollout (workers: test_monitor_cli)
-    calibration = ["--controller", "expert", "--alpha", "0.5", "--episodes", "1", "--workers", "1"]
+    calibration = ["--policy", "expert", "--alpha", "0.5", "--episodes", "1", "--workers", "1"]
     calibrated = run_twin("calibrate", *common, *calibration, "--monitor", str(monitor), cwd=cwd)
     assert calibrated.returncode == 0, (calibrated.stderr[-3000:], written)
     return cwd

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import csv
+import json
+import math
+import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,9 +42,72 @@ def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
 def run_twin(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     """The `twin` command line in a subprocess, as a user runs it."""
     return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args],
+        [sys.executable, "-m", "lab.cli", *args],
         capture_output=True,
         text=True,
         timeout=900,
         cwd=cwd,
     )
+
+
+GOLDEN = Path(__file__).parent / "golden"
+_DIGEST = re.compile(r"@[0-9a-f]{12}")
+
+
+def same_machine() -> bool:
+    """Whether this CPU is the one the golden files were recorded on (`golden/machine.json`)."""
+    recorded = json.loads((GOLDEN / "machine.json").read_text())
+    models = [
+        line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if "model name" in line
+    ]
+    here = (models[:1] or [platform.processor()])[0]
+    return (here, torch.backends.cpu.get_cpu_capability(), torch.__version__) == (
+        recorded["cpu"],
+        recorded["torch_cpu_capability"],
+        recorded["torch"],
+    )
+
+
+def _cell(text: str) -> object:
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _compare(actual: object, golden: object, strict: bool, where: str) -> None:
+    if isinstance(golden, dict):
+        assert isinstance(actual, dict) and actual.keys() == golden.keys(), where
+        for key in golden:
+            _compare(actual[key], golden[key], strict, f"{where}.{key}")
+    elif isinstance(golden, list):
+        assert isinstance(actual, list) and len(actual) == len(golden), where
+        for k, (a, g) in enumerate(zip(actual, golden, strict=True)):
+            _compare(a, g, strict, f"{where}[{k}]")
+    elif isinstance(golden, float) and not isinstance(golden, bool) and not strict:
+        assert isinstance(actual, float), where
+        assert math.isclose(actual, golden, rel_tol=1e-4, abs_tol=1e-9), (where, actual, golden)
+    elif isinstance(golden, str) and not strict:
+        assert isinstance(actual, str) and _DIGEST.sub("@", actual) == _DIGEST.sub("@", golden), (
+            where,
+            actual,
+            golden,
+        )
+    else:
+        assert actual == golden, (where, actual, golden)
+
+
+def assert_golden(path: Path, name: str) -> None:
+    """The file at `path` holds what the golden file `name` holds (`golden/README.md`): exactly on
+    the recording CPU; elsewhere numbers within a relative 1e-4 and weight digests left out. JSON
+    files are compared as data (`metrics.json` without its timing), CSV files cell by cell."""
+    strict = same_machine()
+    golden_path = GOLDEN / name
+    if name.endswith(".csv"):
+        rows = [[_cell(c) for c in row] for row in csv.reader(path.open())]
+        expected = [[_cell(c) for c in row] for row in csv.reader(golden_path.open())]
+        _compare(rows, expected, strict, name)
+        return
+    actual = json.loads(path.read_text())
+    actual.pop("monitor_latency_ms", None)
+    _compare(actual, json.loads(golden_path.read_text()), strict, name)

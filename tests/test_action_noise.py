@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from helpers import run_twin
 
+from lab.data.datasets import open_dataset
+from lab.data.recording import SIDECAR, record
 from scenarios.action_noise import ActionNoise
 from scenarios.scenario import Scenario
 from twin.constants import ACTION, OBS_STATE
-from twin.policy_runs import open_dataset
-from twin.recording import SIDECAR, record
 
 
 def _executed(seed: int, noise: ActionNoise, steps: int) -> tuple[np.ndarray, np.ndarray]:

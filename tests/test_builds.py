@@ -10,14 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from lab.data.recording import recorded_action_noise, recording_meta
+from lab.paths import monitor_demos, policy_demos
+from lab.train.build import BuildSizes, build_models
 from monitor.train import MonitorTrainConfig
 from monitor.world_model import WorldModelConfig
 from policy.dino_act import TINY
 from policy.train import TrainConfig
-from twin.builds import BuildSizes, build_models
 from twin.encoder import Encoder
-from twin.policy_runs import default_demos, default_policy_demos
-from twin.recording import recorded_action_noise, recording_meta
 
 TINY_BUILD = BuildSizes(
     policy=TINY,
@@ -32,11 +32,11 @@ def test_policy_and_monitor_train_side_by_side(
     one_demo: Path, tiny_encoder: Encoder, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr("twin.policy_runs.POLICY_ACTION_NOISE", {"needle_pickup": 0.002})
-    shutil.copytree(one_demo, default_demos("needle_pickup"))
+    monkeypatch.setattr("lab.defaults.POLICY_ACTION_NOISE", {"needle_pickup": 0.002})
+    shutil.copytree(one_demo, monitor_demos("needle_pickup"))
     built = build_models("needle_pickup", tiny_encoder, "act", 1, TINY_BUILD)
-    dart = default_policy_demos("needle_pickup")
-    assert dart != default_demos("needle_pickup") and "2mm" in dart.name
+    dart = policy_demos("needle_pickup")
+    assert dart != monitor_demos("needle_pickup") and "2mm" in dart.name
     assert recorded_action_noise(recording_meta(dart)) == 0.002
     members = json.loads((built.policy_dir / "twin_ensemble.json").read_text())["members"]
     assert members == ["seed_0", "seed_1"]  # two trainings, one policy
@@ -45,7 +45,7 @@ def test_policy_and_monitor_train_side_by_side(
     assert policy["demonstrations"] == str(dart)
     assert policy["demonstrations_action_noise"] == 0.002
     monitor = json.loads((built.monitor_dir / "monitor.json").read_text())
-    assert monitor["demonstrations"] == str(default_demos("needle_pickup"))  # clean
+    assert monitor["demonstrations"] == str(monitor_demos("needle_pickup"))  # clean
     assert policy["encoder"] == monitor["encoder"] == tiny_encoder.identity
     assert monitor["train"]["vae_steps"] == 3
     assert "world model" in (built.monitor_dir / "progress.log").read_text()
@@ -57,7 +57,7 @@ def test_a_training_takes_the_cores_its_partner_freed() -> None:
 
     import torch
 
-    from twin.parallel import ThreadsWhenDone, torch_threads
+    from lab.pool import ThreadsWhenDone, torch_threads
 
     partner_done = threading.Event()
     before = torch.get_num_threads()

@@ -70,17 +70,56 @@ def test_run_json_keeps_the_first_builds_messages_off_stdout(
 ) -> None:
     import json
 
-    import twin.runner as runner
-    from twin.cli import main
+    import lab.run.config
+    import lab.run.supervised
+    from lab.cli import main
 
     def build_parts(config: object) -> object:  # stands in for a first build: it announces
         print("recording 200 demonstrations ...")
         return object()
 
-    monkeypatch.setattr(runner, "build_parts", build_parts)
-    monkeypatch.setattr(runner, "run_episode", lambda config, parts, out: {"detected": True})
+    monkeypatch.setattr(lab.run.config, "build_parts", build_parts)
+    monkeypatch.setattr(
+        lab.run.supervised, "run_episode", lambda config, parts, out: {"detected": True}
+    )
     out = str(tmp_path / "run")
     code = main(["run", "--scenario", "ring_drop", "--intervene", "pause", "--json", "--out", out])
     captured = capsys.readouterr()
     assert code == 0 and json.loads(captured.out) == {"detected": True}
     assert "recording 200 demonstrations" in captured.err
+
+
+def _commands(parser, path=()):  # type: ignore[no-untyped-def]
+    """Every (sub)command parser with its path of names, e.g. ('study', 'offline')."""
+    import argparse
+
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield path, parser
+    for sub in subs:
+        for name, child in sub.choices.items():
+            yield from _commands(child, (*path, name))
+
+
+def test_every_option_says_what_it_means_and_every_command_has_an_example() -> None:
+    from lab.cli.parser import build_parser
+
+    commands = dict(_commands(build_parser()))
+    assert ("run",) in commands and ("study", "offline") in commands and len(commands) == 10
+    for path, parser in commands.items():
+        assert parser.epilog and "example:\n  twin " + " ".join(path) in parser.epilog, path
+        for action in parser._actions:
+            if action.dest != "help":
+                assert action.help, (path, action.option_strings)
+
+
+def test_who_drives_is_called_policy_everywhere() -> None:
+    from lab.cli.parser import build_parser
+
+    for path, parser in _commands(build_parser()):
+        options = {o for a in parser._actions for o in a.option_strings}
+        assert "--controller" not in options and "--checkpoint" not in options, path
+        if path in {("run",), ("calibrate",), ("study", "offline"), ("study", "online")}:
+            assert "--policy" in options, path
+        if path == ("eval", "policy"):
+            assert {"--policy", "--policy-dir"} <= options

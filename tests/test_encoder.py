@@ -10,6 +10,7 @@ import torch
 from helpers import pretend_native_bf16
 from safetensors.torch import save_file
 
+from lab.durations import rough_minutes
 from twin.encoder import (
     ENCODERS,
     WEIGHTS_ENV,
@@ -18,7 +19,6 @@ from twin.encoder import (
     blur_patch_filters,
     check_identity,
     native_bf16,
-    rough_minutes,
 )
 from twin.registry import UnknownNameError
 

@@ -5,9 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from intervene.controllers import Pause
 from intervene.handoff import make_operator
+from lab.defaults import HANDOFF_EXTRA_STEPS
+from lab.run.supervised import PSM_LIMITS, InterventionTick
 from scenarios import Scenario
-from twin.runner import HANDOFF_EXTRA_STEPS, PSM_LIMITS, _intervention, scenario_tick
+from twin.constants import PHYSICS_HZ
 
 
 @pytest.mark.parametrize(
@@ -20,9 +23,10 @@ def test_the_operator_recovers_a_dropped_object_from_a_paused_arm(name: str, see
         scenario.step(scenario.expert_action())
     for _ in range(3):  # the drop is noticed a little later
         scenario.step(scenario.expert_action())
-    pause, setpoints = _intervention("pause", 0.02), []
-    while not scenario_tick(scenario, scenario.world.psm, pause, setpoints):
-        pass
+    setpoints: list = []
+    tick = InterventionTick(scenario.world.psm, Pause(PSM_LIMITS, 1.0 / PHYSICS_HZ), setpoints)
+    while not tick.done:
+        scenario.step_supervised(tick)
     assert np.all(
         np.abs(np.array([s.velocity for s in setpoints])) <= PSM_LIMITS.velocity * (1 + 1e-6)
     )

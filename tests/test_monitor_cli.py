@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import run_twin
+from helpers import assert_golden, run_twin
 
 from twin.encoder import Encoder
 
@@ -31,6 +31,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         json.loads(line)["stage"] for line in (monitor / "train_log.jsonl").read_text().splitlines()
     }
     assert stages == {"vae/fixed", "vae/wrist", "world model", "logpzo", "rnd"}
+    assert_golden(monitor / "thresholds_expert.json", "thresholds_expert.json")
     calibration = json.loads((monitor / "thresholds_expert.json").read_text())
     thresholds, scales = calibration["thresholds"], calibration["scales"]
     assert set(thresholds) == set(scales) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
@@ -43,7 +44,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     stamp = rollouts[0].stat().st_mtime_ns
 
     common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
-    parts = [*common, "--controller", "expert", "--alpha", "0.5", "--workers", "1"]
+    parts = [*common, "--policy", "expert", "--alpha", "0.5", "--workers", "1"]
     study = twin(
         tmp_path,
         "study",
@@ -74,6 +75,8 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     ttd = list(csv.reader((root / "time_to_detection.csv").open()))
     assert ttd[0] == table[0] and len(ttd) == 1 + 6
     assert (root / "wrist_traces.png").stat().st_size > 0
+    assert_golden(root / "table.csv", "study.table.csv")  # as before the house move
+    assert_golden(root / "time_to_detection.csv", "study.time_to_detection.csv")
 
     ablation = twin(
         tmp_path,
@@ -111,7 +114,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         "needle_pickup",
         "--monitor",
         str(monitor),
-        "--controller",
+        "--policy",
         "expert",
         "--alpha",
         "0.5",
@@ -129,7 +132,7 @@ def expert_setup(  # type: ignore[no-untyped-def]
     tmp_path: Path, tiny_monitored: Path, tiny_encoder: Encoder, monkeypatch: pytest.MonkeyPatch
 ):
     """The expert's `StudySetup` in a copy of the monitored folder, the working directory."""
-    from twin.monitor_runs import StudySetup
+    from lab.studies.setup import StudySetup
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)
@@ -139,7 +142,7 @@ def expert_setup(  # type: ignore[no-untyped-def]
 def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_setup) -> None:  # type: ignore[no-untyped-def]
     from dataclasses import replace
 
-    from twin.monitor_runs import Rollout
+    from lab.studies.rollouts import Rollout
 
     setup = expert_setup
     with replace(setup, root=tmp_path / "workers1", workers=1) as one:
@@ -162,8 +165,9 @@ def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_
 
 
 def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: Path) -> None:
+    from lab.paths import thresholds_path
+    from lab.studies.calibration import stale_thresholds
     from monitor.artifacts import WEIGHTS
-    from twin.monitor_runs import stale_thresholds, thresholds_path
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     (monitor,) = (tmp_path / "artifacts" / "monitor" / "needle_pickup").iterdir()
@@ -187,8 +191,8 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
 
 
 def test_joint_scales_are_kept_with_their_monitor(expert_setup) -> None:  # type: ignore[no-untyped-def]
+    from lab.studies.calibration import score_scales
     from monitor.calibration import joint_scores
-    from twin.monitor_runs import score_scales
 
     setup = expert_setup
     path = setup.monitor_dir / "score_scales.json"
@@ -208,7 +212,7 @@ def test_joint_scales_are_kept_with_their_monitor(expert_setup) -> None:  # type
 def test_time_to_detection_counts_from_the_onset() -> None:
     from dataclasses import replace
 
-    from twin.monitor_runs import Rollout
+    from lab.studies.rollouts import Rollout
 
     scores = np.array([np.nan, 5.0, 1.0, 1.0, 3.0, 4.0])  # an early alarm at step 1
     rollout = Rollout("s", 0, False, 2, {}, np.zeros((6, 7)), {"wm-nc": {"wrist": scores}})
@@ -219,7 +223,9 @@ def test_time_to_detection_counts_from_the_onset() -> None:
 
 
 def test_table_counts_each_set_against_its_threshold(tmp_path: Path, tiny_encoder: Encoder) -> None:
-    from twin.monitor_runs import SCORERS, Rollout, StudyRollouts, write_table
+    from lab.studies.offline import StudyRollouts, write_table
+    from lab.studies.rollouts import Rollout
+    from monitor.scoring import SCORERS
 
     def rollout(seed: int, success: bool, onset: int, peak: float) -> Rollout:
         trace = np.array([np.nan, 0.5 * peak, peak, 0.5 * peak])

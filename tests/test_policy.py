@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import tempfile
@@ -10,8 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import pretend_native_bf16, run_twin
+from helpers import GOLDEN, pretend_native_bf16, run_twin, same_machine
 
+from lab.data.datasets import load_demonstrations, open_dataset
+from lab.data.features import encode_dataset
+from lab.defaults import STATE_NOISE, with_task_defaults
+from lab.evaluate import EvalSpec, eval_policy_run, paired_success
+from lab.paths import feature_cache_dir
+from lab.train.policy import train_policy_run
 from policy.dino_act import (
     TINY,
     CheckpointError,
@@ -27,17 +34,6 @@ from policy.dino_act import (
 )
 from policy.train import Demonstrations, TrainConfig, TrainResult, run_training, stats_of
 from twin.encoder import Encoder
-from twin.features import cache_dir, encode_dataset
-from twin.policy_runs import (
-    STATE_NOISE,
-    EvalSpec,
-    eval_policy_run,
-    load_demonstrations,
-    open_dataset,
-    paired_success,
-    train_policy_run,
-    with_task_defaults,
-)
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +46,7 @@ def test_cached_features_equal_features_computed_afresh(
 ) -> None:
     dataset = open_dataset(one_demo)
     cache = encode_dataset(dataset, tiny_encoder)
-    assert cache.root == cache_dir(one_demo, tiny_encoder.identity)
+    assert cache.root == feature_cache_dir(one_demo, tiny_encoder.identity)
     assert cache.views["wrist"].shape == (60, 16, 16, 32)
     for index in (0, 33, 59):
         frame = dataset[index]
@@ -68,7 +64,7 @@ def test_cached_features_equal_features_computed_afresh(
 def test_appended_episodes_are_encoded_alone(
     one_demo: Path, tiny_encoder: Encoder, tmp_path: Path
 ) -> None:
-    from twin.recording import record
+    from lab.data.recording import record
 
     root = tmp_path / "grown"
     shutil.copytree(one_demo, root)
@@ -376,7 +372,7 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
         *common,
         "--episodes",
         "1",
-        "--checkpoint",
+        "--policy-dir",
         str(tmp_path / "policy"),
         "--out",
         str(tmp_path / "eval"),
@@ -386,12 +382,18 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
     assert metrics["episodes"] == 1 and metrics["seeds"][0] >= 100_000
     assert metrics["encoder"] == meta["encoder"]
     assert (tmp_path / "eval" / "episode_0.mp4").stat().st_size > 0
+    golden = json.loads((GOLDEN / "eval.json").read_text())  # as before the house move
+    assert metrics["seeds"] == golden["seeds"][:1]
+    assert metrics["per_episode"] == golden["per_episode"][:1]
+    if same_machine():  # the same frames, so the same policy actions
+        video = (tmp_path / "eval" / "episode_0.mp4").read_bytes()
+        assert hashlib.sha256(video).hexdigest() == golden["episode_0.mp4 sha256"]
     refused = twin(
         "eval",
         "policy",
         "--task",
         "needle_pickup",
-        "--checkpoint",
+        "--policy-dir",
         str(tmp_path / "policy"),
         "--episodes",
         "1",

@@ -11,8 +11,9 @@ import pytest
 from helpers import run_twin
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lab.data.recording import SIDECAR, features, record
+from lab.episode import ExpertDriver
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
-from twin.recording import SIDECAR, features, record
 
 
 def load(root: Path) -> LeRobotDataset:
@@ -83,14 +84,15 @@ def test_an_interrupted_recording_keeps_the_finished_episodes(tmp_path: Path) ->
     root = tmp_path / "interrupted"
     calls = {"n": 0}
 
-    def interrupting_expert(scenario, observation):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] > 60 + 10:  # first episode (60 steps) done, second in progress
-            raise KeyboardInterrupt
-        return scenario.expert_action()
+    class InterruptingExpert(ExpertDriver):
+        def command(self, scenario, frame):  # type: ignore[no-untyped-def]
+            calls["n"] += 1
+            if calls["n"] > 60 + 10:  # first episode (60 steps) done, second in progress
+                raise KeyboardInterrupt
+            return scenario.expert_action()
 
     with pytest.raises(KeyboardInterrupt):
-        record("needle_pickup", root, 3, seed=0, policy=interrupting_expert)
+        record("needle_pickup", root, 3, seed=0, driver=InterruptingExpert())
     dataset = load(root)
     assert dataset.num_episodes == 1
     assert json.loads((root / SIDECAR).read_text())["seeds"] == [0]

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import run_twin
+from helpers import assert_golden, run_twin
 
-from twin.monitor_runs import Rollout
+from lab.studies.rollouts import Rollout
 
 
 def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
@@ -56,6 +56,8 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
     assert metrics == json.loads((out / "metrics.json").read_text())
     for name in ("config.json", "metrics.json", "scores.csv", "scores.png", "episode.mp4"):
         assert (out / name).stat().st_size > 0, name
+    for name in ("config.json", "metrics.json", "scores.csv"):  # as before the house move
+        assert_golden(out / name, f"run_{intervention}.{name}")
     config = json.loads((out / "config.json").read_text())
     assert config["scenario"] == "needle_pickup/needle_drop" and config["seed"] == 2
     assert config["view"] == view and set(config["thresholds"]["wm-nc"]) == {
@@ -107,11 +109,11 @@ def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> No
 
 
 def test_an_episode_runs_on_one_torch_thread(monkeypatch: pytest.MonkeyPatch) -> None:
-    from twin import runner
+    from lab import episode
 
     before = torch.get_num_threads()
-    monkeypatch.setattr(runner, "_run_episode", lambda *_: {"threads": torch.get_num_threads()})
-    assert runner.run_episode(None, None, None) == {"threads": 1}  # type: ignore[arg-type]
+    monkeypatch.setattr(episode, "_rollout", lambda *_: {"threads": torch.get_num_threads()})
+    assert episode.rollout(None, 0, None) == {"threads": 1}  # type: ignore[arg-type]
     assert torch.get_num_threads() == before
 
 
@@ -145,7 +147,7 @@ def test_study_online_writes_its_table(workdir: Path) -> None:
         "1",
         "--nominal",
         "1",
-        "--controller",
+        "--policy",
         "expert",
         "--encoder",
         "dinov2_tiny",

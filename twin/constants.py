@@ -68,8 +68,3 @@ OBS_IMAGE_FIXED = "observation.images.fixed"
 OBS_IMAGE_WRIST = "observation.images.wrist"
 OBS_STATE = "observation.state"
 ACTION = "action"
-
-DEMONSTRATIONS = 200
-"""Default number of expert demonstrations per task. With 50 the policy could not localise the
-object from its views (it copied its own motion instead): 7 mm median grasp-point error predicted
-from the first frame, 40% success on ring over post."""

@@ -66,30 +66,10 @@ ENCODERS: Registry[EncoderSpec] = Registry("encoder")
 
 def native_bf16() -> bool:
     """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX tiles). Only there are bf16
-    weights faster than fp32; elsewhere torch emulates bf16 and it is slower (README, "The visual
-    encoder and its weights")."""
+    weights faster than fp32; elsewhere torch emulates bf16 and it is slower
+    (docs/results/speed.md)."""
     checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
-
-
-SLOWER_WITHOUT_NATIVE_BF16 = (2, 5)
-"""How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
-they announce, measured on one with AMX (2026-12-14): on the 2026-12-16 VM a policy training
-step took 2.3x as long (fp32), a batch of the feature cache 4.8x (README, "Set-up")."""
-
-
-def rough_minutes(low: float, high: float | None = None) -> str:
-    """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
-    bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it."""
-    high = low if high is None else high
-    where = "on 2 cores"
-    if not native_bf16():
-        slow, slower = SLOWER_WITHOUT_NATIVE_BF16
-        low, high, where = slow * low, slower * high, f"{where} without native bf16"
-    if round(high) < 1:
-        return f"under a minute {where}"
-    span = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"
-    return f"about {span} minutes {where}"
 
 
 def default_dtype() -> torch.dtype:
@@ -127,7 +107,7 @@ _register(
     EncoderSpec(
         "dinov2_vits14_smooth",
         # A stand-in only (no hub weights): smooth first-layer filters, as a pretrained ViT's are,
-        # keep the needle's heading in the features (benchmarks/feature_pose_probe.py, README).
+        # keep the needle's heading in the features (docs/results/policy.md).
         lambda: ENCODERS.get("dinov2_vits14").build(),
         None,
         filter_blur_px=7.0,

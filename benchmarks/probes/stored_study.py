@@ -6,9 +6,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from lab.defaults import ALPHA, CALIBRATION_EPISODES
+from lab.episode import DRIVERS
+from lab.studies.offline import StudyRollouts
+from lab.studies.setup import StudySetup
 from monitor.scoring import SCORERS
 from twin.encoder import ENCODERS, Encoder
-from twin.monitor_runs import ALPHA, CONTROLLERS, StudyRollouts, StudySetup
 
 
 def stored_study_parser(description: str) -> argparse.ArgumentParser:
@@ -16,10 +19,10 @@ def stored_study_parser(description: str) -> argparse.ArgumentParser:
     scorer, the false-alarm level and the encoder (and weights) the study ran with."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--task", default="ring_over_post")
-    parser.add_argument("--controller", default="act", choices=CONTROLLERS)
+    parser.add_argument("--policy", default="act", choices=DRIVERS, help="who drove the study")
     parser.add_argument("--per-mode", type=int, default=10)
     parser.add_argument("--nominal", type=int, default=20)
-    parser.add_argument("--calibration", type=int, default=19)
+    parser.add_argument("--calibration", type=int, default=CALIBRATION_EPISODES)
     parser.add_argument("--scorer", default="wm-nc", choices=sorted(SCORERS))
     parser.add_argument("--alpha", type=float, default=ALPHA)
     parser.add_argument("--encoder", default="dinov2_vits14", choices=ENCODERS.names())
@@ -31,6 +34,6 @@ def open_stored_study(args: argparse.Namespace) -> tuple[Encoder, StudySetup, St
     """The encoder (its missing-weights warning silenced: the tables name its identity), the
     study's setup and its stored rollouts for the options of `stored_study_parser`."""
     encoder = Encoder.quiet(args.encoder, weights=args.encoder_weights)
-    setup = StudySetup.build(args.task, encoder, args.controller, None, None)
+    setup = StudySetup.build(args.task, encoder, args.policy)
     study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     return encoder, setup, study

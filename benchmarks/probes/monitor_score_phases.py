@@ -1,7 +1,7 @@
 """Where in a successful rollout the world-model scores are high, and why: WM-NC against the
 spread of the world model's own predictions, per phase of the task.
 
-    .venv/bin/python benchmarks/monitor_score_phases.py --rollouts DIR [--monitor DIR]
+    .venv/bin/python benchmarks/probes/monitor_score_phases.py --rollouts DIR [--monitor DIR]
         [--episodes 10] [--stride 3] [--samples 8]
 
 Reads saved study rollouts (`DIR/*.npz`, e.g. `runs/study/<task>/<encoder>/<key>/rollouts/
@@ -25,12 +25,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from lab.paths import monitor_dir
+from lab.studies.rollouts import Rollout
 from monitor.artifacts import load_models
 from monitor.ode import integrate
 from monitor.scoring import WMPE, MonitorModels, SolverConfig, Window, windows
 from scenarios.grasp import CLOSE_BELOW
 from twin.encoder import Encoder
-from twin.monitor_runs import Rollout, default_monitor
 
 
 def phases(jaw: np.ndarray) -> list[str]:
@@ -67,7 +68,7 @@ def main() -> None:
         parser.error("--episodes and --stride must be >= 1, --samples >= 2")
     torch.manual_seed(0)
     encoder = Encoder.quiet()
-    monitor = args.monitor or default_monitor(args.task, encoder.identity)
+    monitor = args.monitor or monitor_dir(args.task, encoder.identity)
     models = load_models(monitor, encoder.identity).eval()
     paths = sorted(args.rollouts.glob("*.npz"))
     rollouts = [r for r in map(Rollout.load, paths) if r.success][: args.episodes]

@@ -1,9 +1,9 @@
 """`twin study online`: the failure modes and nominal seeds of a task under each intervention,
 one `twin run` episode each, summarised per failure mode.
 
-Episodes go to `runs/study_online/<task>/<encoder identity>/<rollout key>/<intervention>/
-<scenario>/<seed>/` (full run folders; the key names the driver and the weights, see
-`twin.monitor_runs.rollout_key`); an episode whose `metrics.json` exists is not run again.
+Episodes go to `runs/study_online/<task>/<encoder identity>/<rollout key>/<scorer>_<view>/
+<intervention>/<scenario>/<seed>/` (full run folders; the key names the driver and the weights,
+see `lab.paths.rollout_key`); an episode whose `metrics.json` exists is not run again.
 Missing episodes run in `workers` processes (default: one per CPU core), each on one torch
 thread, so that an episode does not depend on how many run at once.
 """
@@ -12,42 +12,32 @@ from __future__ import annotations
 
 import json
 import warnings
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
+from lab.defaults import MODE_SEED_STRIDE, ONLINE_SEEDS
+from lab.paths import online_study_dir, rollout_key
+from lab.pool import default_workers, map_items
+from lab.run.config import RunConfig, RunParts, build_parts
+from lab.run.supervised import run_episode
+from lab.tables import write_tables
 from scenarios.scenario import failure_names
-from twin.features import slug
-from twin.monitor_runs import rollout_key
-from twin.parallel import default_workers, ordered_map, spawn_pool
-from twin.runner import RunConfig, RunParts, run_episode
-from twin.tables import write_tables
-
-ONLINE_SEEDS = 500_000
 
 Episode = tuple[RunConfig, Path]
 """One study episode: its run config and its run folder."""
 
-_worker_parts: RunParts | None = None
 
-
-def _start_worker(base: RunConfig) -> None:
-    from twin.runner import build_parts
-
-    global _worker_parts
-    torch.set_num_threads(1)
+def _worker_parts(base: RunConfig) -> RunParts:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the parent process has already warned
-        _worker_parts = build_parts(base)
+        return build_parts(base)
 
 
-def _worker_episode(episode: Episode) -> None:
-    assert _worker_parts is not None, "online-study worker not started"
-    run_episode(episode[0], _worker_parts, episode[1])
+def _run_in_worker(parts: RunParts, episode: Episode) -> None:
+    run_episode(episode[0], parts, episode[1])
 
 
 def _run_missing(episodes: list[Episode], parts: RunParts, base: RunConfig, workers: int) -> None:
@@ -56,14 +46,8 @@ def _run_missing(episodes: list[Episode], parts: RunParts, base: RunConfig, work
     if not missing:
         return
     with tqdm(total=len(missing), desc="online study episodes", unit="episode") as bar:
-        if workers > 1:
-            with spawn_pool(workers, _start_worker, (base,)) as pool:
-                for _ in ordered_map(pool, _worker_episode, missing, 2 * workers):
-                    bar.update(1)
-        else:
-            for config, folder in missing:
-                run_episode(config, parts, folder)  # on one torch thread, as in a worker
-                bar.update(1)
+        for _ in map_items(_run_in_worker, missing, parts, workers, _worker_parts, (base,)):
+            bar.update(1)
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -75,23 +59,20 @@ def online_study(
     interventions: list[str],
     per_mode: int,
     nominal: int,
-    parts_for: Callable[[RunConfig], RunParts],
     base: RunConfig,
     workers: int | None = None,
 ) -> Path:
-    """Run the study; `parts_for(config)` gives the loaded parts. Writes `table.md`, `table.csv`
-    and `ttd.png` into the study folder and returns it."""
-    parts = parts_for(base)
-    policy_dir = Path(parts.artifacts["policy"]) if parts.controller.policy else None
-    key = rollout_key(policy_dir, Path(parts.artifacts["monitor"]))
-    alarm = f"{base.scorer}_{base.view}"  # episodes of another scorer or view are other episodes
-    root = Path("runs") / "study_online" / task / slug(parts.encoder.identity) / key / alarm
+    """Run the study with the parts `base` names (built on first use). Writes `table.md`,
+    `table.csv` and `ttd.png` into the study folder and returns it."""
+    parts = build_parts(base)
+    key = rollout_key(parts.policy_dir, Path(parts.artifacts["monitor"]))
+    root = online_study_dir(task, parts.encoder.identity, key, f"{base.scorer}_{base.view}")
     modes = ["nominal", *failure_names(task)]
     plan: dict[tuple[str, str], list[Episode]] = {}
     for intervention in interventions:
         for k, mode in enumerate(modes):
             count = nominal if mode == "nominal" else per_mode
-            seeds = [ONLINE_SEEDS + 10_000 * k + i for i in range(count)]
+            seeds = [ONLINE_SEEDS + MODE_SEED_STRIDE * k + i for i in range(count)]
             plan[(intervention, mode)] = [
                 (
                     replace(base, scenario=f"{task}/{mode}", intervene=intervention, seed=seed),

@@ -1,7 +1,7 @@
 """How well a needle-pickup policy must read the needle's heading: the scripted expert's success
 when it misjudges the heading by a given angle.
 
-    .venv/bin/python benchmarks/needle_heading_error.py [--seeds 20] [--step 15]
+    .venv/bin/python benchmarks/probes/needle_heading_error.py [--seeds 20] [--step 15]
 
 The needle is a half circle whose heading is uniform over a full turn, so its grasp point (the
 arc's middle) depends on the heading. Here the expert knows everything else (where the needle lies,
@@ -23,20 +23,28 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from lab.episode import ExpertDriver, rollout
 from scenarios.needle_pickup import NeedlePickup
 from scenarios.scenario import Scenario
+
+
+class MisjudgingExpert(ExpertDriver):
+    """The needle expert aiming as if the needle were turned by `heading_error` radians."""
+
+    def __init__(self, heading_error: float) -> None:
+        self.heading_error = heading_error
+
+    def reset(self, scenario: Scenario) -> None:
+        task = scenario.task
+        assert isinstance(task, NeedlePickup)
+        rng = np.random.default_rng(scenario.seed)
+        scenario.expert = task.expert(rng, heading_error=self.heading_error)
 
 
 def outcome(scenario: Scenario, seed: int, heading_error: float) -> dict[str, bool]:
     """The final flags of one expert episode on `seed` that misjudges the heading by
     `heading_error` radians."""
-    scenario.reset(seed)
-    task = scenario.task
-    assert isinstance(task, NeedlePickup)
-    scenario.expert = task.expert(np.random.default_rng(seed), heading_error=heading_error)
-    while not scenario.done:
-        scenario.step(scenario.expert_action())
-    return scenario.evaluate()
+    return rollout(scenario, seed, MisjudgingExpert(heading_error), images=False).flags
 
 
 def main() -> None:

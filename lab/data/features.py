@@ -9,7 +9,6 @@ encoder identity is never used. Episodes appended to the dataset later are encod
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,20 +16,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from lab.data.recording import SIDECAR, recording_meta
+from lab.durations import SECONDS_PER_FRAME, rough_minutes
+from lab.paths import feature_cache_dir
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
-from twin.encoder import Encoder, check_identity, rough_minutes
-from twin.recording import SIDECAR, recording_meta
+from twin.encoder import Encoder, check_identity
 
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
-
-
-def slug(text: str) -> str:
-    """`text` (an encoder identity, a scenario) made safe as a folder name."""
-    return re.sub(r"[^A-Za-z0-9_.@-]+", "_", text)
-
-
-def cache_dir(dataset_root: Path, identity: str) -> Path:
-    return Path(dataset_root) / "features" / slug(identity)
 
 
 @dataclass(frozen=True)
@@ -53,7 +45,7 @@ def _recorded_seeds(dataset_root: Path) -> list[int] | None:
 
 
 def _cache_meta(dataset_root: Path, identity: str) -> dict | None:
-    meta_path = cache_dir(dataset_root, identity) / "meta.json"
+    meta_path = feature_cache_dir(dataset_root, identity) / "meta.json"
     if not meta_path.exists():
         return None
     meta = json.loads(meta_path.read_text())
@@ -75,18 +67,13 @@ def _reusable_frames(meta: dict | None, seeds: list[int] | None, num_frames: int
     return int(meta["num_frames"]) if old is not None and seeds[: len(old)] == old else 0
 
 
-SECONDS_PER_FRAME = 0.075
-"""Both views of one frame through the default encoder on 2 cores with native bf16 (1.2 s per
-batch of 16 frames in the first build of 2026-12-14); for the announcement only."""
-
-
 def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCache:  # type: ignore[no-untyped-def]
     """Encode every frame of a `LeRobotDataset` (both views, one batched call per chunk of
     frames), or reuse its cache; after episodes were appended only the new frames are
     encoded. Returns the cache."""
     root_dataset = Path(dataset.root)
     n = dataset.num_frames
-    root = cache_dir(root_dataset, encoder.identity)
+    root = feature_cache_dir(root_dataset, encoder.identity)
     meta = _cache_meta(root_dataset, encoder.identity)
     if meta is not None and meta["num_frames"] == n:
         return FeatureCache(root, encoder.identity, _open(root))

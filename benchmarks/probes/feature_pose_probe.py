@@ -1,7 +1,7 @@
 """Can the object's pose be read off the views? Linear and Gaussian-kernel probes from the first
 frame of recorded demonstrations to where the object lies and how it is turned.
 
-    .venv/bin/python benchmarks/feature_pose_probe.py --task needle_pickup [--demos DIR]
+    .venv/bin/python benchmarks/probes/feature_pose_probe.py --task needle_pickup [--demos DIR]
         [--episodes 200] [--folds 5] [--encoder NAME] [--smooth-filters SIGMA] [--within DEG]
 
 At an episode's first frame the arm is at its fixed start pose, so only the views tell where the
@@ -37,14 +37,15 @@ import numpy as np
 import torch
 from torch.nn.functional import avg_pool2d
 
+from lab.data.datasets import demo_actions, open_dataset
+from lab.data.features import VIEW_KEYS
+from lab.data.recording import recording_meta
+from lab.paths import monitor_demos
+from lab.tables import markdown_table
 from scenarios import Scenario
 from twin.arm import link_pose
 from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder, blur_patch_filters
-from twin.features import VIEW_KEYS
-from twin.policy_runs import default_demos, demo_actions, open_dataset
-from twin.recording import recording_meta
-from twin.tables import markdown_table
 
 RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 """Ridge strengths tried, relative to the mean diagonal of the training kernel."""
@@ -195,7 +196,7 @@ def main() -> None:
         parser.error(f"--within must be in (0, 180] degrees, got {args.within}")
     if not args.smooth_filters >= 0:  # also refuses NaN
         parser.error(f"--smooth-filters must be >= 0 pixels, got {args.smooth_filters}")
-    root = args.demos or default_demos(args.task)
+    root = args.demos or monitor_demos(args.task)
     encoder = Encoder.quiet(args.encoder, args.encoder_weights)
     identity = encoder.identity
     if args.smooth_filters > 0:

@@ -1,11 +1,12 @@
 """Does a score react at a failure's onset? Per failure mode of a study: its peak before the
 onset and after it, against the threshold.
 
-    .venv/bin/python benchmarks/monitor_onset_scores.py --task needle_pickup [--controller expert]
+    .venv/bin/python benchmarks/probes/monitor_onset_scores.py --task needle_pickup
+        [--policy expert]
         [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--view wrist]
         [--encoder dinov2_vits14] [--encoder-weights PATH]
 
-Reads the study's stored rollouts (`twin study offline` with the same `--controller`,
+Reads the study's stored rollouts (`twin study offline` with the same `--policy`,
 `--per-mode` and `--nominal` must have run; nothing is simulated or scored again), calibrates the
 threshold as the study does, and prints per failure mode, over the failed rollouts whose failure
 was injected: the onset steps, the median peak score before the onset and after it, in how many
@@ -23,9 +24,10 @@ import platform
 import numpy as np
 from stored_study import open_stored_study, stored_study_parser
 
+from lab.studies.calibration import thresholds_from
+from lab.studies.rollouts import Rollout
+from lab.tables import markdown_table
 from twin.constants import CAMERA_NAMES
-from twin.monitor_runs import Rollout, thresholds_from
-from twin.tables import markdown_table
 
 
 def before_after(rollout: Rollout, scorer: str, view: str) -> tuple[float, float]:
@@ -76,7 +78,7 @@ def main() -> None:
     peaks = [r.peak(args.scorer, args.view) for r in study.calibration]
     print(f"machine: {platform.node() or 'unknown'}; encoder {encoder.identity}")
     print(
-        f"{args.task}, {args.controller} rollouts, {args.scorer} {args.view}: threshold "
+        f"{args.task}, {args.policy} rollouts, {args.scorer} {args.view}: threshold "
         f"{threshold:.0f} (alpha {args.alpha}, {len(peaks)} calibration peaks, median "
         f"{np.median(peaks):.0f}); calibration peaks at steps {min(peak_steps)}-{max(peak_steps)} "
         f"(median {np.median(peak_steps):.0f})\n"

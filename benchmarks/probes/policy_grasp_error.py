@@ -1,8 +1,8 @@
 """Where the policy puts the jaws when it closes them, and where it lets the object go: the grasp
 and placement errors of DINOv2-ACT.
 
-    .venv/bin/python benchmarks/policy_grasp_error.py --task ring_over_post [--episodes 10]
-        [--seed S] [--expert] [--checkpoint DIR] [--holdout DIR] [--holdout-episodes 10] [--trace]
+    .venv/bin/python benchmarks/probes/policy_grasp_error.py --task ring_over_post [--episodes 10]
+        [--seed S] [--expert] [--policy-dir DIR] [--holdout DIR] [--holdout-episodes 10] [--trace]
 
 Open loop, on held-out expert demonstrations (recorded into --holdout first if missing, seeds from
 50000): the tool-tip position of the action the policy predicts for the expert's closing step, from
@@ -35,21 +35,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lab.data.datasets import load_demonstrations
+from lab.data.recording import record
+from lab.defaults import EVAL_SEEDS
+from lab.episode import ExpertDriver, Frame, Hook, PolicyDriver, rollout
+from lab.paths import policy_dir
+from lab.tables import markdown_table
 from policy.dino_act import LoadedPolicy, load_policy
 from policy.train import Demonstrations
 from scenarios import Scenario
 from scenarios.grasp import CLOSE_BELOW
 from twin.encoder import Encoder
 from twin.kinematics import Kinematics
-from twin.parallel import torch_threads
-from twin.policy_runs import (
-    EVAL_SEED_OFFSET,
-    default_checkpoint,
-    load_demonstrations,
-    policy_controller,
-)
-from twin.recording import record
-from twin.tables import markdown_table
 
 HOLDOUT_SEEDS = 50_000
 LEAD = 5
@@ -80,72 +77,86 @@ def open_loop(loaded: LoadedPolicy, demos: Demonstrations, kinematics: Kinematic
     return errors
 
 
+class GraspWatch(Hook):
+    """Where the jaw first closes and where the object is let go, and every step's trace, for one
+    row per episode (`rows`: tuples of the trace as in `TRACE_COLUMNS`)."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def reset(self, scenario: Scenario) -> None:
+        point, tangent = scenario.task.grasp_point()
+        outwards = np.cross(tangent, [0.0, 0.0, 1.0]) / np.linalg.norm(tangent)
+        centre = scenario.task.object_position()
+        if np.dot(outwards[:2], point[:2] - centre[:2]) < 0:
+            outwards = -outwards
+        self.point, self.tangent, self.outwards, self.centre = point, tangent, outwards, centre
+        row: dict = {"seed": scenario.seed, "step": None, "xy": np.nan, "across": np.nan}
+        row.update(centre=np.nan, height=np.nan, yaw=np.nan, release=None)
+        row.update(goal_xy=np.nan, goal_height=np.nan, trace=[])
+        self.rows.append(row)
+        self.held = False
+
+    def before(self, scenario: Scenario, frame: Frame) -> None:
+        row, point, tangent = self.rows[-1], self.point, self.tangent
+        if row["step"] is None and frame.action[6] < CLOSE_BELOW:
+            assert scenario.world is not None
+            pose = scenario.world.psm.measured_cp()
+            offset = pose[:3, 3] - point
+            along = abs(float(np.dot(pose[:3, 0], tangent))) / np.linalg.norm(tangent)
+            row.update(
+                step=frame.step,
+                xy=float(np.linalg.norm(offset[:2])) * 1e3,
+                across=float(np.dot(offset, self.outwards)) * 1e3,
+                centre=float(np.linalg.norm(pose[:2, 3] - self.centre[:2])) * 1e3,
+                height=float(offset[2]) * 1e3,
+                yaw=float(np.degrees(np.arccos(min(along, 1.0)))),
+            )
+
+    def after(self, scenario: Scenario, frame: Frame) -> None:
+        row = self.rows[-1]
+        let_go = self.held and not scenario.task.grasp.held
+        self.held = scenario.task.grasp.held
+        goal = scenario.task.goal_offset()
+        if let_go and row["release"] is None and goal is not None:
+            row.update(
+                release=scenario.steps,
+                goal_xy=float(np.linalg.norm(goal[:2])) * 1e3,
+                goal_height=float(goal[2]) * 1e3,
+            )
+        goal = np.full(3, np.nan) if goal is None else goal * 1e3
+        assert scenario.world is not None
+        tip_now = (scenario.world.psm.measured_cp()[:3, 3] - self.point) * 1e3
+        row["trace"].append(
+            (
+                scenario.steps,
+                float(frame.action[6]),
+                self.held,
+                float(np.linalg.norm(tip_now[:2])),
+                float(tip_now[2]),
+                float(np.linalg.norm(goal[:2])),
+                float(goal[2]),
+            )
+        )
+
+
 def closed_loop(
     loaded: LoadedPolicy, encoder: Encoder, task: str, seeds: range, expert: bool
 ) -> list[dict]:
     """One row per seed: where the jaw first closed and where the object was let go, the
     outcome flags, and the per-step trace (`row["trace"]`: tuples as in `TRACE_COLUMNS`)."""
-    policy = policy_controller(loaded, encoder)
+    driver = ExpertDriver() if expert else PolicyDriver(loaded)
     scenario = Scenario(f"{task}/nominal")
-    rows = []
+    watch = GraspWatch()
     try:
         for seed in seeds:
-            world = scenario.reset(seed)
-            loaded.reset()
-            point, tangent = scenario.task.grasp_point()
-            outwards = np.cross(tangent, [0.0, 0.0, 1.0]) / np.linalg.norm(tangent)
-            centre = scenario.task.object_position()
-            if np.dot(outwards[:2], point[:2] - centre[:2]) < 0:
-                outwards = -outwards
-            row: dict = {"seed": seed, "step": None, "xy": np.nan, "across": np.nan}
-            row.update(centre=np.nan, height=np.nan, yaw=np.nan, release=None)
-            row.update(goal_xy=np.nan, goal_height=np.nan)
-            row["trace"] = []
-            held = False
-            while not scenario.done:
-                observation = scenario.observe()
-                with torch_threads(1):
-                    action = scenario.expert_action() if expert else policy(scenario, observation)
-                if row["step"] is None and action[6] < CLOSE_BELOW:
-                    pose = world.psm.measured_cp()
-                    offset = pose[:3, 3] - point
-                    along = abs(float(np.dot(pose[:3, 0], tangent))) / np.linalg.norm(tangent)
-                    row.update(
-                        step=scenario.steps,
-                        xy=float(np.linalg.norm(offset[:2])) * 1e3,
-                        across=float(np.dot(offset, outwards)) * 1e3,
-                        centre=float(np.linalg.norm(pose[:2, 3] - centre[:2])) * 1e3,
-                        height=float(offset[2]) * 1e3,
-                        yaw=float(np.degrees(np.arccos(min(along, 1.0)))),
-                    )
-                scenario.step(action)
-                let_go = held and not scenario.task.grasp.held
-                held = scenario.task.grasp.held
-                goal = scenario.task.goal_offset()
-                if let_go and row["release"] is None and goal is not None:
-                    row.update(
-                        release=scenario.steps,
-                        goal_xy=float(np.linalg.norm(goal[:2])) * 1e3,
-                        goal_height=float(goal[2]) * 1e3,
-                    )
-                goal = np.full(3, np.nan) if goal is None else goal * 1e3
-                tip_now = (world.psm.measured_cp()[:3, 3] - point) * 1e3
-                row["trace"].append(
-                    (
-                        scenario.steps,
-                        float(action[6]),
-                        held,
-                        float(np.linalg.norm(tip_now[:2])),
-                        float(tip_now[2]),
-                        float(np.linalg.norm(goal[:2])),
-                        float(goal[2]),
-                    )
-                )
-            row.update(scenario.evaluate())
-            rows.append(row)
+            outcome = rollout(
+                scenario, seed, driver, encoder=None if expert else encoder, hooks=[watch]
+            )
+            watch.rows[-1].update(outcome.flags)
     finally:
         scenario.close()
-    return rows
+    return watch.rows
 
 
 TRACE_COLUMNS = [
@@ -171,7 +182,7 @@ def print_trace(row: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="ring_over_post")
-    parser.add_argument("--checkpoint", type=Path, help="policy folder (default: the task's)")
+    parser.add_argument("--policy-dir", type=Path, help="policy folder (default: the task's)")
     parser.add_argument("--episodes", type=int, default=10, help="closed-loop episodes")
     parser.add_argument("--holdout", type=Path, help="held-out demonstrations (default: runs/)")
     parser.add_argument("--holdout-episodes", type=int, default=10)
@@ -181,7 +192,7 @@ def main() -> None:
     args = parser.parse_args()
     encoder = Encoder.quiet()
     loaded = load_policy(
-        args.checkpoint or default_checkpoint(args.task, encoder.identity), encoder.identity
+        args.policy_dir or policy_dir(args.task, encoder.identity), encoder.identity
     )
     errors: dict[str, list[float]] = {}
     if args.holdout_episodes > 0:
@@ -189,7 +200,7 @@ def main() -> None:
         if not (holdout / "meta" / "info.json").exists():
             record(f"{args.task}/nominal", holdout, args.holdout_episodes, seed=HOLDOUT_SEEDS)
         errors = open_loop(loaded, load_demonstrations(holdout, encoder), Kinematics())
-    seeds = range(EVAL_SEED_OFFSET + args.seed, EVAL_SEED_OFFSET + args.seed + args.episodes)
+    seeds = range(EVAL_SEEDS + args.seed, EVAL_SEEDS + args.seed + args.episodes)
     rows = closed_loop(loaded, encoder, args.task, seeds, args.expert)
 
     threads = torch.get_num_threads()

@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable, Generator, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import count, islice
 from pathlib import Path
 
@@ -25,6 +24,9 @@ import datasets
 import numpy as np
 from tqdm import tqdm
 
+from lab.defaults import RECORDING_ATTEMPTS
+from lab.episode import Driver, ExpertDriver, FrameKeeper, rollout
+from lab.pool import map_items
 from scenarios.action_noise import ActionNoise
 from scenarios.scenario import Scenario
 from twin.constants import (
@@ -36,12 +38,12 @@ from twin.constants import (
     OBS_IMAGE_WRIST,
     OBS_STATE,
 )
-from twin.parallel import ordered_map, spawn_pool, torch_threads
 
 SIDECAR = "twin_recording.json"
 FPS = round(1.0 / CONTROL_PERIOD)
 STATE_NAMES = [*JOINT_NAMES, "jaw"]
 EXTRA_FIELDS = ("seed", "failure_onset", "failure_active", "success")
+KEEP_CHOICES = ("success", "failure", "all")
 
 
 def features() -> dict[str, dict]:
@@ -62,53 +64,23 @@ def features() -> dict[str, dict]:
     }
 
 
-Policy = Callable[[Scenario, dict[str, np.ndarray]], np.ndarray]
-"""Chooses the 7-D action from the scenario and its observation."""
-
-
-def expert_policy(scenario: Scenario, observation: dict[str, np.ndarray]) -> np.ndarray:
-    return scenario.expert_action()
-
-
 @dataclass
 class Episode:
-    """A rolled-out episode: frames `(obs, action)` and its outcome."""
+    """A rolled-out episode: frames `(observation, action)` and its outcome."""
 
     seed: int
-    frames: list[tuple[dict[str, np.ndarray], np.ndarray]] = field(default_factory=list)
-    flags: dict[str, bool] = field(default_factory=dict)
-    failure_onset: int | None = None
+    frames: list[tuple[dict[str, np.ndarray], np.ndarray]]
+    flags: dict[str, bool]
+    failure_onset: int | None
 
 
-def rollout(
-    scenario: Scenario,
-    seed: int,
-    policy: Policy = expert_policy,
-    noise: ActionNoise | None = None,
+def record_episode(
+    scenario: Scenario, seed: int, driver: Driver, noise: ActionNoise | None = None
 ) -> Episode:
-    """Run one episode of `scenario` for `seed`, observing every step, on one torch thread (as
-    every rollout: see `twin.runner.run_episode`). With `noise`, the arm executes the policy's
-    action moved by the episode's noise, and the frames keep the policy's own action (see
-    `scenarios.action_noise`)."""
-    with torch_threads(1):
-        return _rollout(scenario, seed, policy, noise)
-
-
-def _rollout(scenario: Scenario, seed: int, policy: Policy, noise: ActionNoise | None) -> Episode:
-    scenario.reset(seed)
-    episode = Episode(seed)
-    episode_noise = noise.episode(seed) if noise is not None else None
-    while not scenario.done:
-        observation = scenario.observe()
-        action = np.asarray(policy(scenario, observation), dtype=np.float32)
-        episode.frames.append((observation, action))
-        if episode_noise is not None:
-            assert scenario.world is not None
-            action = episode_noise.executed(scenario.world.psm, action)
-        scenario.step(action)
-    episode.flags = scenario.evaluate()
-    episode.failure_onset = scenario.failure_onset
-    return episode
+    """One episode of `scenario` for `seed` with every frame kept (`lab.episode.rollout`)."""
+    keeper = FrameKeeper()
+    outcome = rollout(scenario, seed, driver, hooks=[keeper], noise=noise)
+    return Episode(seed, keeper.frames, outcome.flags, outcome.failure_onset)
 
 
 @dataclass(frozen=True)
@@ -218,41 +190,14 @@ def _lerobot():  # type: ignore[no-untyped-def]
     return LeRobotDataset
 
 
-KEEP_CHOICES = ("success", "failure", "all")
+def _recorder(name: str, driver: Driver, noise: ActionNoise | None):  # type: ignore[no-untyped-def]
+    """A worker's state: its simulator, the driver and the noise."""
+    return Scenario(name), driver, noise
 
 
-_worker: tuple[Scenario, Policy, ActionNoise | None] | None = None
-
-
-def _start_worker(scenario_name: str, policy: Policy, noise: ActionNoise | None) -> None:
-    import torch
-
-    global _worker
-    torch.set_num_threads(1)
-    _worker = (Scenario(scenario_name), policy, noise)
-
-
-def _worker_rollout(seed: int) -> Episode:
-    assert _worker is not None, "recording worker not started"
-    scenario, policy, noise = _worker
-    return rollout(scenario, seed, policy, noise)
-
-
-def _rollouts(
-    scenario: Scenario,
-    seeds: Iterable[int],
-    policy: Policy,
-    workers: int,
-    noise: ActionNoise | None = None,
-) -> Generator[Episode, None, None]:
-    """The episodes of `seeds`, in order; with `workers > 1` rolled out ahead by that many
-    processes (`policy` must then be picklable, e.g. a module-level function)."""
-    if workers <= 1:
-        for seed in seeds:
-            yield rollout(scenario, seed, policy, noise)
-        return
-    with spawn_pool(workers, _start_worker, (str(scenario.name), policy, noise)) as pool:
-        yield from ordered_map(pool, _worker_rollout, seeds, 2 * workers)
+def _record_in_worker(state: tuple[Scenario, Driver, ActionNoise | None], seed: int) -> Episode:
+    scenario, driver, noise = state
+    return record_episode(scenario, seed, driver, noise)
 
 
 def record(
@@ -262,21 +207,22 @@ def record(
     *,
     seed: int | None = None,
     keep: str | None = None,
-    policy: Policy = expert_policy,
-    max_attempts_factor: int = 3,
+    driver: Driver | None = None,
     workers: int = 1,
     action_noise: float = 0.0,
 ) -> RecordingResult:
     """Record `episodes` kept episodes of `scenario_name` into `root`.
 
     Seeds are tried upwards from `seed` (default: one past the largest seed already recorded),
-    skipping recorded ones. `keep` chooses which outcomes are saved: `success` (the default for
-    nominal scenarios), `failure` (the default with an injected failure: rollouts that really
-    failed) or `all`. `workers` processes roll the episodes out (see the module docstring).
-    `action_noise` > 0 records with executed-action noise of that std in metres
-    (`scenarios.action_noise`); a folder holds episodes of one noise only.
+    skipping recorded ones, at most `RECORDING_ATTEMPTS` per episode. `keep` chooses which
+    outcomes are saved: `success` (the default for nominal scenarios), `failure` (the default with
+    an injected failure: rollouts that really failed) or `all`. `driver` (default: the scripted
+    expert; picklable with `workers > 1`) drives; `workers` processes roll the episodes out (see
+    the module docstring). `action_noise` > 0 records with executed-action noise of that std in
+    metres (`scenarios.action_noise`); a folder holds episodes of one noise only.
     """
     scenario = Scenario(scenario_name)
+    driver = driver or ExpertDriver()
     if keep is None:
         keep = "failure" if scenario.name.failure else "success"
     if keep not in KEEP_CHOICES:
@@ -285,14 +231,14 @@ def record(
     noise = ActionNoise(action_noise) if action_noise > 0.0 else None
     done = set(recorder.seeds)
     first = seed if seed is not None else (max(done) + 1 if done else 0)
-    candidates = (s for s in count(first) if s not in done)
-    episode_stream = _rollouts(
-        scenario, islice(candidates, max_attempts_factor * episodes), policy, workers, noise
-    )
+    candidates = islice((s for s in count(first) if s not in done), RECORDING_ATTEMPTS * episodes)
+    here = (scenario, driver, noise)
+    args = (str(scenario.name), driver, noise)
+    stream = map_items(_record_in_worker, candidates, here, workers, _recorder, args)
     kept = attempted = 0
     try:
         with tqdm(total=episodes, desc=f"recording {scenario.name}", unit="episode") as bar:
-            for episode in episode_stream:
+            for episode in stream:
                 attempted += 1
                 if keep == "all" or (keep == "success") == episode.flags["success"]:
                     recorder.add(episode)
@@ -302,7 +248,7 @@ def record(
                 if kept >= episodes:
                     break
     finally:
-        episode_stream.close()
+        stream.close()
         recorder.close()
         scenario.close()
     return RecordingResult(root, kept, attempted, len(recorder.seeds))

@@ -1,11 +1,12 @@
 """Would a threshold that follows the task's phases detect more? The paper's episode-level
 threshold against one on scores divided by the demonstrations' per-step median.
 
-    .venv/bin/python benchmarks/monitor_step_threshold.py --task needle_pickup [--controller expert]
+    .venv/bin/python benchmarks/probes/monitor_step_threshold.py --task needle_pickup
+        [--policy expert]
         [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--demos 50]
         [--encoder dinov2_vits14] [--encoder-weights PATH]
 
-Reads a stored study (`twin study offline` with the same `--controller`, `--per-mode` and
+Reads a stored study (`twin study offline` with the same `--policy`, `--per-mode` and
 `--nominal` must have run; nothing is simulated). Scores the first `--demos` demonstrations the
 monitor was trained on with `--scorer`, takes the median score of every control step over them
 (`m_t`, `(T,)`; steps past the longest demonstration use its last value), and compares two rules,
@@ -27,11 +28,13 @@ import torch
 from stored_study import open_stored_study, stored_study_parser
 from tqdm import tqdm
 
+from lab.studies.calibration import monitor_demo_latents
+from lab.studies.rollouts import Rollout
+from lab.studies.setup import StudySetup
+from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.scoring import SolverConfig, batch_scores, make_scorer
 from twin.constants import CAMERA_NAMES
-from twin.monitor_runs import Rollout, StudySetup, monitor_demo_latents
-from twin.tables import markdown_table
 
 
 def step_medians(setup: StudySetup, scorer: str, demos: int) -> dict[str, np.ndarray]:
@@ -100,7 +103,7 @@ def main() -> None:
             )
     print(f"machine: {platform.node()}, torch threads {torch.get_num_threads()}")
     print(
-        f"encoder {encoder.identity}; {args.task}, {args.controller} rollouts, {args.scorer}, "
+        f"encoder {encoder.identity}; {args.task}, {args.policy} rollouts, {args.scorer}, "
         f"alpha {args.alpha}; per-step medians over {args.demos} demonstrations\n"
     )
     print("\n".join(markdown_table(header, rows)))

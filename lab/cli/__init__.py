@@ -1,0 +1,42 @@
+"""The `twin` command line: `twin COMMAND --help` for each command's options and an example.
+
+twin run --scenario ring_drop --intervene pause
+twin list
+twin sim --seed 0 --steps 60 --out runs/sim
+twin demo --task ring_over_post --episodes 50
+twin train policy --task ring_over_post
+twin train monitor --task ring_over_post
+twin eval policy --task ring_over_post --episodes 20
+twin calibrate --task ring_over_post
+twin study offline --task ring_over_post --per-mode 20 --nominal 20
+twin study online --task ring_over_post --intervene pause,retract,handoff
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from lab.cli.parser import build_parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Callable[[argparse.Namespace], int] | None = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return 2
+    try:
+        return handler(args)
+    except (OSError, ValueError, RuntimeError) as error:
+        print(f"twin: error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("twin: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,244 @@
+"""What each `twin` command does with its parsed arguments (heavy imports inside, so that the
+parser stays fast)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import sys
+from pathlib import Path
+
+
+def sim(args: argparse.Namespace) -> int:
+    from lab.sim import run_sim
+
+    result = run_sim(seed=args.seed, steps=args.steps, out=args.out)
+    print(f"wrote {result.video} and {result.first_frame} ({result.steps} steps, seed {args.seed})")
+    return 0
+
+
+def listing(args: argparse.Namespace) -> int:
+    from intervene.handoff import OPERATORS
+    from intervene.interventions import INTERVENTIONS
+    from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+    from scenarios.base import TASKS
+    from scenarios.scenario import failure_names
+
+    print("tasks and their failure modes (scenario = task/failure, or task for nominal):")
+    for task in TASKS.names():
+        print(f"  {task}: {', '.join(failure_names(task))}")
+    print(f"interventions: {', '.join(INTERVENTIONS)}")
+    print(f"hand-off operators: {', '.join(sorted(OPERATORS))}")
+    return 0
+
+
+def demo(args: argparse.Namespace) -> int:
+    from lab.data.recording import record
+    from lab.paths import demos_dir
+    from lab.pool import default_workers
+
+    if (args.task is None) == (args.scenario is None):
+        raise ValueError("give exactly one of --task and --scenario")
+    name = args.scenario or f"{args.task}/nominal"
+    result = record(
+        name,
+        args.out or demos_dir(name),
+        args.episodes,
+        seed=args.seed,
+        keep=args.keep,
+        workers=args.workers or default_workers(),
+        action_noise=args.action_noise_mm / 1000.0,
+    )
+    print(
+        f"kept {result.kept} of {result.attempted} episodes of {name}; {result.root} now holds "
+        f"{result.total_episodes}"
+    )
+    return 0 if result.kept == args.episodes else 1
+
+
+def _encoder(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from twin.encoder import Encoder
+
+    return Encoder(args.encoder, weights=args.encoder_weights)
+
+
+def _policy_size(name: str, token_merge: str | None = None):  # type: ignore[no-untyped-def]
+    from policy.dino_act import TINY, PolicySize
+
+    size = TINY if name == "tiny" else PolicySize()
+    return dataclasses.replace(size, token_merge=token_merge) if token_merge else size
+
+
+def train_policy(args: argparse.Namespace) -> int:
+    from lab.train.policy import train_policy_run
+    from policy.train import TrainConfig
+
+    encoder = _encoder(args)
+    given = {
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "seed": args.seed,
+        "state_noise": args.state_noise,
+    }
+    config = TrainConfig(**{k: v for k, v in given.items() if v is not None})
+    out = train_policy_run(
+        args.task,
+        demos=args.demos,
+        episodes=args.episodes,
+        out=args.out,
+        encoder=encoder,
+        size=_policy_size(args.size, args.token_merge),
+        config=config,
+        members=args.members,
+        init=args.init_from,
+    )
+    print(f"policy for {args.task} written to {out} (encoder {encoder.identity})")
+    return 0
+
+
+def eval_policy(args: argparse.Namespace) -> int:
+    from lab.evaluate import EvalSpec, eval_policy_run
+    from lab.paths import eval_dir, policy_dir
+    from lab.pool import default_workers
+
+    encoder = _encoder(args)
+    folders: tuple[Path, ...] = ()
+    if args.policy == "act":
+        folders = tuple(args.policy_dir or [policy_dir(args.task, encoder.identity)])
+    out = args.out or eval_dir(args.task)
+    execution = None
+    if args.ensemble is not None:
+        execution = (None if args.ensemble == "none" else float(args.ensemble), args.action_steps)
+    spec = EvalSpec(args.task, folders, encoder.spec, execution, args.policy)
+    metrics = eval_policy_run(
+        spec, args.episodes, args.seed, out, encoder, workers=args.workers or default_workers()
+    )
+    print(
+        f"{args.task}: success {metrics['success']}/{metrics['episodes']} "
+        f"({100 * metrics['success_rate']:.0f}%) with encoder {encoder.identity}; "
+        f"metrics and videos in {out}"
+    )
+    return 0
+
+
+def monitor_sizes(name: str):  # type: ignore[no-untyped-def]
+    """The monitor's training config and world-model size: the defaults, or `tiny` for tests."""
+    from monitor.train import MonitorTrainConfig
+    from monitor.world_model import WorldModelConfig
+
+    if name == "tiny":
+        return MonitorTrainConfig(5, 5, 5, 5, batch_size=4), WorldModelConfig(
+            hidden=16, depth=1, heads=2
+        )
+    return MonitorTrainConfig(), WorldModelConfig()
+
+
+def train_monitor(args: argparse.Namespace) -> int:
+    from lab.train.monitor import train_monitor_run
+
+    encoder = _encoder(args)
+    train, wm = monitor_sizes(args.size)
+    out = train_monitor_run(
+        args.task,
+        demos=args.demos,
+        episodes=args.episodes,
+        out=args.out,
+        encoder=encoder,
+        train=train,
+        wm=wm,
+    )
+    print(f"monitor for {args.task} written to {out} (encoder {encoder.identity})")
+    return 0
+
+
+def _study_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from lab.studies.setup import StudySetup
+
+    setup = StudySetup.build(args.task, _encoder(args), args.policy, args.policy_dir, args.monitor)
+    setup.workers = args.workers or setup.workers
+    return setup
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    from lab.studies.calibration import calibrate_run
+
+    with _study_setup(args) as setup:
+        out = calibrate_run(setup, args.episodes, args.alpha)
+    print(f"thresholds for {args.task} written to {out}")
+    return 0
+
+
+def study_offline(args: argparse.Namespace) -> int:
+    from lab.studies.offline import study_offline_run
+
+    with _study_setup(args) as setup:
+        root = study_offline_run(setup, args.per_mode, args.nominal, args.calibration, args.alpha)
+        if args.ablate:
+            from lab.studies.ablation import ablation_run
+
+            train, _ = monitor_sizes(args.size)
+            ablation_run(
+                setup, args.ablate, args.per_mode, args.nominal, args.calibration, args.alpha, train
+            )
+            print((root / f"ablation_{args.ablate}.md").read_text())
+    print((root / "table.md").read_text())
+    print(f"table.md, time_to_detection.md (and .csv) and wrist_traces.png in {root}")
+    return 0
+
+
+def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-untyped-def]
+    from lab.run.config import RunConfig
+
+    return RunConfig(
+        policy=args.policy,
+        view=args.view,
+        encoder=args.encoder,
+        encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
+        **given,  # type: ignore[arg-type]
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from lab.paths import run_dir
+    from lab.run.config import build_parts
+    from lab.run.record import summary
+    from lab.run.supervised import run_episode
+
+    config = _run_config(
+        args,
+        scenario=args.scenario,
+        intervene=args.intervene,
+        seed=args.seed,
+        scorer=args.scorer,
+        operator=args.operator,
+        retract_distance=args.retract_distance,
+        latency_budget=args.latency_budget,
+    )
+    # with --json stdout carries the metrics alone: the first build's announcements go to stderr
+    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+        parts = build_parts(config)
+        out = args.out or run_dir(config.scenario, config.intervene)
+        metrics = run_episode(config, parts, out)
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(summary(metrics))
+        print(f"run folder: {out}")
+    return 0
+
+
+def study_online(args: argparse.Namespace) -> int:
+    from intervene.interventions import intervention_kind
+    from lab.studies.online import online_study
+
+    interventions = [name.strip() for name in args.intervene.split(",") if name.strip()]
+    for name in interventions:
+        intervention_kind(name)  # an unknown name lists the valid ones
+    base = _run_config(args, scenario=f"{args.task}/nominal")
+    root = online_study(args.task, interventions, args.per_mode, args.nominal, base, args.workers)
+    print((root / "table.md").read_text())
+    print(f"table.md, table.csv and ttd.png in {root}")
+    return 0

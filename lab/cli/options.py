@@ -1,0 +1,226 @@
+"""The `twin` command line's parser pieces: one-line errors, argument types, choices read from the
+registries when they are first needed (so that `twin --help` does not wait for torch and
+PyBullet), and the options several commands share."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import NoReturn
+
+from lab.defaults import ALPHA, DEMONSTRATIONS
+
+
+class Formatter(argparse.RawDescriptionHelpFormatter):
+    """Help that keeps the examples' line breaks and names each option's default (an option
+    without one says in its help what happens when it is unset)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        unset = default is None or default is False or default is argparse.SUPPRESS
+        if not unset and action.option_strings:
+            text += f" (default: {default})"
+        return text
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr and exit code 2."""
+
+    def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        kwargs.setdefault("formatter_class", Formatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+class RegistryChoices:
+    """A registry's names as argparse `choices`, read from it when first asked."""
+
+    def __init__(self, names: Callable[[], list[str]]) -> None:
+        self._names = names
+        self._cache: list[str] | None = None
+
+    def _list(self) -> list[str]:
+        if self._cache is None:
+            self._cache = list(self._names())
+        return self._cache
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._list()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._list())
+
+
+def _encoders() -> list[str]:
+    from twin.encoder import ENCODERS
+
+    return ENCODERS.names()
+
+
+def _interventions() -> list[str]:
+    from intervene.interventions import INTERVENTIONS
+
+    return list(INTERVENTIONS)
+
+
+def _scorers() -> list[str]:
+    from monitor.scoring import SCORERS
+
+    return list(SCORERS)
+
+
+def _operators() -> list[str]:
+    from intervene.handoff import OPERATORS
+    from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+
+    return sorted(OPERATORS)
+
+
+ENCODER_CHOICES = RegistryChoices(_encoders)
+INTERVENTION_CHOICES = RegistryChoices(_interventions)
+SCORER_CHOICES = RegistryChoices(_scorers)
+OPERATOR_CHOICES = RegistryChoices(_operators)
+POLICY_CHOICES = ("act", "expert")
+"""`lab.episode.DRIVERS` (not imported: it loads the simulator)."""
+VIEW_CHOICES = ("wrist", "fixed", "both")
+"""`lab.run.config.VIEW_CHOICES` (not imported: it loads torch)."""
+SIZE_CHOICES = ("default", "tiny")
+
+
+def positive_int(text: str) -> int:
+    value = non_negative_int(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def scenario_name(text: str) -> str:
+    """A scenario (`task/failure`, `task`, or a failure name of one task), resolved."""
+    from scenarios.scenario import resolve
+
+    try:
+        return str(resolve(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def task_name(text: str) -> str:
+    from scenarios.base import TASKS
+
+    try:
+        TASKS.get(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text
+
+
+def add_encoder_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--encoder",
+        choices=ENCODER_CHOICES,
+        default="dinov2_vits14",
+        metavar="NAME",
+        help="visual encoder of the policy and the monitor, a registered name: "
+        "dinov2_vits14, dinov2_vits14_smooth (a smooth stand-in without pretrained weights), "
+        "dinov2_tiny (tests)",
+    )
+    parser.add_argument(
+        "--encoder-weights",
+        type=Path,
+        metavar="FILE",
+        help="pretrained encoder weights (.safetensors/.pth); unset: $DVRK_TWIN_ENCODER_WEIGHTS, "
+        "then the Hugging Face cache, else a seeded random initialisation",
+    )
+
+
+def add_policy_option(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--policy",
+        choices=POLICY_CHOICES,
+        default="act",
+        help=f"who drives {what}: the DINOv2-ACT policy or the task's scripted expert",
+    )
+
+
+def add_workers_option(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="N",
+        help=f"{what} processes, one torch thread each (unset: one per CPU core)",
+    )
+
+
+def add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None:
+    """The options every `twin train` command shares, encoder options included."""
+    parser.add_argument("--task", type=task_name, required=True, help="the task to train for")
+    parser.add_argument(
+        "--demos",
+        type=Path,
+        metavar="DIR",
+        help="demonstrations folder, recorded there when missing (unset: the task's default "
+        "under data/demos/)",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=DEMONSTRATIONS,
+        metavar="N",
+        help="demonstrations to train on",
+    )
+    parser.add_argument(
+        "--size", choices=SIZE_CHOICES, default="default", help="tiny: for tests and smoke runs"
+    )
+    parser.add_argument("--out", type=Path, metavar="DIR", help=out_help)
+    add_encoder_options(parser)
+
+
+def add_study_options(parser: argparse.ArgumentParser) -> None:
+    """The options of `twin calibrate` and `twin study offline`."""
+    parser.add_argument("--task", type=task_name, required=True, help="the task to roll out")
+    add_policy_option(parser, "the rollouts")
+    parser.add_argument(
+        "--policy-dir",
+        type=Path,
+        metavar="DIR",
+        help="policy folder with --policy act (unset: artifacts/policy/<task>/<encoder>)",
+    )
+    parser.add_argument(
+        "--monitor",
+        type=Path,
+        metavar="DIR",
+        help="monitor folder (unset: artifacts/monitor/<task>/<encoder>)",
+    )
+    parser.add_argument(
+        "--alpha",
+        type=float,
+        default=ALPHA,
+        help="conformal miscoverage level: the false-alarm rate a threshold promises at most",
+    )
+    add_workers_option(parser, "rollout")
+    add_encoder_options(parser)

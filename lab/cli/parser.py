@@ -1,0 +1,368 @@
+"""The parser of every `twin` command: each option with its help and default, each command with
+an example (`twin COMMAND --help`)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+
+import twin
+from lab.cli import commands
+from lab.cli.options import (
+    INTERVENTION_CHOICES,
+    OPERATOR_CHOICES,
+    SCORER_CHOICES,
+    VIEW_CHOICES,
+    Parser,
+    add_encoder_options,
+    add_policy_option,
+    add_study_options,
+    add_training_options,
+    add_workers_option,
+    non_negative_float,
+    non_negative_int,
+    positive_int,
+    scenario_name,
+    task_name,
+)
+from lab.defaults import (
+    CALIBRATION_EPISODES,
+    EVAL_EPISODES,
+    RETRACT_DISTANCE,
+)
+
+
+def _command(
+    sub: argparse._SubParsersAction,  # type: ignore[type-arg]
+    name: str,
+    summary: str,
+    example: str,
+    handler: Callable[[argparse.Namespace], int],
+) -> argparse.ArgumentParser:
+    parser = sub.add_parser(
+        name, help=summary, description=summary, epilog=f"example:\n  {example}"
+    )
+    parser.set_defaults(handler=handler)
+    return parser
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    run = _command(
+        sub,
+        "run",
+        "one monitored episode with an intervention on alarm, and its run folder",
+        "twin run --scenario ring_drop --intervene pause",
+        commands.run,
+    )
+    run.add_argument(
+        "--scenario",
+        type=scenario_name,
+        required=True,
+        help="task/failure (e.g. ring_over_post/ring_drop), a task for a nominal run, or a "
+        "failure name that only one task has (ring_drop); 'twin list' names them",
+    )
+    run.add_argument(
+        "--intervene",
+        choices=INTERVENTION_CHOICES,
+        default="pause",
+        help="what happens on the alarm",
+    )
+    run.add_argument("--seed", type=non_negative_int, default=0, help="the episode's seed")
+    add_policy_option(run, "the episode")
+    run.add_argument(
+        "--view",
+        choices=VIEW_CHOICES,
+        default="wrist",
+        help="the view whose score raises the alarm (both: the two views' joint score under one "
+        "threshold)",
+    )
+    run.add_argument(
+        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
+    )
+    run.add_argument(
+        "--operator",
+        choices=OPERATOR_CHOICES,
+        default="scripted_expert",
+        help="who takes over after --intervene handoff",
+    )
+    run.add_argument(
+        "--retract-distance",
+        type=non_negative_float,
+        default=RETRACT_DISTANCE,
+        metavar="M",
+        help="how far --intervene retract withdraws the instrument along its shaft (m)",
+    )
+    run.add_argument(
+        "--latency-budget",
+        type=non_negative_float,
+        metavar="S",
+        help="seconds the policy or the monitor may take per step before the watchdog pauses "
+        "the arm (unset: no latency check)",
+    )
+    run.add_argument(
+        "--out", type=Path, metavar="DIR", help="run folder (unset: runs/<date>/<time>_...)"
+    )
+    run.add_argument("--json", action="store_true", help="print metrics.json, not a summary")
+    add_encoder_options(run)
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    demo = _command(
+        sub,
+        "demo",
+        "record episodes of a scenario as a LeRobotDataset",
+        "twin demo --task ring_over_post --episodes 50",
+        commands.demo,
+    )
+    demo.add_argument("--task", type=task_name, help="record nominal episodes of this task")
+    demo.add_argument(
+        "--scenario", type=scenario_name, help="record rollouts of a scenario (task/failure)"
+    )
+    demo.add_argument("--episodes", type=positive_int, default=50, help="episodes to keep")
+    demo.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="dataset folder, appended to when it exists (unset: data/demos/<task>_<failure>)",
+    )
+    demo.add_argument(
+        "--seed",
+        type=non_negative_int,
+        help="first seed to try (unset: one past the last one recorded there)",
+    )
+    demo.add_argument(
+        "--keep",
+        choices=("success", "failure", "all"),
+        help="outcomes to keep (unset: success, or failure with an injected failure)",
+    )
+    demo.add_argument(
+        "--action-noise-mm",
+        type=non_negative_float,
+        default=0.0,
+        metavar="MM",
+        help="execute the expert's targets with a random tool-tip offset of this std (mm), "
+        "labelled with the expert's own (DART; for policy training only)",
+    )
+    add_workers_option(demo, "simulator")
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    train = sub.add_parser("train", help="train the policy or the monitor").add_subparsers(
+        dest="what", metavar="WHAT", parser_class=Parser, required=True
+    )
+    policy = _command(
+        train,
+        "policy",
+        "train DINOv2-ACT on expert demonstrations",
+        "twin train policy --task ring_over_post",
+        commands.train_policy,
+    )
+    add_training_options(policy, "policy folder (unset: artifacts/policy/<task>/<encoder>)")
+    policy.add_argument(
+        "--steps", type=positive_int, metavar="N", help="training steps (unset: 6000)"
+    )
+    policy.add_argument("--batch-size", type=positive_int, metavar="N", help="(unset: 16)")
+    policy.add_argument(
+        "--seed", type=non_negative_int, default=0, help="the (first) training's seed"
+    )
+    policy.add_argument(
+        "--members",
+        type=positive_int,
+        metavar="N",
+        help="trainings with seeds --seed, --seed + 1, ... acting as one policy, their actions "
+        "averaged (unset: the task's, lab.defaults.POLICY_MEMBERS)",
+    )
+    policy.add_argument(
+        "--state-noise",
+        type=non_negative_float,
+        metavar="STD",
+        help="std of noise on the normalised state in training (0: none; unset: the task's, "
+        "lab.defaults.STATE_NOISE)",
+    )
+    policy.add_argument(
+        "--token-merge",
+        choices=("stack", "mean"),  # policy.dino_act.TOKEN_MERGES (not imported: lerobot is slow)
+        help="how each 2x2 block of patches becomes one token: its channels averaged (unset: "
+        "mean) or stacked",
+    )
+    policy.add_argument(
+        "--init-from",
+        type=Path,
+        metavar="CKPT",
+        help="go on training this checkpoint (one training of the same size and encoder; its "
+        "normalisation kept) for --steps more steps instead of starting afresh",
+    )
+    monitor = _command(
+        train,
+        "monitor",
+        "train FoMo-FD (VAEs, world model) and the baselines logpZO and RND",
+        "twin train monitor --task ring_over_post",
+        commands.train_monitor,
+    )
+    add_training_options(monitor, "monitor folder (unset: artifacts/monitor/<task>/<encoder>)")
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    evaluate = sub.add_parser("eval", help="evaluate who drives").add_subparsers(
+        dest="what", metavar="WHAT", parser_class=Parser, required=True
+    )
+    policy = _command(
+        evaluate,
+        "policy",
+        "closed-loop rollouts on held-out nominal seeds",
+        "twin eval policy --task ring_over_post --episodes 20",
+        commands.eval_policy,
+    )
+    policy.add_argument("--task", type=task_name, required=True, help="the task to evaluate on")
+    add_policy_option(policy, "the rollouts")
+    policy.add_argument(
+        "--episodes", type=positive_int, default=EVAL_EPISODES, help="episodes to roll out"
+    )
+    policy.add_argument(
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        help="the first episode's seed is 100000 + SEED, far from the demonstrations'",
+    )
+    policy.add_argument(
+        "--policy-dir",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="policy folder (unset: artifacts/policy/<task>/<encoder>); several act as one, "
+        "their actions averaged",
+    )
+    policy.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="folder for metrics.json and videos (unset: runs/eval/<task>/<date>/<time>)",
+    )
+    policy.add_argument(
+        "--ensemble",
+        metavar="COEFF",
+        help="temporal-ensembling coefficient, or 'none' to run chunks (unset: the checkpoint's)",
+    )
+    policy.add_argument(
+        "--action-steps",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="with --ensemble none: steps per chunk",
+    )
+    add_workers_option(policy, "rollout")
+    add_encoder_options(policy)
+
+
+def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    calibrate = _command(
+        sub,
+        "calibrate",
+        "conformal thresholds from successful rollouts, kept beside the monitor",
+        "twin calibrate --task ring_over_post --policy expert",
+        commands.calibrate,
+    )
+    add_study_options(calibrate)
+    calibrate.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=CALIBRATION_EPISODES,
+        help="successful rollouts to calibrate on",
+    )
+    study = sub.add_parser("study", help="run a study").add_subparsers(
+        dest="what", metavar="WHAT", parser_class=Parser, required=True
+    )
+    offline = _command(
+        study,
+        "offline",
+        "the paper's Table I on stored rollouts: every scorer, every view",
+        "twin study offline --task ring_over_post --per-mode 20 --nominal 20",
+        commands.study_offline,
+    )
+    add_study_options(offline)
+    offline.add_argument(
+        "--per-mode", type=positive_int, default=20, metavar="N", help="failed rollouts per mode"
+    )
+    offline.add_argument(
+        "--nominal", type=positive_int, default=20, metavar="N", help="held-out successes"
+    )
+    offline.add_argument(
+        "--calibration",
+        type=positive_int,
+        default=CALIBRATION_EPISODES,
+        metavar="N",
+        help="calibration successes",
+    )
+    offline.add_argument(
+        "--ablate",
+        choices=("action", "horizon"),
+        help="also run an ablation of WM-NC: the action conditioning or the horizon K",
+    )
+    offline.add_argument(
+        "--size",
+        choices=("default", "tiny"),
+        default="default",
+        help="training size of the ablation's world models (tiny: tests)",
+    )
+    online = _command(
+        study,
+        "online",
+        "every failure mode and nominal seeds under each intervention, one twin run each",
+        "twin study online --task ring_over_post --intervene none,pause,handoff",
+        commands.study_online,
+    )
+    online.add_argument("--task", type=task_name, required=True, help="the task to run")
+    online.add_argument(
+        "--intervene",
+        default="pause,retract,handoff",
+        metavar="LIST",
+        help="comma-separated interventions ('twin list' names them)",
+    )
+    online.add_argument(
+        "--per-mode", type=positive_int, default=10, metavar="N", help="episodes per mode"
+    )
+    online.add_argument(
+        "--nominal", type=positive_int, default=10, metavar="N", help="nominal episodes"
+    )
+    add_policy_option(online, "the episodes")
+    online.add_argument(
+        "--view", choices=VIEW_CHOICES, default="wrist", help="the view whose score alarms"
+    )
+    add_workers_option(online, "episode")
+    add_encoder_options(online)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = Parser(
+        prog="twin",
+        description="dvrk-twin: a digital twin of the dVRK PSM.",
+        epilog="example:\n  twin run --scenario ring_drop --intervene pause",
+    )
+    parser.add_argument("--version", action="version", version=f"dvrk-twin {twin.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    _add_run(sub)
+    sim = _command(
+        sub,
+        "sim",
+        "move the arm along seeded ruckig moves, write a video of both views",
+        "twin sim --seed 0 --steps 60 --out runs/sim",
+        commands.sim,
+    )
+    sim.add_argument("--seed", type=non_negative_int, default=0, help="episode seed")
+    sim.add_argument(
+        "--steps", type=positive_int, default=60, metavar="N", help="control steps of 0.1 s"
+    )
+    sim.add_argument("--out", type=Path, default=Path("runs/sim"), help="output folder")
+    _command(
+        sub,
+        "list",
+        "list the tasks, failure modes, interventions and operators",
+        "twin list",
+        commands.listing,
+    )
+    _add_demo(sub)
+    _add_train(sub)
+    _add_eval(sub)
+    _add_studies(sub)
+    return parser

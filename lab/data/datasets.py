@@ -1,0 +1,62 @@
+"""Reading recorded demonstrations, and recording those a training needs when they are missing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lab.data.features import encode_dataset
+from lab.data.recording import SIDECAR, record, recording_meta
+from lab.durations import SECONDS_PER_DEMONSTRATION
+from lab.pool import default_workers
+from policy.train import Demonstrations
+from twin.encoder import Encoder
+
+
+def open_dataset(root: Path):  # type: ignore[no-untyped-def]
+    """The LeRobotDataset recorded at `root` (offline, from its folder)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    meta = recording_meta(root)
+    return LeRobotDataset(meta["repo_id"], root=root)
+
+
+def ensure_demos(task: str, root: Path, episodes: int, action_noise: float = 0.0) -> int:
+    """Record nominal expert demonstrations into `root` until it holds `episodes`, with
+    executed-action noise `action_noise` (metres; a folder holds one noise only); returns how
+    many it holds."""
+    have = len(recording_meta(root)["seeds"]) if (root / SIDECAR).exists() else 0
+    if have < episodes:
+        workers = default_workers()
+        noise = f" with {action_noise * 1000:g} mm executed-action noise" if action_noise else ""
+        print(
+            f"recording {episodes - have} demonstrations of {task}{noise} into {root} "
+            f"(~{SECONDS_PER_DEMONSTRATION} s each on one core; {workers} processes) ...",
+            flush=True,
+        )
+        record(f"{task}/nominal", root, episodes - have, workers=workers, action_noise=action_noise)
+    return max(have, episodes)
+
+
+def demo_actions(dataset) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """Actions `(N, 7)` float32 and episode indices `(N,)` of a recorded dataset."""
+    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
+    return np.asarray(columns["action"], dtype=np.float32), np.asarray(
+        columns["episode_index"]
+    ).ravel()
+
+
+def load_demonstrations(root: Path, encoder: Encoder) -> Demonstrations:
+    """Features (from the cache, encoding it first if needed), states, actions, episodes."""
+    dataset = open_dataset(root)
+    cache = encode_dataset(dataset, encoder)
+    table = dataset.hf_dataset.select_columns(["observation.state", "action", "episode_index"])
+    columns = table.with_format("numpy")[:]
+    return Demonstrations(
+        fixed=cache.views["fixed"],
+        wrist=cache.views["wrist"],
+        states=np.asarray(columns["observation.state"], dtype=np.float64),
+        actions=np.asarray(columns["action"], dtype=np.float64),
+        episodes=np.asarray(columns["episode_index"]).ravel(),
+    )

@@ -1,0 +1,36 @@
+"""The rough durations a build announces for its stages, measured on 2 cores with native bf16
+(the first build of 2026-12-14) and widened on a CPU without it (docs/results/build.md)."""
+
+from __future__ import annotations
+
+from twin.encoder import native_bf16
+
+SLOWER_WITHOUT_NATIVE_BF16 = (2, 5)
+"""How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
+they announce: on the 2026-12-16 VM a policy training step took 2.3x as long (fp32), a batch of
+the feature cache 4.8x."""
+
+SECONDS_PER_FRAME = 0.075
+"""Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
+SECONDS_PER_DEMONSTRATION = 10
+"""One demonstration recorded on one core."""
+POLICY_TRAINING_MINUTES = 30
+"""One policy training (6000 steps) alone."""
+SIDE_BY_SIDE_MINUTES = 40
+"""One policy training beside the monitor's, each on one core."""
+MONITOR_TRAINING_MINUTES = 30
+CALIBRATION_MINUTES = (15, 20)
+
+
+def rough_minutes(low: float, high: float | None = None) -> str:
+    """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
+    bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it."""
+    high = low if high is None else high
+    where = "on 2 cores"
+    if not native_bf16():
+        slow, slower = SLOWER_WITHOUT_NATIVE_BF16
+        low, high, where = slow * low, slower * high, f"{where} without native bf16"
+    if round(high) < 1:
+        return f"under a minute {where}"
+    span = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"
+    return f"about {span} minutes {where}"

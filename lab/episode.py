@@ -1,0 +1,213 @@
+"""The one episode loop: who drives (`Driver`: the ACT policy or the scripted expert) chooses the
+next command, the scenario executes it, and hooks see every step.
+
+Recording, evaluation, calibration, the studies and `twin run` all roll out through `rollout`;
+they differ only in the hooks that keep what they need (frames, latents and scores) and, for
+`twin run`, in a driver that supervises another (`lab.run.supervised`). This is the only module
+of `lab` that calls `Scenario.step`.
+
+Every episode runs on one torch thread by default: more threads change floating-point rounding,
+which the closed loop amplifies, so the same seed would not replay the same episode
+(docs/results/build.md).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from lab.pool import torch_threads
+from scenarios import Scenario
+from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+
+if TYPE_CHECKING:
+    import torch
+
+    from policy.dino_act import LoadedPolicy, PolicyEnsemble
+    from scenarios.action_noise import ActionNoise
+    from twin.encoder import Encoder
+
+DRIVERS = ("act", "expert")
+"""Who drives: the DINOv2-ACT policy or the task's scripted expert (`--policy`)."""
+
+
+@dataclass
+class Frame:
+    """One control step as the loop sees it: the observation (both images `(224, 224, 3)` uint8
+    and the state `(7,)`; the state alone when nothing needs the images), both views' patch
+    tokens `(2, 16, 16, C)` when an encoder is given, the 7-D action the driver chose, and how
+    long observing and encoding took (`seconds["observe"]`, `seconds["encode"]`)."""
+
+    step: int
+    observation: dict[str, np.ndarray]
+    tokens: torch.Tensor | None = None
+    action: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+Tick = Callable[[], None]
+"""A command for a whole control period: called at every physics step, it commands the arm itself
+(an intervention controller), instead of one 7-D joint target for the period."""
+
+
+class Driver:
+    """Chooses the command of every step; `limit` says how many steps the episode runs. A driver
+    that supervises another (`lab.run.supervised`) also hears when each period is over."""
+
+    def reset(self, scenario: Scenario) -> None:
+        """A new episode starts (the scenario is reset)."""
+
+    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick:
+        """A 7-D joint target (6 joints + jaw) for the next control period, or a `Tick`."""
+        raise NotImplementedError
+
+    def after(self, scenario: Scenario, frame: Frame) -> None:
+        """The control period is over (before the hooks hear it)."""
+
+    def limit(self, scenario: Scenario) -> int:
+        """Control steps the episode runs (asked before every step): the task's limit."""
+        return scenario.task.max_steps
+
+
+class Hook:
+    """Sees every step of an episode: `before` once the command is chosen (it may round
+    `frame.action` to what it keeps: the arm executes `frame.action` after the hooks saw it),
+    `after` once the control period is over."""
+
+    def reset(self, scenario: Scenario) -> None:
+        """A new episode starts."""
+
+    def before(self, scenario: Scenario, frame: Frame) -> None:
+        """The step's command is chosen (`frame.action`), not yet executed."""
+
+    def after(self, scenario: Scenario, frame: Frame) -> None:
+        """The control period is over."""
+
+
+class ExpertDriver(Driver):
+    """The task's scripted expert, planned at the reset from the episode's seed."""
+
+    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray:
+        return scenario.expert_action()
+
+
+class PolicyDriver(Driver):
+    """The DINOv2-ACT policy (one training or several averaged) on both views' tokens and the
+    state."""
+
+    def __init__(self, policy: PolicyEnsemble | LoadedPolicy) -> None:
+        self.policy = policy
+
+    def reset(self, scenario: Scenario) -> None:
+        self.policy.reset()
+
+    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray:
+        if frame.tokens is None:
+            raise ValueError("the policy drives on encoded views: roll out with an encoder")
+        tokens = frame.tokens
+        return self.policy.select_action(tokens[0], tokens[1], frame.observation[OBS_STATE])
+
+
+def make_driver(name: str, policy: PolicyEnsemble | None) -> Driver:
+    """The driver `act` (the loaded `policy`) or `expert`."""
+    if name not in DRIVERS:
+        raise ValueError(f"unknown policy {name!r}; valid: {', '.join(DRIVERS)}")
+    if name == "expert":
+        return ExpertDriver()
+    if policy is None:
+        raise ValueError("the policy 'act' needs a trained policy")
+    return PolicyDriver(policy)
+
+
+class FrameKeeper(Hook):
+    """Keeps every step's observation and action (`frames`), the action as a dataset stores it
+    (float32), which is then what the arm executes: a recording holds what the arm was sent."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[dict[str, np.ndarray], np.ndarray]] = []
+
+    def reset(self, scenario: Scenario) -> None:
+        self.frames = []
+
+    def before(self, scenario: Scenario, frame: Frame) -> None:
+        frame.action = np.asarray(frame.action, dtype=np.float32)
+        self.frames.append((frame.observation, frame.action))
+
+
+@dataclass
+class Outcome:
+    """How an episode ended: the task's flags and the failure's onset (None: none fired)."""
+
+    seed: int
+    flags: dict[str, bool]
+    failure_onset: int | None
+
+
+def rollout(
+    scenario: Scenario,
+    seed: int,
+    driver: Driver,
+    *,
+    encoder: Encoder | None = None,
+    hooks: Sequence[Hook] = (),
+    noise: ActionNoise | None = None,
+    images: bool = True,
+    threads: int = 1,
+) -> Outcome:
+    """Run one episode of `scenario` for `seed` on `threads` torch threads (one, so that the
+    same seed replays the same episode; a benchmark may measure more).
+
+    Each step: observe (both images, unless `images` is False and there is no encoder), encode
+    both views in one call when an `encoder` is given, let the driver choose, show the hooks, and
+    execute. With `noise` the arm executes the driver's joint target moved by the episode's noise
+    while the frame keeps the driver's own (`scenarios.action_noise`)."""
+    with torch_threads(threads):
+        return _rollout(
+            scenario, seed, driver, encoder, hooks, noise, images or encoder is not None
+        )
+
+
+def _rollout(
+    scenario: Scenario,
+    seed: int,
+    driver: Driver,
+    encoder: Encoder | None,
+    hooks: Sequence[Hook],
+    noise: ActionNoise | None,
+    images: bool,
+) -> Outcome:
+    world = scenario.reset(seed)
+    driver.reset(scenario)
+    for hook in hooks:
+        hook.reset(scenario)
+    episode_noise = noise.episode(seed) if noise is not None else None
+    while scenario.steps < driver.limit(scenario):
+        start = time.perf_counter()
+        observation = scenario.observe() if images else {OBS_STATE: scenario.state()}
+        frame = Frame(scenario.steps, observation)
+        frame.seconds["observe"] = time.perf_counter() - start
+        if encoder is not None:
+            start = time.perf_counter()
+            frame.tokens = encoder.encode_views(
+                [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
+            )
+            frame.seconds["encode"] = time.perf_counter() - start
+        command = driver.command(scenario, frame)
+        if not callable(command):
+            frame.action = command
+        for hook in hooks:
+            hook.before(scenario, frame)
+        if callable(command):
+            scenario.step_supervised(command)
+        elif episode_noise is not None:
+            scenario.step(episode_noise.executed(world.psm, frame.action))
+        else:
+            scenario.step(frame.action)
+        driver.after(scenario, frame)
+        for hook in hooks:
+            hook.after(scenario, frame)
+    return Outcome(seed, scenario.evaluate(), scenario.failure_onset)

@@ -1,0 +1,110 @@
+"""Default folders and the keys that name what is in them, all relative to the working directory.
+
+    data/demos/<task>_<failure>/                 recorded demonstrations (LeRobotDataset v3)
+    data/demos/<task>_nominal_dart<mm>mm/        a policy's demonstrations with action noise
+    <dataset>/features/<encoder identity>/       the dataset's feature cache
+    artifacts/policy/<task>/<encoder identity>/  the DINOv2-ACT policy
+    artifacts/monitor/<task>/<encoder identity>/ the FoMo-FD monitor, thresholds_<policy>.json
+    runs/<date>/<time>_<scenario>_<intervention>/  one `twin run`
+    runs/eval/<task>/<date>/<time>/              one `twin eval policy`
+    runs/study/<task>/<encoder identity>/<rollout key>/           an offline study's rollouts
+    runs/study_online/<task>/<encoder identity>/<rollout key>/<scorer>_<view>/  an online study
+
+A rollout key names who drove and the weights (`rollout_key`), so that rollouts of retrained
+weights are never mistaken for the old ones.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import re
+from pathlib import Path
+
+from lab.defaults import policy_action_noise
+
+DATA = Path("data")
+ARTIFACTS = Path("artifacts")
+RUNS = Path("runs")
+
+
+def slug(text: str) -> str:
+    """`text` (an encoder identity, a scenario) made safe as a folder name."""
+    return re.sub(r"[^A-Za-z0-9_.@-]+", "_", text)
+
+
+def demos_dir(scenario: str) -> Path:
+    """Recorded episodes of a scenario (`task/failure`): `data/demos/<task>_<failure>`."""
+    return DATA / "demos" / scenario.replace("/", "_")
+
+
+def monitor_demos(task: str) -> Path:
+    """The task's clean nominal demonstrations (the monitor's, and the policy's without noise)."""
+    return demos_dir(f"{task}/nominal")
+
+
+def policy_demos(task: str) -> Path:
+    """The policy's demonstrations: `monitor_demos`, or for a task with executed-action noise
+    (`lab.defaults.POLICY_ACTION_NOISE`) a folder of its own named after the noise."""
+    noise = policy_action_noise(task)
+    if noise == 0.0:
+        return monitor_demos(task)
+    return monitor_demos(task).with_name(f"{task}_nominal_dart{noise * 1000:g}mm")
+
+
+def feature_cache_dir(dataset_root: Path, identity: str) -> Path:
+    return Path(dataset_root) / "features" / slug(identity)
+
+
+def policy_dir(task: str, identity: str) -> Path:
+    return ARTIFACTS / "policy" / task / slug(identity)
+
+
+def monitor_dir(task: str, identity: str) -> Path:
+    return ARTIFACTS / "monitor" / task / slug(identity)
+
+
+def thresholds_path(monitor: Path, policy: str) -> Path:
+    """Thresholds are calibrated per driver (`act` or `expert`): their rollouts differ."""
+    return monitor / f"thresholds_{policy}.json"
+
+
+def run_dir(scenario: str, intervention: str, root: Path = RUNS) -> Path:
+    now = datetime.datetime.now()
+    return root / f"{now:%Y-%m-%d}" / f"{now:%H%M%S}_{scenario.replace('/', '_')}_{intervention}"
+
+
+def eval_dir(task: str) -> Path:
+    return RUNS / "eval" / task / datetime.datetime.now().strftime("%Y-%m-%d/%H%M%S")
+
+
+def study_dir(task: str, identity: str, key: str) -> Path:
+    return RUNS / "study" / task / slug(identity) / key
+
+
+def online_study_dir(task: str, identity: str, key: str, alarm: str) -> Path:
+    """`alarm` is `<scorer>_<view>`: episodes of another scorer or view are other episodes."""
+    return RUNS / "study_online" / task / slug(identity) / key / alarm
+
+
+def file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+
+
+def policy_digest(policy: Path) -> str:
+    """The digest of a policy folder's weights (of its members' digests for an ensemble)."""
+    from policy.dino_act import ensemble_members
+
+    digests = [file_digest(m / "model.safetensors") for m in ensemble_members(policy)]
+    if len(digests) == 1:
+        return digests[0]
+    return hashlib.sha256(" ".join(digests).encode()).hexdigest()[:12]
+
+
+def rollout_key(policy: Path | None, monitor: Path) -> str:
+    """The folder name for rollouts of one driver under one monitor: `expert` (no policy folder)
+    or `act@<policy weights digest>`, then `monitor@<weights digest>`."""
+    from monitor.artifacts import WEIGHTS
+
+    driver = "expert" if policy is None else f"act@{policy_digest(policy)}"
+    return f"{driver}_monitor@{file_digest(monitor / WEIGHTS)}"

@@ -1,0 +1,95 @@
+"""What decides a `twin run` (`RunConfig`, saved as `config.json` so it can be replayed) and the
+loaded parts it runs with (`RunParts`), built on first use (`lab.train.build`)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS, RETRACT_DISTANCE
+from lab.episode import DRIVERS, Driver, make_driver
+from monitor.calibration import JOINT_VIEW
+from monitor.online import OnlineMonitor
+from monitor.scoring import SCORERS, SolverConfig
+from twin.encoder import Encoder
+
+VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
+"""The alarm views: one camera (the paper's wrist view by default), or both together
+(`monitor.calibration.joint_scores`)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides a run; saved as `config.json` so it can be replayed."""
+
+    scenario: str
+    intervene: str = "pause"
+    seed: int = 0
+    policy: str = "act"
+    """Who drives: `act` (the DINOv2-ACT policy) or `expert` (the scripted expert)."""
+    view: str = "wrist"
+    scorer: str = "wm-nc"
+    operator: str = "scripted_expert"
+    retract_distance: float = RETRACT_DISTANCE
+    latency_budget: float | None = None
+    """Seconds the policy or the monitor may take per step before the watchdog pauses the arm
+    (None: no latency check; a number: e.g. 0.1, one control period)."""
+    encoder: str = "dinov2_vits14"
+    encoder_weights: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.view not in VIEW_CHOICES:
+            raise ValueError(f"unknown view {self.view!r}; valid: {', '.join(VIEW_CHOICES)}")
+        if self.scorer not in SCORERS:
+            raise ValueError(f"unknown scorer {self.scorer!r}; valid: {', '.join(SCORERS)}")
+        if self.policy not in DRIVERS:
+            raise ValueError(f"unknown policy {self.policy!r}; valid: {', '.join(DRIVERS)}")
+
+
+@dataclass
+class RunParts:
+    """The loaded encoder, driver, monitor (the run's scorer, with the joint view's scales) and
+    thresholds `{scorer: {view: threshold}}`, and where they came from."""
+
+    encoder: Encoder
+    driver: Driver
+    monitor: OnlineMonitor
+    thresholds: dict[str, dict[str, float]]
+    artifacts: dict[str, str]
+    policy_dir: Path | None
+    """The policy folder (None with the expert)."""
+
+
+def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
+    """Load the run's encoder, policy, monitor and thresholds, building what is missing first
+    (`lab.train.build`)."""
+    from lab.train.build import build_missing
+    from monitor.artifacts import load_models
+    from policy.dino_act import load_policies
+    from scenarios import resolve
+
+    task = resolve(config.scenario).task
+    encoder = Encoder(config.encoder, weights=config.encoder_weights)
+    built = build_missing(task, encoder, config.policy, demonstrations, CALIBRATION_EPISODES)
+    acting = config.policy == "act"
+    policy = load_policies([built.policy_dir], encoder.identity) if acting else None
+    models = load_models(built.monitor_dir, encoder.identity)
+    calibration = json.loads(built.thresholds.read_text())
+    scales = calibration["scales"][config.scorer]
+    monitor = OnlineMonitor(
+        models, [config.scorer], solver=SolverConfig(), scales={config.scorer: scales}
+    )
+    artifacts = {
+        "policy": str(built.policy_dir) if policy else "scripted expert",
+        "monitor": str(built.monitor_dir),
+        "thresholds": str(built.thresholds),
+    }
+    return RunParts(
+        encoder,
+        make_driver(config.policy, policy),
+        monitor,
+        calibration["thresholds"],
+        artifacts,
+        built.policy_dir if policy else None,
+    )

@@ -1,0 +1,202 @@
+"""`twin study offline`: the paper's Table I and its Fig. 3 analog for one task, from a study's
+stored rollouts (`lab.studies.setup`): calibration successes, held-out successes and the failed
+rollouts of every failure mode, each scored by every scorer on every view."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lab.defaults import (
+    ALPHA,
+    CALIBRATION_SEEDS,
+    FAILURE_ATTEMPTS,
+    FAILURE_SEEDS,
+    MODE_SEED_STRIDE,
+    NOMINAL_SEEDS,
+    SUCCESS_ATTEMPTS,
+)
+from lab.studies.calibration import MONITOR_VIEWS, thresholds_from
+from lab.studies.rollouts import Rollout
+from lab.studies.setup import StudySetup
+from lab.tables import write_tables
+from monitor.evaluation import auroc, rate_upper_bound
+from monitor.scoring import SCORERS
+from scenarios.scenario import failure_names
+from twin.constants import CONTROL_PERIOD
+from twin.encoder import Encoder
+
+
+@dataclass
+class StudyRollouts:
+    """A study's rollouts: calibration and held-out successes, the failed rollouts per failure
+    mode with how many were run, how many nominal seeds the calibration set took, and the
+    held-out nominal seeds the controller (policy or expert) failed on its own (none injected)."""
+
+    calibration: list[Rollout]
+    held_out: list[Rollout]
+    failures: dict[str, tuple[list[Rollout], int]]
+    calibration_tried: int
+    nominal_failed: list[Rollout]
+
+    @property
+    def held_out_tried(self) -> int:
+        """How many held-out nominal seeds were run for the held-out successes."""
+        return len(self.held_out) + len(self.nominal_failed)
+
+    @property
+    def failed(self) -> list[Rollout]:
+        return [r for rollouts, _ in self.failures.values() for r in rollouts]
+
+    @staticmethod
+    def gather(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
+        """The saved rollouts of the study, running those that are missing."""
+        cal, cal_failed = setup.collect(
+            "nominal", CALIBRATION_SEEDS, calibration, True, SUCCESS_ATTEMPTS * calibration
+        )
+        held, held_failed = setup.collect(
+            "nominal", NOMINAL_SEEDS, nominal, True, SUCCESS_ATTEMPTS * nominal
+        )
+        cal_tried = len(cal) + len(cal_failed)
+        if len(cal) < calibration:
+            raise RuntimeError(
+                f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}"
+            )
+        failures = {}
+        for k, mode in enumerate(failure_names(setup.task)):
+            first = FAILURE_SEEDS + MODE_SEED_STRIDE * k
+            failed, succeeded = setup.collect(
+                mode, first, per_mode, False, FAILURE_ATTEMPTS * per_mode
+            )
+            failures[mode] = (failed, len(failed) + len(succeeded))
+        return StudyRollouts(cal, held, failures, cal_tried, held_failed)
+
+    @staticmethod
+    def stored(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
+        """The saved rollouts of the study, for a script that only reads them: a missing one is
+        run in this process, on one core, instead of in a pool of workers."""
+        setup.workers = 1
+        with setup:
+            return StudyRollouts.gather(setup, per_mode, nominal, calibration)
+
+
+def study_offline_run(
+    setup: StudySetup, per_mode: int, nominal: int, calibration: int, alpha: float = ALPHA
+) -> Path:
+    """Table I and the Fig. 3 analog for one task, in `setup.root`."""
+    study = StudyRollouts.gather(setup, per_mode, nominal, calibration)
+    thresholds = thresholds_from(study.calibration, alpha)
+    write_table(setup.root, setup.task, setup.encoder, alpha, thresholds, study)
+    plot_traces(setup.root / "wrist_traces.png", study.calibration, study.failures, thresholds)
+    return setup.root
+
+
+def write_table(
+    root: Path,
+    task: str,
+    encoder: Encoder,
+    alpha: float,
+    thresholds: dict[str, dict[str, float]],
+    study: StudyRollouts,
+) -> None:
+    """`table.md/.csv` (detected/total per failure mode and the summary rows, per scorer and
+    view) and `time_to_detection.md/.csv` (median seconds from onset to alarm per mode).
+
+    A rollout counts as detected when its score exceeds the threshold at least once (the paper's
+    rule, also before the onset); the time to detection counts only alarms at or after it. The
+    nominal seeds the controller failed on its own get their own row, left out of FDR and FAR."""
+    cal, held, failures = study.calibration, study.held_out, study.failures
+    pairs = [(s, v) for s in SCORERS for v in MONITOR_VIEWS]
+    header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
+
+    def detected(rollouts: list[Rollout], pair: tuple[str, str]) -> int:
+        return sum(r.peak(*pair) > thresholds[pair[0]][pair[1]] for r in rollouts)
+
+    def median_ttd(rollouts: list[Rollout], pair: tuple[str, str]) -> str:
+        steps = [r.steps_to_alarm(*pair, thresholds[pair[0]][pair[1]]) for r in rollouts]
+        known = [k for k in steps if k is not None]
+        return f"{np.median(known) * CONTROL_PERIOD:.1f} s ({len(known)})" if known else "-"
+
+    failed = [r for rollouts, _ in failures.values() for r in rollouts]
+    rows = [
+        [f"{mode} ({len(rollouts)} failed of {attempted} run)"]
+        + [f"{detected(rollouts, p)}/{len(rollouts)}" for p in pairs]
+        for mode, (rollouts, attempted) in failures.items()
+    ]
+    own = study.nominal_failed
+    rows.append(
+        [
+            f"nominal, failed by itself (no failure injected; {len(own)} of "
+            f"{study.held_out_tried} run)"
+        ]
+        + [f"{detected(own, p)}/{len(own)}" for p in pairs]
+    )
+    alarms = {p: detected(held, p) for p in pairs}
+    rows.append(["no failure (false alarms)"] + [f"{alarms[p]}/{len(held)}" for p in pairs])
+    rows.append(
+        ["FAR, 95% upper bound (Clopper-Pearson)"]
+        + [f"{100 * rate_upper_bound(alarms[p], len(held)):.1f}%" if held else "-" for p in pairs]
+    )
+    rows.append(
+        ["FDR overall"] + [f"{100 * detected(failed, p) / max(len(failed), 1):.1f}%" for p in pairs]
+    )
+    rows.append(["median time to detection (rollouts)"] + [median_ttd(failed, p) for p in pairs])
+    rows.append(
+        ["AUROC, failed vs held-out peaks"]
+        + [
+            f"{auroc([r.peak(*p) for r in held], [r.peak(*p) for r in failed]):.3f}"
+            if held and failed
+            else "-"
+            for p in pairs
+        ]
+    )
+    identity = f"Encoder: {encoder.identity}" + (
+        ""
+        if encoder.pretrained
+        else " (no pretrained DINOv2 weights: seeded random initialisation)"
+    )
+    title = [
+        f"# Offline failure detection: {task}",
+        "",
+        identity,
+        f"Calibration: {len(cal)} successful rollouts (of {study.calibration_tried} run), "
+        f"alpha = {alpha}; held-out successes: {len(held)} (of {study.held_out_tried} run).",
+    ]
+    write_tables(root / "table", title, header, rows)
+    ttd_rows = [
+        [mode] + [median_ttd(rollouts, p) for p in pairs]
+        for mode, (rollouts, _) in failures.items()
+    ]
+    ttd_title = [
+        f"# Time to detection: {task}",
+        "",
+        identity,
+        "Median seconds from the failure's onset to the first score above the threshold at or "
+        "after it (in brackets: how many rollouts have both); rollouts that failed before the "
+        "failure was injected have no onset and are left out.",
+    ]
+    write_tables(root / "time_to_detection", ttd_title, header, ttd_rows)
+
+
+def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict) -> None:  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SCORERS), figsize=(4 * len(SCORERS), 3.2))
+    for ax, scorer in zip(axes, SCORERS, strict=True):
+        for r in cal:
+            ax.plot(r.scores[scorer]["wrist"], "b--", lw=0.8, alpha=0.6)
+        for rollouts, _ in failures.values():
+            for r in rollouts[:2]:
+                ax.plot(r.scores[scorer]["wrist"], "r-", lw=1.0, alpha=0.8)
+        ax.axhline(thresholds[scorer]["wrist"], color="gray", ls="-.")
+        ax.set_title(f"{scorer} (wrist)")
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,156 @@
+"""A study rollout: one closed-loop episode with the monitor scoring every step with every scorer,
+kept as `.npz` (latents, actions, per-step scores, outcome), so that scoring it again with another
+scorer or threshold never re-simulates."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lab.episode import Driver, Frame, Hook, rollout
+from monitor.calibration import JOINT_VIEW, joint_scores
+from monitor.online import MonitorStep, OnlineMonitor
+from scenarios import Scenario
+from twin.constants import CAMERA_NAMES
+from twin.encoder import Encoder
+
+
+@dataclass
+class Rollout:
+    """One rollout as the study keeps it: `latents[view]` `(T, 16, 16, 8)`, `actions` `(T, 7)`,
+    `scores[scorer][view]` `(T,)` (NaN before the first full window); `failure_onset` -1 for
+    none."""
+
+    scenario: str
+    seed: int
+    success: bool
+    failure_onset: int
+    latents: dict[str, np.ndarray]
+    actions: np.ndarray
+    scores: dict[str, dict[str, np.ndarray]]
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, Any] = {
+            f"latents/{v}": z.astype(np.float16) for v, z in self.latents.items()
+        }
+        arrays.update(
+            {f"scores/{s}/{v}": x for s, by_view in self.scores.items() for v, x in by_view.items()}
+        )
+        meta = np.array(
+            json.dumps(
+                {
+                    "scenario": self.scenario,
+                    "seed": self.seed,
+                    "success": self.success,
+                    "failure_onset": self.failure_onset,
+                }
+            )
+        )
+        partial = path.with_name(path.name + ".partial")  # an interrupted save leaves no rollout
+        with partial.open("wb") as file:
+            np.savez_compressed(file, actions=self.actions, meta=meta, **arrays)
+        partial.replace(path)
+
+    @staticmethod
+    def load(path: Path) -> Rollout:
+        with np.load(path) as f:
+            meta = json.loads(str(f["meta"]))
+            latents = {
+                k.split("/", 1)[1]: f[k].astype(np.float32)
+                for k in f.files
+                if k.startswith("latents/")
+            }
+            scores: dict[str, dict[str, np.ndarray]] = {}
+            for k in f.files:
+                if k.startswith("scores/"):
+                    _, scorer, view = k.split("/")
+                    scores.setdefault(scorer, {})[view] = f[k]
+            return Rollout(
+                meta["scenario"],
+                meta["seed"],
+                meta["success"],
+                meta["failure_onset"],
+                latents,
+                f["actions"],
+                scores,
+            )
+
+    def add_joint(self, scales: dict[str, dict[str, float]]) -> None:
+        """Add each scorer's joint score (`monitor.calibration.joint_scores`) as the view
+        `"both"`, derived from the stored camera views' scores (never saved)."""
+        for scorer, scale in scales.items():
+            if scorer in self.scores:
+                views = {v: self.scores[scorer][v] for v in CAMERA_NAMES}
+                self.scores[scorer][JOINT_VIEW] = joint_scores(views, scale)
+
+    def peak(self, scorer: str, view: str) -> float:
+        return float(np.nanmax(self.scores[scorer][view]))
+
+    def steps_to_alarm(self, scorer: str, view: str, threshold: float) -> int | None:
+        """Control steps from the failure's onset to the first score above `threshold` at or
+        after it; None without an onset (-1) or without such a score."""
+        if self.failure_onset < 0:
+            return None
+        above = np.flatnonzero(np.nan_to_num(self.scores[scorer][view], nan=-np.inf) > threshold)
+        after = above[above >= self.failure_onset]
+        return int(after[0]) - self.failure_onset if len(after) else None
+
+
+class MonitorKeeper(Hook):
+    """Feeds each step's latents and chosen action to the monitor before the action runs, and
+    keeps the latents, actions and the monitor's verdicts."""
+
+    def __init__(self, monitor: OnlineMonitor) -> None:
+        self.monitor = monitor
+        self.latents: dict[str, list[np.ndarray]] = {}
+        self.actions: list[np.ndarray] = []
+        self.steps: list[MonitorStep] = []
+
+    def reset(self, scenario: Scenario) -> None:
+        self.monitor.reset()
+        self.latents = {v: [] for v in CAMERA_NAMES}
+        self.actions, self.steps = [], []
+
+    def before(self, scenario: Scenario, frame: Frame) -> None:
+        tokens = frame.tokens
+        assert tokens is not None, "the monitor needs an encoder"
+        models = self.monitor.models
+        z = {v: models.latents(v, tokens[i : i + 1])[0] for i, v in enumerate(CAMERA_NAMES)}
+        self.steps.append(self.monitor.update(z, frame.action))
+        for v in CAMERA_NAMES:
+            self.latents[v].append(z[v].numpy())
+        self.actions.append(frame.action)
+
+    def scores(self) -> dict[str, dict[str, np.ndarray]]:
+        """`{scorer: {view: (T,)}}`, NaN where the monitor had no full window yet."""
+        return {
+            s: {
+                v: np.array(
+                    [np.nan if st.scores[s][v] is None else st.scores[s][v] for st in self.steps]
+                )
+                for v in CAMERA_NAMES
+            }
+            for s in self.monitor.scorers
+        }
+
+
+def study_rollout(
+    scenario: Scenario, seed: int, driver: Driver, encoder: Encoder, monitor: OnlineMonitor
+) -> Rollout:
+    """The driver in closed loop with the monitor scoring every step (`lab.episode.rollout`)."""
+    keeper = MonitorKeeper(monitor)
+    outcome = rollout(scenario, seed, driver, encoder=encoder, hooks=[keeper])
+    return Rollout(
+        str(scenario.name),
+        seed,
+        bool(outcome.flags["success"]),
+        -1 if outcome.failure_onset is None else outcome.failure_onset,
+        {v: np.stack(x) for v, x in keeper.latents.items()},
+        np.stack(keeper.actions).astype(np.float32),
+        keeper.scores(),
+    )

@@ -1,0 +1,195 @@
+"""What a calibration or a study runs with (`StudySetup`: the encoder, who drives, the monitor
+with every scorer, the folder its rollouts go to), and gathering its rollouts: stored ones are
+read back, missing ones run in a pool of processes and are stored."""
+
+from __future__ import annotations
+
+from collections.abc import Generator, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from tqdm import tqdm
+
+from lab.episode import Driver, make_driver
+from lab.paths import monitor_dir as default_monitor_dir
+from lab.paths import policy_dir as default_policy_dir
+from lab.paths import rollout_key, study_dir
+from lab.pool import default_workers, in_order, worker_pool
+from lab.studies.rollouts import Rollout, study_rollout
+from monitor.artifacts import load_models
+from monitor.online import OnlineMonitor
+from monitor.scoring import SCORERS, SolverConfig
+from policy.dino_act import load_policies
+from scenarios import Scenario
+from twin.encoder import Encoder
+
+
+@dataclass
+class StudySetup:
+    """The pieces a calibration or a study runs with, and the folder its rollouts go to
+    (`lab.paths.study_dir`, keyed by who drives and the weights)."""
+
+    task: str
+    encoder: Encoder
+    policy: str
+    """Who drives: `act` or `expert`."""
+    driver: Driver
+    monitor: OnlineMonitor
+    monitor_dir: Path
+    policy_dir: Path | None
+    """The policy folder (None with the expert)."""
+    root: Path
+    workers: int = field(default_factory=default_workers)
+    _pool: ProcessPoolExecutor | None = field(default=None, repr=False)
+    _scales: dict[str, dict[str, float]] | None = field(default=None, repr=False)
+
+    @property
+    def scales(self) -> dict[str, dict[str, float]]:
+        """The joint score's per-view scales of this setup's monitor
+        (`lab.studies.calibration.score_scales`)."""
+        from lab.studies.calibration import score_scales
+
+        if self._scales is None:
+            self._scales = score_scales(self)
+        return self._scales
+
+    @staticmethod
+    def build(
+        task: str,
+        encoder: Encoder,
+        policy: str,
+        policy_dir: Path | None = None,
+        monitor_dir: Path | None = None,
+    ) -> StudySetup:
+        """The setup with `policy` (`act` or `expert`) driving; folders default to the task's."""
+        loaded = None
+        if policy == "act":
+            policy_dir = policy_dir or default_policy_dir(task, encoder.identity)
+            loaded = load_policies([policy_dir], encoder.identity)
+        driver = make_driver(policy, loaded)
+        policy_dir = policy_dir if loaded else None
+        monitor_dir = monitor_dir or default_monitor_dir(task, encoder.identity)
+        monitor = OnlineMonitor(
+            load_models(monitor_dir, encoder.identity), sorted(SCORERS), solver=SolverConfig()
+        )
+        root = study_dir(task, encoder.identity, rollout_key(policy_dir, monitor_dir))
+        return StudySetup(task, encoder, policy, driver, monitor, monitor_dir, policy_dir, root)
+
+    def collect(
+        self,
+        scenario: str,
+        first_seed: int,
+        count: int,
+        want_success: bool,
+        attempts: int,
+    ) -> tuple[list[Rollout], list[Rollout]]:
+        """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
+        `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
+        rollouts of the other outcome, with their joint scores (`Rollout.add_joint`). Missing
+        rollouts run in `self.workers` processes (kept until `close()`), each on one thread, so
+        that they do not depend on how many run at once; those computed ahead of the need are
+        saved too, for a later, larger run."""
+        name = f"{self.task}/{scenario}"
+        scales = self.scales
+        folder = self.root / "rollouts" / name.replace("/", "__")
+        seeds = range(first_seed, first_seed + attempts)
+        missing = ((name, seed) for seed in seeds if not (folder / f"{seed}.npz").exists())
+
+        def keep_for_later(rollout: Rollout) -> None:  # computed ahead, not needed this time
+            rollout.save(folder / f"{rollout.seed}.npz")
+
+        fresh = (
+            in_order(self._workers(), _rollout_in_worker, missing, 2 * self.workers, keep_for_later)
+            if self.workers > 1
+            else self._rollouts_here(name, missing)
+        )
+        kept: list[Rollout] = []
+        others: list[Rollout] = []
+        try:
+            with tqdm(total=count, desc=f"rollouts {name}", unit="rollout") as bar:
+                for seed in seeds:
+                    if len(kept) >= count:
+                        break
+                    path = folder / f"{seed}.npz"
+                    if path.exists():
+                        rollout = Rollout.load(path)
+                    else:
+                        rollout = next(fresh)
+                        assert rollout.seed == seed, (rollout.seed, seed)
+                        rollout.save(path)
+                    rollout.add_joint(scales)
+                    if rollout.success == want_success:
+                        kept.append(rollout)
+                        bar.update(1)
+                    else:
+                        others.append(rollout)
+        finally:
+            fresh.close()
+        return kept, others
+
+    def spec(self) -> StudySpec:
+        return StudySpec(
+            self.task, self.encoder.spec, self.policy, self.policy_dir, self.monitor_dir
+        )
+
+    def _workers(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = worker_pool(self.workers, _worker_state, (self.spec(),))
+        return self._pool
+
+    def close(self) -> None:
+        """Stop the worker processes, if any were started."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> StudySetup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _rollouts_here(
+        self, name: str, items: Iterable[tuple[str, int]]
+    ) -> Generator[Rollout, None, None]:
+        scenario = Scenario(name)
+        try:
+            for _, seed in items:
+                yield study_rollout(scenario, seed, self.driver, self.encoder, self.monitor)
+        finally:
+            scenario.close()
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """What a worker process needs to build the same `StudySetup` (plain, picklable data)."""
+
+    task: str
+    encoder: tuple[str, Path | None]
+    policy: str
+    policy_dir: Path | None
+    monitor_dir: Path
+
+    def build(self) -> StudySetup:
+        encoder = Encoder.from_spec(self.encoder)
+        return StudySetup.build(self.task, encoder, self.policy, self.policy_dir, self.monitor_dir)
+
+
+@dataclass
+class _Worker:
+    setup: StudySetup
+    scenarios: dict[str, Scenario]
+
+
+def _worker_state(spec: StudySpec) -> _Worker:
+    return _Worker(replace(spec.build(), workers=1), {})
+
+
+def _rollout_in_worker(worker: _Worker, item: tuple[str, int]) -> Rollout:
+    """One rollout `(scenario name, seed)` in a worker process."""
+    name, seed = item
+    if name not in worker.scenarios:
+        worker.scenarios[name] = Scenario(name)
+    setup = worker.setup
+    return study_rollout(worker.scenarios[name], seed, setup.driver, setup.encoder, setup.monitor)

@@ -1,0 +1,78 @@
+"""`twin train monitor`: the FoMo-FD monitor (per-view VAEs, the flow-matching world model) and the
+baselines logpZO and RND, trained on a task's clean demonstrations."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from lab.data.datasets import demo_actions, ensure_demos, open_dataset
+from lab.data.features import encode_dataset
+from lab.data.recording import recorded_action_noise, recording_meta
+from lab.paths import monitor_demos, monitor_dir
+from monitor.artifacts import save_models
+from monitor.rnd import RNDConfig
+from monitor.train import MonitorData, MonitorTrainConfig, train_monitor
+from monitor.vae import VAEConfig
+from monitor.world_model import WorldModelConfig
+from twin.encoder import Encoder
+
+
+def train_monitor_run(
+    task: str,
+    *,
+    demos: Path | None,
+    episodes: int,
+    out: Path | None,
+    encoder: Encoder,
+    train: MonitorTrainConfig,
+    wm: WorldModelConfig | None = None,
+    on_step: Callable[[], None] | None = None,
+) -> Path:
+    """Train the VAEs, the world model, logpZO and RND on the task's demonstrations (`demos`,
+    None: `lab.paths.monitor_demos`, recorded when missing; `on_step()` before every training
+    step); returns the monitor folder."""
+    demos = demos or monitor_demos(task)
+    ensure_demos(task, demos, episodes)
+    noise = recorded_action_noise(recording_meta(demos))
+    if noise > 0.0:
+        raise ValueError(
+            f"{demos} was recorded with executed-action noise ({noise * 1000:g} mm): its actions "
+            "are not what the arm did, so a world model cannot learn from them; train the "
+            "monitor on demonstrations recorded without --action-noise-mm"
+        )
+    dataset = open_dataset(demos)
+    cache = encode_dataset(dataset, encoder)
+    actions, frame_episodes = demo_actions(dataset)
+    data = MonitorData(features=dict(cache.views), actions=actions, episodes=frame_episodes)
+    wm = wm or WorldModelConfig()
+    out = out or monitor_dir(task, encoder.identity)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    log = out / "train_log.jsonl"
+    log.unlink(missing_ok=True)
+    models, curves = train_monitor(
+        data,
+        encoder.identity,
+        VAEConfig(feature_dim=encoder.dim),
+        wm,
+        RNDConfig(latent_shape=wm.latent_shape),
+        train,
+        log,
+        on_step,
+    )
+    meta = {
+        "task": task,
+        "demonstrations": str(demos),
+        "frames": len(data.actions),
+        "train": asdict(train),
+        "training_seconds": round(time.time() - start, 1),
+        "final_losses": {k: float(np.mean(v[-50:])) for k, v in curves.items()},
+        "encoder_pretrained": encoder.pretrained,
+    }
+    save_models(out, models, meta)
+    return out
