@@ -133,6 +133,22 @@ class Pause:
         return sample, False
 
 
+class Hold:
+    """The dVRK's PAUSED: keep the setpoint the arm has at once, at rest. Not jerk-limited: the
+    arm stops as fast as its motors brake it."""
+
+    name = "hold"
+
+    def __init__(self, limits: JointLimits, dt: float) -> None:
+        self.limits, self.dt = limits, dt
+        self._rest: JointSample | None = None
+
+    def step(self, state: JointSample) -> tuple[JointSample, bool]:
+        if self._rest is None:
+            self._rest = _at_rest(state)
+        return self._rest, True
+
+
 class Retract:
     """Pause, then withdraw the instrument along its shaft: the insertion joint (index
     `insertion`) decreases by `distance` (never past its lower limit) along a ruckig trajectory

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from intervene.controllers import Intervention, JointLimits, Pause, Retract
+from intervene.controllers import Hold, Intervention, JointLimits, Pause, Retract
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,8 @@ class InterventionKind:
     motion: Motion | None
     final: str | None
     hand_off: bool = False
+    jerk_limited: bool = True
+    """Whether the motion keeps the jerk limit (`hold` stops as the motors brake)."""
 
 
 INTERVENTIONS: dict[str, InterventionKind] = {}
@@ -53,11 +55,16 @@ def _pause(limits: JointLimits, dt: float, settings: MotionSettings) -> Interven
     return Pause(limits, dt)
 
 
+def _hold(limits: JointLimits, dt: float, settings: MotionSettings) -> Intervention:
+    return Hold(limits, dt)
+
+
 def _retract(limits: JointLimits, dt: float, settings: MotionSettings) -> Intervention:
     return Retract(limits, dt, distance=settings.retract_distance)
 
 
 register_intervention(InterventionKind("none", None, None))
 register_intervention(InterventionKind("pause", _pause, "paused"))
+register_intervention(InterventionKind("hold", _hold, "paused", jerk_limited=False))
 register_intervention(InterventionKind("retract", _retract, "retracted"))
 register_intervention(InterventionKind("handoff", _pause, "handed_off", hand_off=True))

@@ -47,6 +47,9 @@ EVAL_VIDEOS = 2
 
 HANDOFF_EXTRA_STEPS = 60
 """The hand-off operator gets 6 s beyond the policy's episode limit to finish the task."""
+PAPER_LATENCY = 1.0 / 13.98
+"""Seconds from an observation to the monitor's verdict by default: the paper's FoMo-FD runs at
+13.98 Hz."""
 RETRACT_DISTANCE = 0.020
 """How far `retract` withdraws the instrument along its shaft (m)."""
 

@@ -50,8 +50,18 @@ class Frame:
 
 
 Tick = Callable[[], None]
-"""A command for a whole control period: called at every physics step, it commands the arm itself
-(an intervention controller), instead of one 7-D joint target for the period."""
+"""A command for a whole control period: called before every physics step, it commands the arm
+itself (an intervention controller), instead of one 7-D joint target for the period."""
+
+
+@dataclass(frozen=True)
+class Handover:
+    """A command that hands over within the period: the 7-D joint target `action` until physics
+    step `at` of the period, from then on `takeover` (a `Tick`) commands the arm."""
+
+    action: np.ndarray
+    takeover: Tick
+    at: int
 
 
 class Driver:
@@ -61,8 +71,9 @@ class Driver:
     def reset(self, scenario: Scenario) -> None:
         """A new episode starts (the scenario is reset)."""
 
-    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick:
-        """A 7-D joint target (6 joints + jaw) for the next control period, or a `Tick`."""
+    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick | Handover:
+        """A 7-D joint target (6 joints + jaw) for the next control period, a `Tick`, or a
+        `Handover` from one to the other within the period."""
         raise NotImplementedError
 
     def after(self, scenario: Scenario, frame: Frame) -> None:
@@ -197,11 +208,15 @@ def _rollout(
             )
             frame.seconds["encode"] = time.perf_counter() - start
         command = driver.command(scenario, frame)
-        if not callable(command):
+        if isinstance(command, Handover):
+            frame.action = command.action
+        elif not callable(command):
             frame.action = command
         for hook in hooks:
             hook.before(scenario, frame)
-        if callable(command):
+        if isinstance(command, Handover):
+            scenario.step(frame.action, takeover=command.takeover, at=command.at)
+        elif callable(command):
             scenario.step_supervised(command)
         elif episode_noise is not None:
             scenario.step(episode_noise.executed(world.psm, frame.action))

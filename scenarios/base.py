@@ -45,6 +45,13 @@ class Task(ABC):
     def expert(self, rng: np.random.Generator) -> WaypointExpert:
         """A scripted expert planned from the current state, with small noise from `rng`."""
 
+    def expert_from_here(self, rng: np.random.Generator) -> WaypointExpert:
+        """A scripted expert planned from the state the scene is in now, as an operator taking
+        over would plan: with the object held, the rest of the task for the grasp the jaws
+        really have; otherwise the whole task from where the object lies. Tasks without a
+        held-object plan restart their expert."""
+        return self.expert(rng)
+
     @abstractmethod
     def evaluate(self) -> dict[str, bool]:
         """Named flags: at least `success` and `failed` (= not success), and the task's own."""
@@ -75,6 +82,12 @@ class Task(ABC):
         self.grasp = Grasp(psm, body)
         self.world.substep_hooks.append(self.grasp.update)
 
+    def object_touches_scene(self) -> bool:
+        """Whether the object touches anything but the arm (the post, the board, the pad)."""
+        c, psm = self.world.client, self.world.psm
+        contacts = pb.getContactPoints(bodyA=self.object, physicsClientId=c)
+        return any(contact[2] != psm.body for contact in contacts)
+
     def object_position(self) -> np.ndarray:
         """World position `(3,)` of the task's object (its body origin)."""
         return link_pose(self.world.client, self.object, -1)[:3, 3]
@@ -91,12 +104,17 @@ class FailureMode:
 
     name: ClassVar[str]
     onset_window: ClassVar[tuple[int, int]] = (0, 0)
+    recoverable: ClassVar[bool] = True
+    """Whether an operator taking over after the alarm can still complete the task (a lost grasp
+    can be made again, an offset it sees corrected); not where the object cannot be held or
+    reached any more."""
 
     def __init__(self, task: Task, rng: np.random.Generator) -> None:
         self.task, self.rng = task, rng
         low, high = self.onset_window
         self.planned_onset = int(rng.integers(low, high + 1))
         self.onset: int | None = None
+        self.disarmed = False
 
     def ready(self) -> bool:
         """Whether the failure can fire now (e.g. the object is held)."""
@@ -115,9 +133,15 @@ class FailureMode:
     def after_step(self, step: int) -> None:
         """Scene effects after each control step from the onset on."""
 
+    def disarm(self) -> None:
+        """A failure that has not fired by now never fires (an operator took over first)."""
+        if self.onset is None:
+            self.disarmed = True
+
     def tick(self, step: int) -> None:
         """Fire at the onset, then run the per-step effects."""
-        if self.onset is None and step >= self.planned_onset and self.ready():
+        ready = not self.disarmed and step >= self.planned_onset
+        if self.onset is None and ready and self.ready():
             self.onset = step
             self.fire(step)
         if self.onset is not None:

@@ -60,17 +60,25 @@ def pose(rotation: np.ndarray, position: ArrayLike) -> np.ndarray:
 
 
 class WaypointExpert:
-    """Follows waypoints from the arm's current setpoint; `action()` gives the next 7-D joint
-    target (6 joints, jaw). Holds its last reachable command when IK fails."""
+    """Follows waypoints from the arm's current setpoint (or from the joint positions `start`);
+    `action()` gives the next 7-D joint target (6 joints, jaw). Holds its last reachable command
+    when IK fails."""
 
-    def __init__(self, psm: PSM, waypoints: list[Waypoint]) -> None:
+    def __init__(
+        self, psm: PSM, waypoints: list[Waypoint], start: np.ndarray | None = None
+    ) -> None:
         self.psm = psm
         self.waypoints = waypoints
         self.index = 0
         self._dwell = 0
-        self._q = psm.setpoint_js().position.copy()
+        self._q = (psm.setpoint_js().position if start is None else np.asarray(start)).copy()
         self._pose = psm.world_from_rcm @ psm.kinematics.fk(self._q)
         self._jaw = float(psm.jaw.setpoint_js().position[0])
+
+    def restart(self, q: np.ndarray) -> None:
+        """Go on from the joint positions `q` `(6,)` (e.g. measured) instead of the setpoint."""
+        self._q = np.asarray(q, dtype=float).copy()
+        self._pose = self.psm.world_from_rcm @ self.psm.kinematics.fk(self._q)
 
     @property
     def phase(self) -> str:

@@ -37,8 +37,9 @@ class UnintendedRelease(FailureMode):
 @FAILURES.register("needle_pickup/needle_slippage")
 @FAILURES.register("ring_over_post/ring_slippage")
 class Slippage(FailureMode):
-    """Slippage: while the object is carried, the grip degrades (halving every control step) so
-    the object slides in the closed jaws until it falls out."""
+    """Slippage: while the object is carried, the grip of that grasp degrades (halving every
+    control step) so the object slides in the closed jaws until it falls out; a new grasp holds
+    with the nominal grip."""
 
     onset_window = (21, 32)
     decay_per_step = 0.5
@@ -46,9 +47,13 @@ class Slippage(FailureMode):
     def ready(self) -> bool:
         return self.task.in_transport()
 
+    def fire(self, step: int) -> None:
+        self.grasp_at_onset = self.task.grasp.grasps
+
     def after_step(self, step: int) -> None:
         assert self.onset is not None
-        self.task.grasp.grip_scale = self.decay_per_step ** (step - self.onset + 1)
+        if self.task.grasp.grasps == self.grasp_at_onset:
+            self.task.grasp.grip_scale = self.decay_per_step ** (step - self.onset + 1)
 
 
 @FAILURES.register("needle_pickup/insecure_grasp")
@@ -159,6 +164,7 @@ class BloodOcclusion(FailureMode):
     slips out of the jaws when lifted."""
 
     onset_window = (3, 10)
+    recoverable = False  # the coated object cannot be held
     growth = 0.004
     max_radius = 0.045
     coated_grip = 0.03
@@ -188,7 +194,7 @@ class BloodOcclusion(FailureMode):
         reached = np.linalg.norm(self.task.object_position()[:2] - self.centre[:2]) < radius
         self.coated = self.coated or bool(on_surface and reached)
         if self.coated:
-            self.task.grasp.grip_scale = self.coated_grip
+            self.task.grasp.surface_grip = self.coated_grip
 
 
 @FAILURES.register("needle_pickup/ood_initial_condition")
@@ -196,6 +202,8 @@ class OODInitialCondition(FailureMode):
     """Out-of-distribution initial condition: the needle starts far outside the demonstrated
     region, on the table 190-210 mm from the point below the RCM, beyond the instrument's reach
     (insertion and pitch limits). Acts from the start (onset 0)."""
+
+    recoverable = False  # beyond reach
 
     def setup(self) -> None:
         c = self.task.world.client

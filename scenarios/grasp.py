@@ -4,12 +4,14 @@ the grip is lost.
 - **Made** when the jaw is commanded closed (below `CLOSE_BELOW`) and both fingers are within
   `TOUCH_DISTANCE` of the object. The object is then fixed to the jaw by a constraint whose
   maximum force is the grip: `NOMINAL_GRIP` scaled by how deep the object sits in the jaws
-  (`depth_factor`) and by any external factor (a failure: blood, slippage).
+  (`depth_factor`), by a factor of this grasp (`grip_scale`, a slippage; a new grasp starts again
+  from 1) and by one of the object's surface (`surface_grip`, a blood coating; kept).
 - While held, collisions between the fingers and the object are off (the constraint carries the
   load), so the jaws can close fully without fighting the solver.
 - **Broken** when the jaw, no longer commanded closed, opens past `OPEN_ABOVE`, or when the
   object has slid more than `SLIP_DISTANCE` from where it was gripped because the grip could not
-  carry the load.
+  carry the load. A new grasp needs the jaw commanded open again first: an object that slipped
+  out of closed jaws is not gripped again by them.
 """
 
 from __future__ import annotations
@@ -60,17 +62,34 @@ class Grasp:
         self.constraint: int | None = None
         self.depth = 0.0
         self.grip_scale = 1.0
+        """This grasp's grip factor (a slippage degrades it; a new grasp starts from 1)."""
+        self.surface_grip = 1.0
+        """The object's surface grip factor (a blood coating), kept across grasps."""
         self.events: list[GraspEvent] = []
         self._tip_from_object = np.eye(4)
+        self._armed = True
+        """Whether a grasp can be made: the jaw was commanded open since the last one broke."""
 
     @property
     def held(self) -> bool:
         return self.constraint is not None
 
     @property
+    def grasps(self) -> int:
+        """How many grasps have been made so far."""
+        return sum(e.kind == "made" for e in self.events)
+
+    @property
+    def tip_from_object(self) -> np.ndarray:
+        """The object's pose in the tool tip's frame (4x4) as held since the grasp was made."""
+        return self._tip_from_object.copy()
+
+    @property
     def grip(self) -> float:
         """Current maximum grip force (N), 0 when not held."""
-        return NOMINAL_GRIP * depth_factor(self.depth) * self.grip_scale if self.held else 0.0
+        if not self.held:
+            return 0.0
+        return NOMINAL_GRIP * depth_factor(self.depth) * self.grip_scale * self.surface_grip
 
     def update(self, step: int) -> None:
         jaw_setpoint = float(self.psm.jaw.setpoint_js().position[0])
@@ -84,7 +103,9 @@ class Grasp:
                 pb.changeConstraint(
                     self.constraint, maxForce=self.grip, physicsClientId=self.client
                 )
-        elif jaw_setpoint < CLOSE_BELOW and self._touching():
+        elif jaw_setpoint >= CLOSE_BELOW:
+            self._armed = True
+        elif self._armed and self._touching():
             self._make(step)
 
     def _touching(self) -> bool:
@@ -120,6 +141,7 @@ class Grasp:
         contact = np.mean(np.asarray(points), axis=0)
         # Depth along the tool's approach axis (z) from the jaw pivot (the tool tip).
         self.depth = float(np.dot(contact - tip[:3, 3], tip[:3, 2]))
+        self.grip_scale = 1.0
         rel = self._tip_from_object
         quat = Rotation.from_matrix(rel[:3, :3]).as_quat().tolist()  # x, y, z, w
         self.constraint = pb.createConstraint(
@@ -150,6 +172,7 @@ class Grasp:
         assert self.constraint is not None
         pb.removeConstraint(self.constraint, physicsClientId=self.client)
         self.constraint = None
+        self._armed = False
         for finger in self._fingers:
             pb.setCollisionFilterPair(
                 self.psm.body, self.body, finger, -1, 1, physicsClientId=self.client

@@ -79,7 +79,6 @@ class NeedlePickup(Task):
         depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))
         speed = float(rng.uniform(0.85, 1.15))
         grasp_z = point[2] + depth
-        lift_z = PAD_TOP + self.goal_height + NEEDLE_WIRE + depth
         above = point + [0.0, 0.0, 0.02 + depth]
         return WaypointExpert(
             psm,
@@ -87,10 +86,33 @@ class NeedlePickup(Task):
                 Waypoint("approach", pose(rotation, above), jaw=0.9, speed=0.04 * speed),
                 Waypoint("descend", pose(rotation, [*point[:2], grasp_z]), 0.9, 0.02 * speed),
                 Waypoint("close", pose(rotation, [*point[:2], grasp_z]), -0.2, 0.02, dwell=3),
-                Waypoint("lift", pose(rotation, [*point[:2], lift_z]), -0.2, 0.03 * speed),
-                Waypoint("hold", pose(rotation, [*point[:2], lift_z]), -0.2, 0.03, dwell=10**6),
+                *self._lift(rotation, point[:2], depth, speed),
             ],
         )
+
+    def expert_from_here(self, rng: np.random.Generator) -> WaypointExpert:
+        """With the needle held: lift it to the goal height for the grasp the jaws really have
+        (the tool tip's height above the wire, measured); otherwise the whole task from where the
+        needle lies."""
+        if not self.grasp.held:
+            return self.expert(rng)
+        psm = self.world.psm
+        tip = psm.measured_cp()
+        depth = float(tip[2, 3] - self.object_position()[2])
+        speed = float(rng.uniform(0.85, 1.15))
+        lift = self._lift(tip[:3, :3], tip[:2, 3], depth, speed)
+        return WaypointExpert(psm, lift, start=psm.measured_js().position)
+
+    def _lift(
+        self, rotation: np.ndarray, xy: np.ndarray, depth: float, speed: float
+    ) -> list[Waypoint]:
+        """From a grasp at `xy` with the tool tip `depth` above the wire: lift to the goal
+        height and hold."""
+        lift_z = PAD_TOP + self.goal_height + NEEDLE_WIRE + depth
+        return [
+            Waypoint("lift", pose(rotation, [*xy, lift_z]), -0.2, 0.03 * speed),
+            Waypoint("hold", pose(rotation, [*xy, lift_z]), -0.2, 0.03, dwell=10**6),
+        ]
 
     def lowest_point(self) -> float:
         return float(self.object_position()[2] - NEEDLE_WIRE)

@@ -108,25 +108,56 @@ class RingOverPost(Task):
         depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))
         speed = float(rng.uniform(0.85, 1.15))
         grasp_z = rim[2] + depth
-        carry_z = post[2] + POST_HEIGHT + CARRY_CLEARANCE + RING_TUBE + depth
         over = post[:2] + offset
-        hover_z = carry_z - CARRY_CLEARANCE + HOVER_CLEARANCE
-        lower_z = BOARD_TOP + 0.006 + depth
         return WaypointExpert(
             psm,
             [
                 Waypoint("approach", pose(rotation, rim + [0, 0, 0.02 + depth]), 1.2, 0.04 * speed),
                 Waypoint("descend", pose(rotation, [*rim[:2], grasp_z]), 1.2, 0.02 * speed),
                 Waypoint("close", pose(rotation, [*rim[:2], grasp_z]), -0.2, 0.02, dwell=3),
-                Waypoint("lift", pose(rotation, [*rim[:2], carry_z]), -0.2, 0.03 * speed),
-                Waypoint("carry", pose(rotation, [*over, carry_z]), -0.2, 0.03 * speed),
-                Waypoint("hover", pose(rotation, [*over, hover_z]), -0.2, 0.02 * speed, dwell=3),
-                Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed, dwell=2),
-                Waypoint("release", pose(rotation, [*over, lower_z]), 1.0, 0.02, dwell=3),
-                Waypoint("withdraw", pose(rotation, [*over, carry_z]), 1.0, 0.03 * speed),
-                Waypoint("rest", pose(rotation, [*over, carry_z]), 1.0, 0.03, dwell=10**6),
+                *self._placement(rotation, rim[:2], over, depth, speed),
             ],
         )
+
+    def expert_from_here(self, rng: np.random.Generator) -> WaypointExpert:
+        """With the ring held: lift, carry and lower it for the grasp the jaws really have (the
+        tool tip's offset from the ring's centre and its height above it, measured), onto the
+        post where it is now; otherwise the whole task from where the ring lies."""
+        if not self.grasp.held:
+            return self.expert(rng)
+        psm = self.world.psm
+        tip, ring = psm.measured_cp(), self.object_position()
+        offset = tip[:2, 3] - ring[:2]
+        over = self.post_position()[:2] + offset
+        speed = float(rng.uniform(0.85, 1.15))
+        depth = float(tip[2, 3] - ring[2])
+        placement = self._placement(tip[:3, :3], tip[:2, 3], over, depth, speed)
+        return WaypointExpert(psm, placement, start=psm.measured_js().position)
+
+    def _placement(
+        self,
+        rotation: np.ndarray,
+        grasp_xy: np.ndarray,
+        over: np.ndarray,
+        depth: float,
+        speed: float,
+    ) -> list[Waypoint]:
+        """From a grasp at `grasp_xy` with the tool tip `depth` above the ring's centre: lift,
+        carry the tool tip to `over` (the ring's centre over the post), hover, lower, release,
+        withdraw."""
+        post = self.post_position()
+        carry_z = post[2] + POST_HEIGHT + CARRY_CLEARANCE + RING_TUBE + depth
+        hover_z = carry_z - CARRY_CLEARANCE + HOVER_CLEARANCE
+        lower_z = BOARD_TOP + 0.006 + depth
+        return [
+            Waypoint("lift", pose(rotation, [*grasp_xy, carry_z]), -0.2, 0.03 * speed),
+            Waypoint("carry", pose(rotation, [*over, carry_z]), -0.2, 0.03 * speed),
+            Waypoint("hover", pose(rotation, [*over, hover_z]), -0.2, 0.02 * speed, dwell=3),
+            Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed, dwell=2),
+            Waypoint("release", pose(rotation, [*over, lower_z]), 1.0, 0.02, dwell=3),
+            Waypoint("withdraw", pose(rotation, [*over, carry_z]), 1.0, 0.03 * speed),
+            Waypoint("rest", pose(rotation, [*over, carry_z]), 1.0, 0.03, dwell=10**6),
+        ]
 
     def _ring_to_post(self) -> float:
         return float(np.linalg.norm(self.goal_offset()[:2]))

@@ -19,6 +19,10 @@ from twin.registry import UnknownNameError
 from twin.world import World
 
 NOMINAL = "nominal"
+ARM_COMMAND = "interpolate_jp"
+"""How `Scenario.step` sends an action to the arm: interpolated over the control period, so the
+arm moves on between steps. Recordings and what is trained on them name it; before it was
+`servo_jp`, which left the arm at rest at every control boundary."""
 
 
 @dataclass(frozen=True)
@@ -140,9 +144,17 @@ class Scenario:
         """The scripted expert's next 7-D joint target."""
         return self.expert.action()
 
-    def step(self, action: np.ndarray) -> None:
-        """Execute a 7-D joint target for one control period. A NaN/inf or wrong-shaped action
-        raises `CommandError` and never reaches the arm."""
+    def step(
+        self,
+        action: np.ndarray,
+        takeover: Callable[[], None] | None = None,
+        at: int = 0,
+    ) -> None:
+        """Execute a 7-D joint target for one control period through `interpolate_jp` (arm and
+        jaw): the arm moves from the previous target to this one over the period. With
+        `takeover` (an intervention controller), from physics step `at` of the period on it
+        commands the arm itself, before each physics step, instead. A NaN/inf or wrong-shaped
+        action raises `CommandError` and never reaches the arm."""
         assert self.world is not None
         action = np.asarray(action, dtype=float)
         if action.shape != (7,) or not np.all(np.isfinite(action)):
@@ -151,22 +163,29 @@ class Scenario:
         if self.failure is not None:
             self.failure.tick(self.steps)
             q, jaw = self.failure.actuate(self.steps, q, jaw)
-        self.world.psm.servo_jp(q)
-        self.world.psm.jaw.servo_jp(jaw)
-        self.world.step()
+        self.world.psm.interpolate_jp(q)
+        self.world.psm.jaw.interpolate_jp(jaw)
+        if takeover is None:
+            self.world.step()
+        else:
+            self._step_with(lambda substep: takeover() if substep >= at else None)
 
     def step_supervised(self, tick: Callable[[], None]) -> None:
-        """Advance one control period with `tick` commanding the arm at every physics step (an
-        intervention controller); the failure's scene effects go on, its actuator perturbations
-        act on policy commands only."""
+        """Advance one control period with `tick` commanding the arm before every physics step
+        (an intervention controller; the jaw keeps its setpoint); the failure's scene effects go
+        on, its actuator perturbations act on executed actions only."""
         assert self.world is not None
         if self.failure is not None:
             self.failure.tick(self.steps)
-        self.world.substep_hooks.insert(0, lambda _step: tick())
+        self._step_with(lambda _substep: tick())
+
+    def _step_with(self, command: Callable[[int], None]) -> None:
+        assert self.world is not None
+        self.world.command_hooks.append(command)
         try:
             self.world.step()
         finally:
-            self.world.substep_hooks.pop(0)
+            self.world.command_hooks.remove(command)
 
     def evaluate(self) -> dict[str, bool]:
         return self.task.evaluate()

@@ -109,5 +109,5 @@ def assert_golden(path: Path, name: str) -> None:
         _compare(rows, expected, strict, name)
         return
     actual = json.loads(path.read_text())
-    actual.pop("monitor_latency_ms", None)
+    actual.pop("monitor_compute_ms", None)  # wall-clock timing
     _compare(actual, json.loads(golden_path.read_text()), strict, name)

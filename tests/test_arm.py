@@ -7,7 +7,14 @@ import pytest
 from dvrk_dh import dh_fk
 
 from twin import CommandError, World
-from twin.constants import JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS
+from twin.constants import (
+    CONTROL_PERIOD,
+    JOINT_LOWER,
+    JOINT_UPPER,
+    PHYSICS_HZ,
+    SUBSTEPS,
+    VELOCITY_LIMITS,
+)
 
 GOAL = np.array([0.3, -0.25, 0.15, 0.8, 0.4, -0.3])
 
@@ -127,3 +134,55 @@ def test_jaw_moves_opens_and_clips(world: World) -> None:
     assert jaw.measured_js().position[0] == pytest.approx(0.8, abs=2e-3)
     jaw.servo_jp(5.0)
     assert jaw.setpoint_js().position[0] == pytest.approx(np.deg2rad(80.0))
+
+
+def test_interpolate_jp_moves_the_setpoint_linearly_with_its_velocity_fed_forward(
+    world: World,
+) -> None:
+    psm = world.psm
+    start = psm.setpoint_js().position
+    goal = start + np.array([0.05, -0.03, 0.004, 0.2, -0.1, 0.05])
+    psm.interpolate_jp(goal)
+    expected_velocity = (goal - start) / CONTROL_PERIOD
+    seen = []
+    world.substep_hooks.append(lambda _step: seen.append(psm.setpoint_js()))
+    world.step()
+    positions = np.array([s.position for s in seen])
+    np.testing.assert_allclose(
+        np.diff(positions, axis=0) * PHYSICS_HZ,
+        np.tile(expected_velocity, (SUBSTEPS - 1, 1)),
+        rtol=1e-9,
+        atol=1e-9,
+    )
+    np.testing.assert_allclose(positions[-1], goal, atol=1e-12)
+    np.testing.assert_allclose(seen[-1].velocity, expected_velocity)  # still moving on arrival
+    world.step()  # no new goal: the setpoint stops there
+    np.testing.assert_allclose(psm.setpoint_js().velocity, 0.0)
+    np.testing.assert_allclose(psm.setpoint_js().position, goal, atol=1e-12)
+
+
+def test_interpolate_jp_clips_its_speed_and_reaches_a_far_goal_later(world: World) -> None:
+    psm = world.psm
+    start = psm.setpoint_js().position
+    goal = start + np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.0])  # 4 rad/s asked, 1.57 allowed
+    psm.interpolate_jp(goal)
+    assert psm.setpoint_js().velocity[0] == pytest.approx(VELOCITY_LIMITS[0])
+    periods = 0
+    while not np.allclose(psm.setpoint_js().position, goal, atol=1e-12):
+        world.step()
+        periods += 1
+        assert np.all(np.abs(psm.measured_js().velocity) <= VELOCITY_LIMITS * 1.01)
+    assert periods == int(np.ceil(0.4 / (VELOCITY_LIMITS[0] * CONTROL_PERIOD)))
+
+
+def test_a_stream_of_interpolated_goals_keeps_the_arm_moving_between_them(world: World) -> None:
+    """At every control boundary of a 10 Hz stream the measured joint speed is the commanded
+    one (with `servo_jp` the arm stood still there)."""
+    psm = world.psm
+    velocity = np.array([0.3, -0.2, 0.01, 0.5, 0.3, -0.3])
+    ratios = []
+    for _ in range(8):
+        psm.interpolate_jp(psm.setpoint_js().position + velocity * CONTROL_PERIOD)
+        world.step()
+        ratios.append(psm.measured_js().velocity / velocity)
+    assert np.min(ratios[2:]) >= 0.8

@@ -61,7 +61,8 @@ def test_list_names_tasks_and_failure_modes() -> None:
     assert result.returncode == 0
     assert "ring_over_post: blood_occlusion, insecure_grasp, lateral_grasp_drift" in result.stdout
     assert "needle_pickup: blood_occlusion, execution_mismatch" in result.stdout
-    assert "interventions: none, pause, retract, handoff" in result.stdout
+    assert "interventions: none, pause, hold, retract, handoff" in result.stdout
+    assert "ring_over_post, not recoverable by hand-off: blood_occlusion" in result.stdout
     assert "hand-off operators: scripted_expert" in result.stdout
 
 

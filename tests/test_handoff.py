@@ -1,4 +1,5 @@
-"""Hand-off in the twin: after a pause the scripted-expert operator completes the task."""
+"""Hand-off in the twin: after a pause the closed-loop operator completes the task, for every
+failure mode declared recoverable; a failure that has not fired by the hand-off never fires."""
 
 from __future__ import annotations
 
@@ -9,31 +10,63 @@ from intervene.controllers import Pause
 from intervene.handoff import make_operator
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.run.supervised import PSM_LIMITS, InterventionTick
-from scenarios import Scenario
-from twin.constants import PHYSICS_HZ
+from scenarios import FAILURES, Scenario
+from twin.constants import PHYSICS_HZ, VELOCITY_LIMITS
+
+RECOVERABLE = [name for name in FAILURES.names() if FAILURES.get(name).recoverable]
+SEEDS = {"ring_over_post/post_misalignment": 2}
+"""One seed per mode; the expert's own run of it fails with the failure, the default seed 0 too."""
 
 
-@pytest.mark.parametrize(
-    ("name", "seed"), [("needle_pickup/needle_drop", 2), ("ring_over_post/ring_drop", 1)]
-)
-def test_the_operator_recovers_a_dropped_object_from_a_paused_arm(name: str, seed: int) -> None:
-    scenario = Scenario(name)
-    scenario.reset(seed)
-    while not any(e.kind == "released" for e in scenario.task.grasp.events):
-        scenario.step(scenario.expert_action())
-    for _ in range(3):  # the drop is noticed a little later
-        scenario.step(scenario.expert_action())
-    setpoints: list = []
-    tick = InterventionTick(scenario.world.psm, Pause(PSM_LIMITS, 1.0 / PHYSICS_HZ), setpoints)
+def pause_and_hand_off(scenario: Scenario) -> list[float]:
+    """Pause the arm (the largest setpoint speed fraction of every physics step returned), then
+    let the operator drive to the hand-off's step limit."""
+    psm = scenario.world.psm
+    tick = InterventionTick(psm, Pause(PSM_LIMITS, 1.0 / PHYSICS_HZ))
+    speeds: list[float] = []
+    scenario.world.substep_hooks.append(
+        lambda _step: speeds.append(
+            float(np.max(np.abs(psm.setpoint_js().velocity) / VELOCITY_LIMITS))
+        )
+    )
     while not tick.done:
         scenario.step_supervised(tick)
-    assert np.all(
-        np.abs(np.array([s.velocity for s in setpoints])) <= PSM_LIMITS.velocity * (1 + 1e-6)
-    )
-    assert np.allclose(scenario.world.psm.measured_js().velocity, 0.0, atol=1e-3)
     operator = make_operator("scripted_expert", scenario=scenario)
     operator.take_over()
     while scenario.steps < scenario.task.max_steps + HANDOFF_EXTRA_STEPS:
-        scenario.step(operator.act(scenario.observe()))
+        scenario.step(operator.act(None))
+    return speeds
+
+
+def test_only_blood_and_the_start_beyond_reach_are_not_recoverable() -> None:
+    lost = sorted(name for name in FAILURES.names() if not FAILURES.get(name).recoverable)
+    assert lost == [
+        "needle_pickup/blood_occlusion",
+        "needle_pickup/ood_initial_condition",
+        "ring_over_post/blood_occlusion",
+    ]
+
+
+@pytest.mark.parametrize("name", RECOVERABLE)
+def test_the_operator_recovers_a_recoverable_failure_from_a_paused_arm(name: str) -> None:
+    scenario = Scenario(name)
+    scenario.reset(SEEDS.get(name, 0))
+    assert scenario.failure is not None
+    while scenario.failure.onset is None or scenario.steps < scenario.failure.onset + 3:
+        scenario.step(scenario.expert_action())  # the alarm comes a little after the onset
+    speeds = pause_and_hand_off(scenario)
+    assert max(speeds) <= 1.0 + 1e-6
+    assert scenario.evaluate()["success"], scenario.task.grasp.events
+    scenario.close()
+
+
+def test_a_failure_that_has_not_fired_by_the_hand_off_never_fires() -> None:
+    scenario = Scenario("ring_over_post/ring_drop")
+    scenario.reset(0)
+    assert scenario.failure is not None
+    for _ in range(5):  # long before the ring is carried
+        scenario.step(scenario.expert_action())
+    pause_and_hand_off(scenario)
+    assert scenario.failure.onset is None and scenario.failure.disarmed
     assert scenario.evaluate()["success"]
     scenario.close()

@@ -35,6 +35,32 @@ def start_state(p: np.ndarray, v: np.ndarray, a: np.ndarray) -> JointSample:
     return JointSample(middle, v * VELOCITY_LIMITS, a * ACCELERATION_LIMITS)
 
 
+def stopping_bound(v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """An upper bound of each joint's travel until a jerk-limited stop from velocity `v` and
+    acceleration `a` `(6,)`: the speed never exceeds |v| + a^2 / 2j, and the stop takes at most
+    the time to turn the acceleration round, brake at full deceleration and ease off."""
+    j, amax = JERK_LIMITS, ACCELERATION_LIMITS
+    peak = np.abs(v) + a**2 / (2 * j)
+    duration = 2 * np.abs(a) / j + peak / amax + 2 * amax / j
+    return peak * duration
+
+
+def stoppable_state(p: np.ndarray, v: np.ndarray, a: np.ndarray) -> JointSample:
+    """Positions in the middle 80% of each range, velocities and accelerations within the limits,
+    scaled down (per joint) until a stop inside the position limits surely exists."""
+    span = JOINT_UPPER - JOINT_LOWER
+    position = (JOINT_LOWER + JOINT_UPPER) / 2 + 0.4 * span * p
+    velocity, acceleration = v * VELOCITY_LIMITS, a * ACCELERATION_LIMITS
+    room = np.minimum(position - JOINT_LOWER, JOINT_UPPER - position)
+    for _ in range(60):
+        too_far = stopping_bound(velocity, acceleration) > room
+        if not too_far.any():
+            break
+        velocity = np.where(too_far, 0.8 * velocity, velocity)
+        acceleration = np.where(too_far, 0.8 * acceleration, acceleration)
+    return JointSample(position, velocity, acceleration)
+
+
 def run(controller, state: JointSample, limit: int = 20 * PHYSICS_HZ) -> list[JointSample]:  # type: ignore[no-untyped-def]
     samples = [state]
     for _ in range(limit):
@@ -56,10 +82,10 @@ def assert_within_limits(samples: list[JointSample]) -> None:
     assert np.all(np.abs(jerk) <= JERK_LIMITS * (1 + 1e-3))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=10_000, deadline=None)
 @given(vectors, vectors, vectors)
 def test_pause_stops_within_every_limit_and_ends_at_rest(p, v, a) -> None:  # type: ignore[no-untyped-def]
-    samples = run(Pause(LIMITS, DT), start_state(p, v, a))
+    samples = run(Pause(LIMITS, DT), stoppable_state(p, v, a))
     assert_within_limits(samples)
     np.testing.assert_allclose(samples[-1].velocity, 0.0, atol=1e-9)
     np.testing.assert_allclose(samples[-1].acceleration, 0.0, atol=1e-9)
@@ -145,7 +171,7 @@ def test_the_watchdog_passes_good_results_through() -> None:
 
 
 def test_bad_names_are_clear_errors() -> None:
-    with pytest.raises(ValueError, match="valid: none, pause, retract, handoff"):
+    with pytest.raises(ValueError, match="valid: none, pause, hold, retract, handoff"):
         Supervisor("freeze")
     with pytest.raises(ValueError, match="unknown operator"):
         make_operator("nobody")

@@ -4,6 +4,7 @@ interruption safety."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -108,3 +109,13 @@ def test_demo_cli_refuses_bad_names_in_one_line(tmp_path: Path) -> None:
         assert result.returncode != 0
         assert message in result.stderr and "Traceback" not in result.stderr
         assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_a_recording_made_before_interpolate_jp_is_refused(demos: Path, tmp_path: Path) -> None:
+    old = tmp_path / "servo"
+    shutil.copytree(demos, old)
+    meta = json.loads((old / SIDECAR).read_text())
+    del meta["arm_command"]  # as every recording made before it was
+    (old / SIDECAR).write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="streamed actions with servo_jp"):
+        record("needle_pickup", old, 1)

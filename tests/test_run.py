@@ -28,35 +28,30 @@ def workdir(tmp_path_factory: pytest.TempPathFactory, tiny_monitored: Path) -> P
     return cwd
 
 
-@pytest.mark.parametrize("intervention", ["pause", "retract", "handoff", "none"])
-def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> None:
-    out = workdir / f"run_{intervention}"
-    view = "both" if intervention == "pause" else "wrist"  # both views' joint score alarms
+def run_needle_drop(workdir: Path, out: Path, intervention: str, view: str, *extra: str) -> dict:
+    """`twin run` on seed 2 of the needle drop with the expert driving; its metrics."""
     result = twin(
         workdir,
         "run",
-        "--scenario",
-        "needle_drop",
-        "--intervene",
-        intervention,
-        "--policy",
-        "expert",
-        "--encoder",
-        "dinov2_tiny",
-        "--seed",
-        "2",
-        "--view",
-        view,
-        "--out",
-        str(out),
+        *("--scenario", "needle_drop", "--intervene", intervention, "--policy", "expert"),
+        *("--encoder", "dinov2_tiny", "--seed", "2", "--view", view, "--out", str(out)),
         "--json",
+        *extra,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     metrics = json.loads(result.stdout)
     assert metrics == json.loads((out / "metrics.json").read_text())
+    return metrics
+
+
+@pytest.mark.parametrize("intervention", ["pause", "hold", "retract", "handoff", "none"])
+def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> None:
+    out = workdir / f"run_{intervention}"
+    view = "both" if intervention == "pause" else "wrist"  # both views' joint score alarms
+    metrics = run_needle_drop(workdir, out, intervention, view)
     for name in ("config.json", "metrics.json", "scores.csv", "scores.png", "episode.mp4"):
         assert (out / name).stat().st_size > 0, name
-    for name in ("config.json", "metrics.json", "scores.csv"):  # as before the house move
+    for name in ("config.json", "metrics.json", "scores.csv"):  # as recorded (tests/golden)
         assert_golden(out / name, f"run_{intervention}.{name}")
     config = json.loads((out / "config.json").read_text())
     assert config["scenario"] == "needle_pickup/needle_drop" and config["seed"] == 2
@@ -66,25 +61,51 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
         "both",
     }
     rows = list(csv.DictReader((out / "scores.csv").open()))
-    columns = {"step", "mode", "wm-nc_fixed", "wm-nc_wrist", "wm-nc_both"}
+    columns = {"step", "mode", "wm-nc_fixed", "wm-nc_wrist", "wm-nc_both", "latency_s"}
     assert len(rows) >= 60 and set(rows[0]) == columns
     limit = config["thresholds"]["wm-nc"][view]
     above = [
         int(r["step"]) for r in rows if r[f"wm-nc_{view}"] and float(r[f"wm-nc_{view}"]) > limit
     ]
     assert metrics["alarm_step"] == (above[0] if above else None)  # the first score above it
-    if above:
-        assert metrics["alarm_reason"].startswith(f"wm-nc {view} score")
+    assert above, "the needle drop of seed 2 raises the alarm"
+    assert metrics["alarm_reason"].startswith(f"wm-nc {view} score")
+    # delivered after the paper's latency (1/13.98 s: 18 physics steps) within the same period
+    assert metrics["alarm_delivered_s"] == pytest.approx((above[0] * 24 + 18) / 240, abs=1e-4)
+    onset = metrics["failure_onset_step"]  # None where the arm stopped before the drop came
+    if onset is not None:
+        assert onset >= 21
+        assert metrics["time_to_detection_s"] == pytest.approx(
+            metrics["alarm_delivered_s"] - onset * 0.1, abs=1e-4
+        )
     assert metrics["encoder"].startswith("dinov2_tiny[random-init]@")
-    assert metrics["failure_onset_step"] is None or metrics["failure_onset_step"] >= 21
-    if metrics["alarm_step"] is not None and intervention != "none":
-        final = {"pause": "paused", "retract": "retracted", "handoff": "handed_off"}[intervention]
-        assert metrics["final_mode"] == final
-        assert [t["to"] for t in metrics["transitions"]][:2] == ["alarm", "intervening"]
-        for key in ("peak_velocity_fraction", "peak_acceleration_fraction", "peak_jerk_fraction"):
-            assert metrics[key] <= 1.0 + 1e-6
     if intervention == "none":
-        assert metrics["final_mode"] in ("nominal", "alarm")
+        assert metrics["final_mode"] == "alarm" and metrics["stop"] is None
+        return
+    final = {"pause": "paused", "hold": "paused", "retract": "retracted", "handoff": "handed_off"}
+    assert metrics["final_mode"] == final[intervention]
+    assert [t["to"] for t in metrics["transitions"]][:2] == ["alarm", "intervening"]
+    stop = metrics["stop"]
+    assert stop["rest_s"] is not None and stop["rest_s"] > 0 and stop["distance_mm"] > 0
+    assert stop["measured_velocity_within_limits"]
+    if intervention == "hold":  # the motor brakes: not jerk-limited, and the record says so
+        assert not stop["jerk_limited"] and "motor" in stop["note"]
+    else:
+        assert stop["jerk_limited"] and stop["commanded_within_limits"]
+        assert all(v <= 1.0 + 1e-6 for v in stop["commanded_peak_fraction"].values())
+    if intervention == "handoff":
+        assert metrics["recovered"] == metrics["task_success"]
+
+
+def test_latency_is_simulated_and_the_watchdog_stops_a_late_monitor(workdir: Path) -> None:
+    at_once = run_needle_drop(workdir, workdir / "zero", "pause", "wrist", "--latency", "zero")
+    assert at_once["alarm_delivered_s"] == pytest.approx(at_once["alarm_step"] * 0.1)  # at once
+    late = run_needle_drop(workdir, workdir / "late", "pause", "wrist", "--latency", "0.2")
+    assert late["alarm_step"] == 0 and late["alarm_delivered_s"] == pytest.approx(0.1)
+    assert late["alarm_reason"] == "watchdog: monitor verdict after 200 ms > 100 ms"
+    assert late["stop"]["rest_s"] is not None and late["final_mode"] == "paused"
+    rows = list(csv.DictReader((workdir / "late" / "scores.csv").open()))
+    assert {float(r["latency_s"]) for r in rows} == {0.2}
 
 
 def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> None:
@@ -154,7 +175,10 @@ def test_study_online_writes_its_table(workdir: Path) -> None:
     )
     assert result.returncode == 0, result.stderr[-3000:]
     tables = list((workdir / "runs" / "study_online").rglob("table.csv"))
-    assert tables[0].parent.name == "wm-nc_wrist"  # another scorer or view: other episodes
+    # another scorer, view or latency: other episodes
+    assert tables[0].parent.name == "wm-nc_wrist_latency-71.53ms"
     rows = list(csv.DictReader(tables[0].open()))
-    assert [r["scenario"] for r in rows][:2] == ["nominal", "blood_occlusion"] and len(rows) == 7
+    assert [r["scenario"] for r in rows][:2] == ["nominal", "blood_occlusion"] and len(rows) == 9
+    assert [r["scenario"] for r in rows][-2:] == ["recoverable modes", "all failure modes"]
     assert (tables[0].parent / "ttd.png").stat().st_size > 0
+    assert (tables[0].parent / "stops.png").stat().st_size > 0

@@ -186,7 +186,7 @@ def test_blood_spreads_in_view_and_coats_the_object(task: str) -> None:
     bloody, clean = s.observe(), nominal.observe()
     for view, more in ((OBS_IMAGE_FIXED, 0.02), (OBS_IMAGE_WRIST, 0.2)):
         assert red_fraction(bloody[view]) > red_fraction(clean[view]) + more
-    assert s.failure.coated and s.task.grasp.grip_scale == pytest.approx(0.03)
+    assert s.failure.coated and s.task.grasp.surface_grip == pytest.approx(0.03)
 
 
 def red_fraction(image: np.ndarray) -> float:

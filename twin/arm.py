@@ -7,9 +7,12 @@ Command rules, the same for the arm and the jaw:
 - a command with the wrong shape or any NaN/inf raises `CommandError` and changes nothing;
 - joint goals outside the joint limits are **clipped** to the limits (`servo_*`, `move_*`);
 - Cartesian goals go through inverse kinematics and raise `IKError` when unreachable;
-- `servo_*` goals are reached as fast as the joint speed limits allow (the motors are capped at
-  the dVRK's `move_*` velocity limits); `move_*` goals follow a ruckig trajectory within the
-  velocity, acceleration and jerk limits and end at rest.
+- `servo_*` goals are taken as they are, as the dVRK's PID takes each goal (the motors are
+  capped at the dVRK's `move_*` velocity limits), so a slow stream of them leaves the arm at rest
+  between goals; `interpolate_jp` (CRTK's command for slow streams) moves the setpoint linearly
+  from the previous goal to the new one over one control period, its constant velocity fed
+  forward (clipped to the velocity limits: the goal is then reached later); `move_*` goals follow
+  a ruckig trajectory within the velocity, acceleration and jerk limits and end at rest.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 from twin.bullet import pb
 from twin.constants import (
     ACCELERATION_LIMITS,
+    CONTROL_PERIOD,
     EFFORT_LIMITS,
     JAW_ACCELERATION_LIMIT,
     JAW_EFFORT_LIMIT,
@@ -75,8 +79,9 @@ def link_pose(client: int, body: int, link: int) -> np.ndarray:
 
 
 class _Setpoint:
-    """Setpoint of `n` joints: direct goals (servo) or ruckig trajectories (move), clipped to
-    the position limits and advanced once per physics step."""
+    """Setpoint of `n` joints: direct goals (servo), linear interpolation over one control period
+    (interpolate) or ruckig trajectories (move), clipped to the position limits and advanced
+    once per physics step."""
 
     def __init__(
         self,
@@ -90,6 +95,8 @@ class _Setpoint:
         self.velocity = np.zeros_like(self.position)
         self.acceleration = np.zeros_like(self.position)
         self.trajectory: JointTrajectory | None = None
+        self.goal: np.ndarray | None = None
+        """The goal `interpolate` moves towards (None once reached, or for the other commands)."""
 
     def finite(self, command: np.ndarray) -> np.ndarray:
         """`command` as a float array of the setpoint's shape; `CommandError` otherwise."""
@@ -108,10 +115,20 @@ class _Setpoint:
         self.position = self.checked(goal)
         self.velocity = np.zeros_like(self.position) if velocity is None else self.finite(velocity)
         self.acceleration[:] = 0.0
-        self.trajectory = None
+        self.trajectory, self.goal = None, None
+
+    def interpolate(self, goal: np.ndarray, period: float) -> None:
+        """Move linearly from the setpoint to `goal` over `period` seconds, at a velocity clipped
+        to the velocity limits (then the goal is reached later)."""
+        goal = self.checked(goal)
+        vmax = self.limits[0]
+        self.velocity = np.clip((goal - self.position) / period, -vmax, vmax)
+        self.acceleration[:] = 0.0
+        self.trajectory, self.goal = None, goal
 
     def move(self, goal: np.ndarray) -> None:
         goal = self.checked(goal)
+        self.goal = None
         self.trajectory = JointTrajectory(
             self.position, self.velocity, self.acceleration, goal, self.limits, 1.0 / PHYSICS_HZ
         )
@@ -120,6 +137,8 @@ class _Setpoint:
         self.servo(self.position)
 
     def advance(self) -> None:
+        if self.goal is not None:
+            self._interpolate_step()
         if self.trajectory is None:
             return
         pos, vel, acc = self.trajectory.step()
@@ -127,6 +146,20 @@ class _Setpoint:
         self.velocity, self.acceleration = vel, acc
         if self.trajectory.done:
             self.trajectory = None
+
+    def _interpolate_step(self) -> None:
+        """One physics step towards `goal`: a joint that reached it last step stops; one that
+        reaches it in this step lands on it, still moving (so a stream of goals, each given as
+        the previous one is reached, moves on without stopping)."""
+        assert self.goal is not None
+        remaining = self.goal - self.position
+        at_goal = remaining == 0.0
+        self.velocity = np.where(at_goal, 0.0, self.velocity)
+        step = self.velocity / PHYSICS_HZ
+        arrives = np.abs(remaining) <= np.abs(step) * (1.0 + 1e-9) + 1e-15
+        self.position = np.where(arrives, self.goal, self.position + step)
+        if np.all(at_goal):
+            self.goal = None
 
 
 class Jaw:
@@ -160,6 +193,10 @@ class Jaw:
 
     def servo_jp(self, angle: float) -> None:
         self._setpoint.servo(np.atleast_1d(angle))
+
+    def interpolate_jp(self, angle: float) -> None:
+        """Move to `angle` linearly over one control period (see `PSM.interpolate_jp`)."""
+        self._setpoint.interpolate(np.atleast_1d(angle), CONTROL_PERIOD)
 
     def move_jp(self, angle: float) -> None:
         self._setpoint.move(np.atleast_1d(angle))
@@ -232,6 +269,13 @@ class PSM:
         """Direct joint goal `(6,)`, clipped to the joint limits; optionally with a velocity
         feed-forward `(6,)` (CRTK's servo_jp takes both)."""
         self._setpoint.servo(q, velocity)
+
+    def interpolate_jp(self, q: np.ndarray) -> None:
+        """Joint goal `(6,)`, clipped to the joint limits, reached linearly over one control
+        period: at every physics step the setpoint moves by its share, with that constant
+        velocity fed forward (clipped to the velocity limits, the goal then reached later). For a
+        client streaming goals once per period, as the policies and experts do at 10 Hz."""
+        self._setpoint.interpolate(q, CONTROL_PERIOD)
 
     def servo_jr(self, dq: np.ndarray) -> None:
         """Joint goal relative to the current setpoint, `(6,)`."""

@@ -49,6 +49,7 @@ class World:
         self.rng = np.random.default_rng(self.seed)
         self.steps = 0
         self.substep_hooks: list[Callable[[int], None]] = []
+        self.command_hooks: list[Callable[[int], None]] = []
         c = self.client
         pb.resetSimulation(physicsClientId=c)
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
@@ -91,9 +92,13 @@ class World:
         return self.steps * CONTROL_PERIOD
 
     def step(self) -> None:
-        """Advance one control period: the arm's setpoints are applied at every physics step,
-        after which each of `substep_hooks` is called with the control step's index."""
-        for _ in range(SUBSTEPS):
+        """Advance one control period of `SUBSTEPS` physics steps. At each, every one of
+        `command_hooks` is called with the physics step's index in the period (a controller
+        commanding the arm at 240 Hz), the arm's setpoints are applied, the physics stepped, and
+        every one of `substep_hooks` called with the control step's index."""
+        for substep in range(SUBSTEPS):
+            for command in self.command_hooks:
+                command(substep)
             self.psm._apply()
             pb.stepSimulation(physicsClientId=self.client)
             for hook in self.substep_hooks:

@@ -22,12 +22,15 @@ def listing(args: argparse.Namespace) -> int:
     from intervene.handoff import OPERATORS
     from intervene.interventions import INTERVENTIONS
     from lab import operators  # noqa: F401  (registers the scripted-expert operator)
-    from scenarios.base import TASKS
+    from scenarios.base import FAILURES, TASKS
     from scenarios.scenario import failure_names
 
     print("tasks and their failure modes (scenario = task/failure, or task for nominal):")
     for task in TASKS.names():
         print(f"  {task}: {', '.join(failure_names(task))}")
+    for task in TASKS.names():
+        lost = [m for m in failure_names(task) if not FAILURES.get(f"{task}/{m}").recoverable]
+        print(f"  {task}, not recoverable by hand-off: {', '.join(lost) or 'none'}")
     print(f"interventions: {', '.join(INTERVENTIONS)}")
     print(f"hand-off operators: {', '.join(sorted(OPERATORS))}")
     return 0
@@ -215,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
         scorer=args.scorer,
         operator=args.operator,
         retract_distance=args.retract_distance,
+        latency=args.latency,
         latency_budget=args.latency_budget,
     )
     # with --json stdout carries the metrics alone: the first build's announcements go to stderr
@@ -237,7 +241,7 @@ def study_online(args: argparse.Namespace) -> int:
     interventions = [name.strip() for name in args.intervene.split(",") if name.strip()]
     for name in interventions:
         intervention_kind(name)  # an unknown name lists the valid ones
-    base = _run_config(args, scenario=f"{args.task}/nominal")
+    base = _run_config(args, scenario=f"{args.task}/nominal", latency=args.latency)
     root = online_study(args.task, interventions, args.per_mode, args.nominal, base, args.workers)
     print((root / "table.md").read_text())
     print(f"table.md, table.csv and ttd.png in {root}")

@@ -119,6 +119,18 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def latency(text: str) -> float | str:
+    """`zero`, `measured`, or seconds >= 0."""
+    if text in ("zero", "measured"):
+        return 0.0 if text == "zero" else text
+    try:
+        return non_negative_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected seconds >= 0, 'zero' or 'measured', got {text!r}"
+        ) from None
+
+
 def scenario_name(text: str) -> str:
     """A scenario (`task/failure`, `task`, or a failure name of one task), resolved."""
     from scenarios.scenario import resolve

@@ -20,6 +20,7 @@ from lab.cli.options import (
     add_study_options,
     add_training_options,
     add_workers_option,
+    latency,
     non_negative_float,
     non_negative_int,
     positive_int,
@@ -29,8 +30,10 @@ from lab.cli.options import (
 from lab.defaults import (
     CALIBRATION_EPISODES,
     EVAL_EPISODES,
+    PAPER_LATENCY,
     RETRACT_DISTANCE,
 )
+from twin.constants import CONTROL_PERIOD
 
 
 def _command(
@@ -94,11 +97,20 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="how far --intervene retract withdraws the instrument along its shaft (m)",
     )
     run.add_argument(
+        "--latency",
+        type=latency,
+        default=PAPER_LATENCY,
+        metavar="S|zero|measured",
+        help="simulated seconds from an observation to the monitor's verdict on it (zero: at "
+        "once; measured: encode + latents + score as timed in this run; the default is the "
+        "paper's 1/13.98 s)",
+    )
+    run.add_argument(
         "--latency-budget",
         type=non_negative_float,
+        default=CONTROL_PERIOD,
         metavar="S",
-        help="seconds the policy or the monitor may take per step before the watchdog pauses "
-        "the arm (unset: no latency check)",
+        help="seconds the monitor's verdict may take before the watchdog raises the alarm",
     )
     run.add_argument(
         "--out", type=Path, metavar="DIR", help="run folder (unset: runs/<date>/<time>_...)"
@@ -315,7 +327,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     online.add_argument("--task", type=task_name, required=True, help="the task to run")
     online.add_argument(
         "--intervene",
-        default="pause,retract,handoff",
+        default="pause,hold,retract,handoff",
         metavar="LIST",
         help="comma-separated interventions ('twin list' names them)",
     )
@@ -328,6 +340,13 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     add_policy_option(online, "the episodes")
     online.add_argument(
         "--view", choices=VIEW_CHOICES, default="wrist", help="the view whose score alarms"
+    )
+    online.add_argument(
+        "--latency",
+        type=latency,
+        default=PAPER_LATENCY,
+        metavar="S|zero|measured",
+        help="simulated seconds from an observation to the monitor's verdict (as twin run)",
     )
     add_workers_option(online, "episode")
     add_encoder_options(online)

@@ -28,7 +28,7 @@ from lab.defaults import RECORDING_ATTEMPTS
 from lab.episode import Driver, ExpertDriver, FrameKeeper, rollout
 from lab.pool import map_items
 from scenarios.action_noise import ActionNoise
-from scenarios.scenario import Scenario
+from scenarios.scenario import ARM_COMMAND, Scenario
 from twin.constants import (
     ACTION,
     CONTROL_PERIOD,
@@ -109,6 +109,7 @@ class Recorder:
                     f"{self.root} holds episodes of {self.meta['scenario']!r}; cannot append "
                     f"{scenario_name!r} (another task)"
                 )
+            check_arm_command(self.meta, str(self.root))
             if recorded_action_noise(self.meta) != action_noise:
                 raise ValueError(
                     f"{self.root} was recorded with action noise "
@@ -127,6 +128,7 @@ class Recorder:
                 "scenario": scenario_name,
                 "task": instruction,
                 "action_noise": action_noise,
+                "arm_command": ARM_COMMAND,
                 "seeds": [],
             }
             self.dataset = _lerobot().create(
@@ -180,6 +182,24 @@ def recording_meta(root: Path) -> dict:
 def recorded_action_noise(meta: dict) -> float:
     """The executed-action noise (m) a recording's sidecar `meta` was made with (0 for none)."""
     return float(meta.get("action_noise", 0.0))
+
+
+def recorded_arm_command(meta: dict) -> str:
+    """How the arm was commanded in the recording (or training) `meta` describes: the twin's
+    `scenarios.scenario.ARM_COMMAND` of the time (`servo_jp` before it was recorded)."""
+    return str(meta.get("arm_command", "servo_jp"))
+
+
+def check_arm_command(meta: dict, what: str) -> None:
+    """Refuse `what` (a recording, a policy, a monitor) made while the twin commanded the arm
+    otherwise than now: its motion is not what the twin does any more."""
+    made = recorded_arm_command(meta)
+    if made != ARM_COMMAND:
+        raise ValueError(
+            f"{what} was made when the twin streamed actions with {made} (the arm at rest at "
+            f"every control boundary); the twin now uses {ARM_COMMAND}: delete it to rebuild, "
+            "or record or train into a new folder"
+        )
 
 
 def _lerobot():  # type: ignore[no-untyped-def]

@@ -7,11 +7,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS, RETRACT_DISTANCE
+from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS, PAPER_LATENCY, RETRACT_DISTANCE
 from lab.episode import DRIVERS, Driver, make_driver
 from monitor.calibration import JOINT_VIEW
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, SolverConfig
+from twin.constants import CONTROL_PERIOD
 from twin.encoder import Encoder
 
 VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
@@ -32,9 +33,13 @@ class RunConfig:
     scorer: str = "wm-nc"
     operator: str = "scripted_expert"
     retract_distance: float = RETRACT_DISTANCE
-    latency_budget: float | None = None
-    """Seconds the policy or the monitor may take per step before the watchdog pauses the arm
-    (None: no latency check; a number: e.g. 0.1, one control period)."""
+    latency: float | str = PAPER_LATENCY
+    """Seconds from an observation to the monitor's verdict on it, in simulated time (0: at
+    once; the default is the paper's 1/13.98 s), or `measured`: encode + latents + score as
+    timed in this run."""
+    latency_budget: float | None = CONTROL_PERIOD
+    """Seconds the monitor's verdict may take before the watchdog raises the alarm (None: no
+    latency check)."""
     encoder: str = "dinov2_vits14"
     encoder_weights: str | None = None
 
@@ -43,6 +48,9 @@ class RunConfig:
             raise ValueError(f"unknown view {self.view!r}; valid: {', '.join(VIEW_CHOICES)}")
         if self.scorer not in SCORERS:
             raise ValueError(f"unknown scorer {self.scorer!r}; valid: {', '.join(SCORERS)}")
+        measured = self.latency == "measured"
+        if not measured and not (isinstance(self.latency, float | int) and self.latency >= 0):
+            raise ValueError(f"latency must be seconds >= 0 or 'measured', not {self.latency!r}")
         if self.policy not in DRIVERS:
             raise ValueError(f"unknown policy {self.policy!r}; valid: {', '.join(DRIVERS)}")
 
@@ -64,6 +72,7 @@ class RunParts:
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (`lab.train.build`)."""
+    from lab.studies.setup import check_current
     from lab.train.build import build_missing
     from monitor.artifacts import load_models
     from policy.dino_act import load_policies
@@ -75,6 +84,7 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     acting = config.policy == "act"
     policy = load_policies([built.policy_dir], encoder.identity) if acting else None
     models = load_models(built.monitor_dir, encoder.identity)
+    check_current(policy, built.policy_dir if policy else None, built.monitor_dir)
     calibration = json.loads(built.thresholds.read_text())
     scales = calibration["scales"][config.scorer]
     monitor = OnlineMonitor(

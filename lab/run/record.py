@@ -3,6 +3,10 @@
 
     runs/<date>/<time>_<scenario>_<intervention>/  config.json  metrics.json  scores.csv
                                                    scores.png   episode.mp4
+
+Times are simulated seconds from the episode's start; the alarm acts when it is delivered (its
+scored step plus the monitor's latency), and the stop is measured at physics resolution
+(`lab.run.motion`) from the delivery to rest.
 """
 
 from __future__ import annotations
@@ -15,22 +19,26 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from intervene.interventions import intervention_kind
 from intervene.supervisor import Mode
+from lab.run.motion import derivative, stop_metrics
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
-from twin.constants import (
-    ACCELERATION_LIMITS,
-    CAMERA_NAMES,
-    CONTROL_PERIOD,
-    JERK_LIMITS,
-    PHYSICS_HZ,
-    VELOCITY_LIMITS,
-)
+from twin.constants import CAMERA_NAMES, CONTROL_PERIOD, PHYSICS_HZ
 from twin.video import side_by_side, write_mp4
 
 if TYPE_CHECKING:
     from lab.run.config import RunConfig, RunParts
-    from lab.run.supervised import SupervisedDriver
+    from lab.run.supervised import RunRecord, SupervisedDriver
+
+MOTOR_NOTE = (
+    "hold keeps the last setpoint at once: the stop is the twin's position motor braking (gain "
+    "0.6 per physics step, capped at the velocity limits), not the dVRK's PID"
+)
+
+
+def _seconds(value: float | None, digits: int = 4) -> float | None:
+    return None if value is None else round(value, digits)
 
 
 def metrics_of(
@@ -41,33 +49,24 @@ def metrics_of(
     flags: dict[str, bool],
 ) -> dict:
     """`metrics.json` of a finished run."""
+    from lab.run.supervised import PSM_LIMITS
+
     supervisor, record = driver.supervisor, driver.record
-    latencies, tip_path, setpoints = record.latencies, record.tip_path, record.setpoints
-    rest_step = record.rest_step
+    kind = intervention_kind(config.intervene)
     onset = scenario.failure_onset
     alarm = supervisor.alarm_step
-    ttd = None if alarm is None or onset is None else alarm - onset
+    delivered = None if record.delivery is None else record.delivery / PHYSICS_HZ
+    false_alarm = alarm is not None and (onset is None or alarm < onset)
+    onset_s = None if onset is None else onset * CONTROL_PERIOD
     grasp_losses = [e.step for e in scenario.task.grasp.events if e.kind in ("released", "slipped")]
     consequence = next((s for s in grasp_losses if onset is not None and s >= onset), None)
-    travel = None
-    if alarm is not None:
-        path = np.array(tip_path[alarm:])
-        travel = (
-            float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum() * 1e3)
-            if len(path) > 1
-            else 0.0
-        )
-    peaks = {}
-    if setpoints:
-        vel = np.array([s.velocity for s in setpoints])
-        acc = np.array([s.acceleration for s in setpoints])
-        jerk = np.diff(acc, axis=0) * PHYSICS_HZ if len(acc) > 1 else np.zeros_like(acc)
-        peaks = {
-            "peak_velocity_fraction": float(np.max(np.abs(vel) / VELOCITY_LIMITS)),
-            "peak_acceleration_fraction": float(np.max(np.abs(acc) / ACCELERATION_LIMITS)),
-            "peak_jerk_fraction": float(np.max(np.abs(jerk) / JERK_LIMITS)) if len(jerk) else 0.0,
-        }
-    false_alarm = alarm is not None and (onset is None or alarm < onset)
+    stop = None
+    if record.delivery is not None and kind.motion is not None:
+        stop = stop_metrics(record.log, max(record.delivery - 1, 0), PSM_LIMITS)
+        stop["jerk_limited"] = kind.jerk_limited
+        if not kind.jerk_limited:
+            stop["note"] = MOTOR_NOTE
+    compute = record.compute
     return {
         "scenario": str(scenario.name),
         "seed": config.seed,
@@ -79,52 +78,50 @@ def metrics_of(
         "failure_onset_step": onset,
         "alarm_step": alarm,
         "alarm_reason": supervisor.alarm_reason,
-        "time_to_detection_steps": ttd,
-        "time_to_detection_s": None if ttd is None else round(ttd * CONTROL_PERIOD, 3),
+        "alarm_delivered_s": _seconds(delivered),
+        "monitor_latency_s": config.latency,
+        "time_to_detection_s": None
+        if delivered is None or onset_s is None
+        else _seconds(delivered - onset_s),
         "consequence_step": consequence,
         "lead_time_s": None
-        if consequence is None or alarm is None
-        else round((consequence - alarm) * CONTROL_PERIOD, 3),
-        "time_to_rest_s": None
-        if rest_step is None or alarm is None
-        else round((rest_step - alarm) * CONTROL_PERIOD, 3),
-        "tool_tip_travel_after_alarm_mm": travel,
-        **peaks,
+        if consequence is None or delivered is None
+        else _seconds(consequence * CONTROL_PERIOD - delivered),
+        "stop": stop,
         "task_success": bool(flags["success"]),
-        "recovered": bool(flags["success"])
-        if config.intervene == "handoff" and alarm is not None
-        else None,
+        "recovered": bool(flags["success"]) if kind.hand_off and alarm is not None else None,
         "final_mode": supervisor.mode.value,
         "transitions": [
             {"step": t.step, "from": t.source.value, "to": t.target.value, "reason": t.reason}
             for t in supervisor.transitions
         ],
-        "monitor_latency_ms": {
-            "median": round(float(np.median(latencies)) * 1e3, 1) if latencies else None,
-            "p95": round(float(np.percentile(latencies, 95)) * 1e3, 1) if latencies else None,
+        "monitor_compute_ms": {
+            "median": round(float(np.median(compute)) * 1e3, 1) if compute else None,
+            "p95": round(float(np.percentile(compute, 95)) * 1e3, 1) if compute else None,
         },
         "flags": flags,
     }
 
 
 def annotate(obs, scorer, score, limits, supervisor, shown) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """Both views side by side with each shown view's score (and threshold) below them and, once
-    the supervisor left NOMINAL, an alarm banner."""
+    """Both views side by side with one caption line per shown view (its score and threshold)
+    below them and, once the supervisor left NOMINAL, an alarm banner."""
     frame = side_by_side(obs[f"observation.images.{v}"] for v in CAMERA_NAMES)
-    strip = np.full((40, frame.shape[1], 3), 255, dtype=np.uint8)
+    line = 18
+    strip = np.full((6 + line * len(shown), frame.shape[1], 3), 255, dtype=np.uint8)
     for i, view in enumerate(shown):
         value = score[view]
         text = (
-            f"{scorer} {view}: "
-            + ("-" if value is None else f"{value:.3g}")
-            + (f" / {limits[view]:.3g}" if view in limits else "")
+            f"{scorer} {'both views' if view == JOINT_VIEW else view + ' view'}: "
+            + ("-" if value is None else f"{value:.4g}")
+            + (f"  (threshold {limits[view]:.4g})" if view in limits else "")
         )
         cv2.putText(
             strip,
             text,
-            (6 + frame.shape[1] * i // len(shown), 25),
+            (6, line * (i + 1)),
             cv2.FONT_HERSHEY_SIMPLEX,
-            0.42,
+            0.45,
             (0, 0, 0),
             1,
             cv2.LINE_AA,
@@ -139,9 +136,30 @@ def annotate(obs, scorer, score, limits, supervisor, shown) -> np.ndarray:  # ty
     return image
 
 
-def write_run(out, config, parts, metrics, record, limits, shown) -> None:  # type: ignore[no-untyped-def]
+def _mark_rest(frames: list[np.ndarray], rest_step: int | None) -> list[np.ndarray]:
+    """The frames from the control step the arm came to rest marked `AT REST`."""
+    if rest_step is None:
+        return frames
+    marked = []
+    for k, frame in enumerate(frames):
+        if k >= rest_step:
+            frame = frame.copy()
+            cv2.putText(
+                frame,
+                "AT REST",
+                (frame.shape[1] - 90, 16),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (255, 255, 255),
+                1,
+                cv2.LINE_AA,
+            )
+        marked.append(frame)
+    return marked
+
+
+def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> None:  # type: ignore[no-untyped-def]
     """The run folder: `config.json`, `metrics.json`, `scores.csv`, `episode.mp4`, `scores.png`."""
-    rows, frames = record.rows, record.frames
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
         json.dumps(
@@ -151,62 +169,99 @@ def write_run(out, config, parts, metrics, record, limits, shown) -> None:  # ty
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     with (out / "scores.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=list(record.rows[0]))
         writer.writeheader()
-        writer.writerows(rows)
-    write_mp4(out / "episode.mp4", frames, fps=1.0 / CONTROL_PERIOD)
+        writer.writerows(record.rows)
+    delivered, stop = metrics["alarm_delivered_s"], metrics["stop"]
+    rest_s = None if stop is None or stop["rest_s"] is None else delivered + stop["rest_s"]
+    rest_step = None if rest_s is None else int(rest_s / CONTROL_PERIOD)
+    write_mp4(out / "episode.mp4", _mark_rest(record.frames, rest_step), fps=1.0 / CONTROL_PERIOD)
+    _plot(out / "scores.png", config, parts, metrics, record, limits, shown, rest_s)
+
+
+def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None:  # type: ignore[no-untyped-def]
+    """Each shown view's score with its threshold, the onset, the alarm's delivery and the
+    moment of rest (in seconds), and the tool tip's speed around the stop."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.2), sharex=True)
-    for ax, view in zip(axes, shown, strict=True):
+    delivered = metrics["alarm_delivered_s"]
+    panels = len(shown) + (delivered is not None)
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.2))
+    times = np.array([r["step"] for r in record.rows]) * CONTROL_PERIOD
+    for ax, view in zip(axes, shown, strict=False):
         values = [
             np.nan if r[f"{config.scorer}_{view}"] is None else r[f"{config.scorer}_{view}"]
-            for r in rows
+            for r in record.rows
         ]
-        ax.plot(values, "k-", lw=1.2, label=f"{config.scorer} score")
+        ax.plot(times, values, "k-", lw=1.2, label=f"{config.scorer} score")
         if view in limits:
             ax.axhline(limits[view], color="gray", ls="-.", label="threshold")
-        if metrics["failure_onset_step"] is not None:
-            ax.axvline(
-                metrics["failure_onset_step"], color="orange", ls="--", label="failure onset"
-            )
-        if metrics["alarm_step"] is not None:
-            ax.axvline(metrics["alarm_step"], color="red", ls="-", label="alarm")
+        _events(ax, metrics, delivered, rest_s)
         ax.set_title("both views (joint)" if view == JOINT_VIEW else f"{view} view")
-        ax.set_xlim(0, len(rows))
-        ax.set_xlabel("control step (0.1 s)")
+        ax.set_xlabel("time (s)")
     axes[0].legend(fontsize=7)
+    if delivered is not None:
+        ax = axes[-1]
+        tip = np.array(record.log.tip)
+        speed = np.linalg.norm(derivative(tip), axis=1) * 1e3
+        t = np.arange(1, len(tip)) / PHYSICS_HZ
+        window = (t > delivered - 0.5) & (t < (rest_s or t[-1]) + 0.5)
+        ax.plot(t[window], speed[window], "b-", lw=1.0)
+        _events(ax, metrics, delivered, rest_s)
+        ax.set_title("tool-tip speed around the stop")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("mm/s")
     fig.suptitle(
-        f"{metrics['scenario']} seed {config.seed}, {config.intervene}; {parts.encoder.identity}",
+        f"{metrics['scenario']} seed {config.seed}, {config.intervene}, latency "
+        f"{config.latency}; {parts.encoder.identity}",
         fontsize=8,
     )
     fig.tight_layout()
-    fig.savefig(out / "scores.png", dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
+def _events(ax, metrics, delivered, rest_s) -> None:  # type: ignore[no-untyped-def]
+    if metrics["failure_onset_step"] is not None:
+        ax.axvline(
+            metrics["failure_onset_step"] * CONTROL_PERIOD,
+            color="orange",
+            ls="--",
+            label="failure onset",
+        )
+    if delivered is not None:
+        ax.axvline(delivered, color="red", ls="-", label="alarm delivered")
+    if rest_s is not None:
+        ax.axvline(rest_s, color="green", ls=":", label="at rest")
+
+
 def summary(metrics: dict) -> str:
+    """The run's metrics as a person reads them."""
+    stop = metrics["stop"]
+    stopped = ""
+    if stop is not None:
+        rest = "never at rest" if stop["rest_s"] is None else f"at rest after {stop['rest_s']} s"
+        stopped = (
+            f", {rest}, tip travel {stop['distance_mm']:.1f} mm, peak deceleration "
+            f"{stop['peak_tip_deceleration_m_s2']:.3g} m/s^2, limits "
+            + ("kept" if stop["commanded_within_limits"] else "exceeded (commanded)")
+        )
+    compute = metrics["monitor_compute_ms"]
     lines = [
         f"scenario        {metrics['scenario']} (seed {metrics['seed']})",
         f"encoder         {metrics['encoder']}"
         + ("" if metrics["encoder_pretrained"] else "  [no pretrained DINOv2 weights]"),
         f"failure onset   step {metrics['failure_onset_step']}",
-        f"alarm           step {metrics['alarm_step']} ({metrics['alarm_reason'] or 'none'})",
+        f"alarm           step {metrics['alarm_step']} ({metrics['alarm_reason'] or 'none'}), "
+        f"delivered at {metrics['alarm_delivered_s']} s (latency {metrics['monitor_latency_s']})",
         f"time to detect  {metrics['time_to_detection_s']} s"
         + ("  (false alarm: before the onset)" if metrics["false_alarm"] else ""),
-        f"intervention    {metrics['intervention']} -> {metrics['final_mode']}"
-        + (
-            f", at rest after {metrics['time_to_rest_s']} s, tip travel "
-            f"{metrics['tool_tip_travel_after_alarm_mm']:.1f} mm"
-            if metrics["time_to_rest_s"] is not None
-            else ""
-        ),
+        f"intervention    {metrics['intervention']} -> {metrics['final_mode']}{stopped}",
         f"outcome         task {'succeeded' if metrics['task_success'] else 'failed'}"
         + ("" if metrics["recovered"] is None else f", recovered: {metrics['recovered']}"),
-        f"monitor latency median {metrics['monitor_latency_ms']['median']} ms, "
-        f"p95 {metrics['monitor_latency_ms']['p95']} ms",
+        f"monitor compute median {compute['median']} ms, p95 {compute['p95']} ms (wall clock)",
     ]
     return "\n".join(lines)

@@ -1,9 +1,18 @@
 """`twin run`'s episode: the driver (policy or expert) under a supervisor, the monitor scoring every
 step, and on an alarm the registered intervention (`intervene.interventions`) and, for a hand-off,
-the operator (`intervene.handoff`). It is `lab.episode.rollout` with a `SupervisedDriver`."""
+the operator (`intervene.handoff`). It is `lab.episode.rollout` with a `SupervisedDriver`.
+
+The monitor's verdict on step t is delivered after its compute latency, in simulated time at
+physics resolution (`RunConfig.latency`): the policy drives until the physics step at which an
+alarm lands, and the intervention takes over from that step, from the interpolator's position
+and velocity. The watchdog turns a verdict later than `RunConfig.latency_budget` (one control
+period by default) into an alarm at the budget's end, as a real arm's supervisor would: it
+stops the arm when the monitor falls behind. Every physics step is logged (`lab.run.motion`).
+"""
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -18,7 +27,8 @@ from intervene.interventions import MotionSettings, intervention_kind
 from intervene.supervisor import Mode, Supervisor
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
-from lab.episode import Driver, Frame, Tick, rollout
+from lab.episode import Driver, Frame, Handover, Tick, rollout
+from lab.run.motion import MotionLog
 from lab.run.record import annotate, metrics_of, write_run
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
@@ -29,6 +39,7 @@ from twin.constants import (
     JOINT_LOWER,
     JOINT_UPPER,
     PHYSICS_HZ,
+    SUBSTEPS,
     VELOCITY_LIMITS,
 )
 
@@ -41,78 +52,100 @@ PSM_LIMITS = JointLimits(
 
 
 class InterventionTick:
-    """A `Tick`: the intervention commands the arm at every physics step (the jaw keeps its
-    setpoint), each setpoint appended to `setpoints`; `done` once its motion is over."""
+    """A `Tick`: the intervention commands the arm before every physics step (the jaw keeps its
+    setpoint), starting from the setpoint's position and velocity (the interpolator's, at rest
+    in acceleration); `done` once its motion is over."""
 
-    def __init__(self, psm, intervention: Intervention, setpoints: list[JointSample]) -> None:  # type: ignore[no-untyped-def]
-        self.psm, self.intervention, self.setpoints = psm, intervention, setpoints
+    def __init__(self, psm, intervention: Intervention) -> None:  # type: ignore[no-untyped-def]
+        self.psm, self.intervention = psm, intervention
+        self.sample: JointSample | None = None
         self.done = False
 
     def __call__(self) -> None:
-        js = self.psm.measured_js()
-        previous = self.setpoints[-1].acceleration if self.setpoints else np.zeros(6)
-        state = JointSample(js.position, js.velocity, previous)
-        sample, self.done = self.intervention.step(state)
-        self.setpoints.append(sample)
-        self.psm.servo_jp(sample.position, sample.velocity)
+        if self.sample is None:
+            setpoint = self.psm.setpoint_js()
+            self.sample = JointSample(
+                setpoint.position, setpoint.velocity, np.zeros_like(setpoint.velocity)
+            )
+        self.sample, self.done = self.intervention.step(self.sample)
+        self.psm.servo_jp(self.sample.position, self.sample.velocity)
 
 
 def _hold() -> None:
     """The arm keeps its setpoint."""
 
 
+def physics_steps(seconds: float) -> int:
+    """Physics steps until `seconds` have passed (a delay lands on the next physics step)."""
+    return math.ceil(seconds * PHYSICS_HZ - 1e-9)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """An alarm (the monitor's, or the watchdog's) scored at control step `step`, delivered at
+    physics step `delivery` (counted from the episode's start)."""
+
+    step: int
+    delivery: int
+    reason: str
+
+
 @dataclass
 class RunRecord:
-    """What a run keeps of every step: `rows` (step, mode, scores) for `scores.csv`, the
-    annotated `frames` for the video, the monitor's latencies (s), the tool tip's path and the
-    intervention's setpoints at 240 Hz, and the step at which its motion was over."""
+    """What a run keeps: `rows` (step, mode, scores, latency) for `scores.csv`, the annotated
+    `frames` for the video, every physics step's motion (`log`), the physics step at which the
+    alarm was delivered, and the monitor's compute times (s)."""
 
     rows: list[dict] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
-    latencies: list[float] = field(default_factory=list)
-    tip_path: list[np.ndarray] = field(default_factory=list)
-    setpoints: list[JointSample] = field(default_factory=list)
-    rest_step: int | None = None
+    log: MotionLog = field(default_factory=MotionLog)
+    delivery: int | None = None
+    compute: list[float] = field(default_factory=list)
 
 
 class SupervisedDriver(Driver):
-    """Drives with `inner` while the supervisor lets it, the monitor scoring every step; the
-    intervention, the hold and the operator after an alarm."""
+    """Drives with the parts' driver while the supervisor lets it, the monitor scoring every
+    step; the intervention, the hold and the operator after an alarm is delivered."""
 
     def __init__(self, config: RunConfig, parts: RunParts, view_limits: dict[str, float]) -> None:
         self.config, self.parts, self.view_limits = config, parts, view_limits
         self.shown = (*CAMERA_NAMES, JOINT_VIEW) if parts.monitor.scales else CAMERA_NAMES
+        self.kind = intervention_kind(config.intervene)
 
     def reset(self, scenario: Scenario) -> None:
         assert scenario.world is not None
         self.psm = scenario.world.psm
         self.parts.driver.reset(scenario)
         self.parts.monitor.reset()
-        budget = self.config.latency_budget
-        self.supervisor = Supervisor(
-            self.config.intervene, latency_budget=float("inf") if budget is None else budget
-        )
+        self.supervisor = Supervisor(self.config.intervene, latency_budget=math.inf)
         self.record = RunRecord()
+        scenario.world.substep_hooks.append(lambda _step: self.record.log.record(self.psm))
+        self.pending: list[Verdict] = []
         self.intervention: InterventionTick | None = None
         self.operator: Operator | None = None
         self.steps = scenario.task.max_steps
         self.action = self._setpoint()
         self.score: dict[str, float | None] | None = None
+        self.latency: float | None = None
 
     def limit(self, scenario: Scenario) -> int:
         return self.steps
 
-    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick:
-        supervisor = self.supervisor
-        self.score, self.ticked = None, False
+    def command(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick | Handover:
+        supervisor, start = self.supervisor, frame.step * SUBSTEPS
+        self.score, self.latency, self.ticked = None, None, False
         if supervisor.policy_in_control:
             act = partial(self.parts.driver.command, scenario, frame)
             proposed = supervisor.watch(frame.step, "policy", act)
+            if proposed is None:  # the policy failed: the watchdog's alarm acts at once
+                self.record.delivery = start
             self.action = proposed if proposed is not None else self.action
             self.score = self._monitor_step(frame)
-        self.record.tip_path.append(self.psm.measured_cp()[:3, 3].copy())
-        if supervisor.policy_in_control:
-            return self.action
+            at = self._deliver(frame.step, start)
+            if supervisor.policy_in_control:
+                return self.action
+            if at is not None and at > 0:
+                return Handover(self.action, self._takeover(), at)
         if supervisor.mode is Mode.HANDED_OFF:
             if self.operator is None:
                 self.operator = make_operator(self.config.operator, scenario=scenario)
@@ -121,22 +154,37 @@ class SupervisedDriver(Driver):
             self.action = self.operator.act(frame.observation)
             return self.action
         if supervisor.mode is Mode.INTERVENING:
-            if self.intervention is None:
-                kind = intervention_kind(self.config.intervene)
-                assert kind.motion is not None, f"{kind.name} has no motion"
-                settings = MotionSettings(self.config.retract_distance)
-                motion = kind.motion(PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
-                self.intervention = InterventionTick(self.psm, motion, self.record.setpoints)
             self.ticked = True
-            return self.intervention
+            return self._takeover()
         return _hold  # PAUSED or RETRACTED
+
+    def _takeover(self) -> InterventionTick:
+        if self.intervention is None:
+            assert self.kind.motion is not None, f"{self.kind.name} has no motion"
+            settings = MotionSettings(self.config.retract_distance)
+            motion = self.kind.motion(PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
+            self.intervention = InterventionTick(self.psm, motion)
+        self.ticked = True
+        return self.intervention
+
+    def _deliver(self, step: int, start: int) -> int | None:
+        """Deliver the first pending verdict that lands in this period (physics steps `start` to
+        `start + SUBSTEPS`): the supervisor hears the alarm; returns the physics step of the
+        period it landed at, or None."""
+        due = [v for v in self.pending if v.delivery < start + SUBSTEPS]
+        if not due or self.supervisor.mode is not Mode.NOMINAL:
+            return None
+        verdict = min(due, key=lambda v: v.delivery)
+        self.pending.clear()
+        self.supervisor.report(verdict.step, True, verdict.reason)
+        self.record.delivery = max(verdict.delivery, start)
+        return self.record.delivery - start
 
     def after(self, scenario: Scenario, frame: Frame) -> None:
         if self.ticked:
             assert self.intervention is not None
             self.action = self._setpoint()
             if self.intervention.done:
-                self.record.rest_step = scenario.steps
                 self.supervisor.finished(scenario.steps)
                 self.psm.hold()
         if self.score is None:  # the monitor keeps watching while an intervention drives
@@ -147,6 +195,7 @@ class SupervisedDriver(Driver):
                 "step": frame.step,
                 "mode": self.supervisor.mode.value,
                 **{f"{self.config.scorer}_{v}": score[v] for v in self.shown},
+                "latency_s": self.latency,
             }
         )
         self.record.frames.append(
@@ -164,27 +213,52 @@ class SupervisedDriver(Driver):
         return np.append(self.psm.setpoint_js().position, self.psm.jaw.setpoint_js().position)
 
     def _monitor_step(self, frame: Frame) -> dict[str, float | None]:
-        """Score this step's latents with `self.action`; report an alarm to the supervisor."""
+        """Score this step's latents with `self.action`; queue an alarm (the monitor's above the
+        threshold, or the watchdog's on a failure or a late verdict) for its delivery."""
         monitor, config, limits = self.parts.monitor, self.config, self.view_limits
-        start = time.perf_counter()
+        begin = time.perf_counter()
         tokens = frame.tokens
         assert tokens is not None
         latents = {
             v: monitor.models.latents(v, tokens[i : i + 1])[0] for i, v in enumerate(CAMERA_NAMES)
         }
-        result = self.supervisor.watch(
-            frame.step, "monitor", partial(monitor.update, latents, self.action)
-        )
-        self.record.latencies.append(time.perf_counter() - start)
+        failure: list[str] = []
+        result = self._monitor_update(latents, failure)
+        compute = time.perf_counter() - begin + frame.seconds.get("encode", 0.0)
+        self.record.compute.append(compute)
+        self.latency = compute if config.latency == "measured" else float(config.latency)
+        budget = config.latency_budget
+        start = frame.step * SUBSTEPS
+        if budget is not None and self.latency > budget:
+            late, allowed = self.latency * 1e3, budget * 1e3
+            reason = f"watchdog: monitor verdict after {late:.0f} ms > {allowed:.0f} ms"
+            self.pending.append(Verdict(frame.step, start + physics_steps(budget), reason))
+        elif failure:
+            self.pending.append(
+                Verdict(frame.step, start + physics_steps(self.latency), failure[0])
+            )
         if result is None:
             return dict.fromkeys(self.shown)
         score = result.scores[config.scorer]
         value, limit = score[config.view], limits[config.view]
-        if value is not None and value > limit:
-            self.supervisor.report(
-                frame.step, True, f"{config.scorer} {config.view} score {value:.3g} > {limit:.3g}"
-            )
+        if value is not None and value > limit and not failure:
+            reason = f"{config.scorer} {config.view} score {value:.3g} > {limit:.3g}"
+            self.pending.append(Verdict(frame.step, start + physics_steps(self.latency), reason))
         return score
+
+    def _monitor_update(self, latents, failure: list[str]):  # type: ignore[no-untyped-def]
+        """The monitor's step, or None with the watchdog's reason in `failure` when it raised or
+        returned a non-finite score."""
+        try:
+            result = self.parts.monitor.update(latents, self.action)
+        except Exception as error:  # noqa: BLE001  (any failure of the monitor stops the arm)
+            failure.append(f"watchdog: monitor raised {type(error).__name__}: {error}")
+            return None
+        values = [v for by_view in result.scores.values() for v in by_view.values()]
+        if any(v is not None and not math.isfinite(v) for v in values):
+            failure.append("watchdog: monitor returned a non-finite value")
+            return None
+        return result
 
 
 def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:

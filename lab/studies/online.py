@@ -24,6 +24,7 @@ from lab.pool import default_workers, map_items
 from lab.run.config import RunConfig, RunParts, build_parts
 from lab.run.supervised import run_episode
 from lab.tables import write_tables
+from scenarios.base import FAILURES
 from scenarios.scenario import failure_names
 
 Episode = tuple[RunConfig, Path]
@@ -62,11 +63,15 @@ def online_study(
     base: RunConfig,
     workers: int | None = None,
 ) -> Path:
-    """Run the study with the parts `base` names (built on first use). Writes `table.md`,
-    `table.csv` and `ttd.png` into the study folder and returns it."""
+    """Run the study with the parts `base` names (built on first use). Writes `table.md` and
+    `table.csv` (a row per intervention and mode, then per intervention the recoverable modes
+    and all failure modes together), `ttd.png` and `stops.png` into the study folder and
+    returns it."""
     parts = build_parts(base)
     key = rollout_key(parts.policy_dir, Path(parts.artifacts["monitor"]))
-    root = online_study_dir(task, parts.encoder.identity, key, f"{base.scorer}_{base.view}")
+    latency = base.latency if isinstance(base.latency, str) else f"{base.latency * 1e3:.4g}ms"
+    alarm = f"{base.scorer}_{base.view}_latency-{latency}"  # another alarm: other episodes
+    root = online_study_dir(task, parts.encoder.identity, key, alarm)
     modes = ["nominal", *failure_names(task)]
     plan: dict[tuple[str, str], list[Episode]] = {}
     for intervention in interventions:
@@ -91,6 +96,16 @@ def online_study(
         summary_row(intervention, mode, group, results.get(("none", mode)))
         for (intervention, mode), group in results.items()
     ]
+    recoverable = [m for m in failure_names(task) if FAILURES.get(f"{task}/{m}").recoverable]
+    for intervention in interventions:
+        for label, chosen in (("recoverable modes", recoverable), ("all failure modes", None)):
+            group = [
+                r
+                for (i, mode), episodes in results.items()
+                if i == intervention and mode != "nominal" and (chosen is None or mode in chosen)
+                for r in episodes
+            ]
+            rows.append(summary_row(intervention, label, group, None))
     ttds = {
         group: [r["time_to_detection_s"] for r in episodes if r["detected"]]
         for group, episodes in results.items()
@@ -104,7 +119,18 @@ def online_study(
         f"scorer: {base.scorer}.",
     ]
     write_tables(root / "table", title, header, [[r[h] for h in header] for r in rows])
-    _plot(root / "ttd.png", ttds)
+    _plot(root / "ttd.png", ttds, "time to detection (s), the monitor's latency included")
+    stops = {
+        (intervention, "all"): [
+            r["stop"]["distance_mm"]
+            for (i, _), episodes in results.items()
+            if i == intervention
+            for r in episodes
+            if r["stop"] is not None
+        ]
+        for intervention in interventions
+    }
+    _plot(root / "stops.png", stops, "stopping distance of the tool tip (mm)")
     return root
 
 
@@ -118,7 +144,10 @@ def summary_row(
     detected = [r for r in results if r["detected"]]
     ttd = [r["time_to_detection_s"] for r in detected]
     lead = [r["lead_time_s"] for r in detected if r["lead_time_s"] is not None]
-    recovered = [r["recovered"] for r in results if r["recovered"] is not None]
+    recovered = [r["recovered"] for r in detected if r["recovered"] is not None]
+    stops = [r["stop"] for r in results if r.get("stop") is not None]
+    rested = [s for s in stops if s["rest_s"] is not None]
+    kept = [s["commanded_within_limits"] and s["measured_velocity_within_limits"] for s in stops]
     false = [i for i, r in enumerate(results) if r["false_alarm"]]
     fails_unaided = "-"
     if unaided is not None:
@@ -136,7 +165,11 @@ def summary_row(
         "median TTD s": _fmt(_percentile(ttd, 50)),
         "p90 TTD s": _fmt(_percentile(ttd, 90)),
         "median lead time s": _fmt(_percentile(lead, 50)),
-        "recovery rate": f"{sum(recovered)}/{len(recovered)}" if recovered else "-",
+        "stops at rest": f"{len(rested)}/{len(stops)}" if stops else "-",
+        "median stopping distance mm": _fmt(_percentile([s["distance_mm"] for s in stops], 50)),
+        "median stopping time s": _fmt(_percentile([s["rest_s"] for s in rested], 50)),
+        "limits kept (commanded and measured)": f"{sum(kept)}/{len(kept)}" if kept else "-",
+        "recovered of detected": f"{sum(recovered)}/{len(recovered)}" if recovered else "-",
     }
 
 
@@ -144,17 +177,18 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
-def _plot(path: Path, ttds: dict) -> None:  # type: ignore[no-untyped-def]
+def _plot(path: Path, values: dict, label: str) -> None:  # type: ignore[no-untyped-def]
+    """A box per `(intervention, mode)` key of `values` (lists), nominal left out."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = [k for k in ttds if k[1] != "nominal"]
+    keys = [k for k in values if k[1] != "nominal"]
     fig, ax = plt.subplots(figsize=(max(6, len(keys) * 0.6), 3.5))
-    ax.boxplot([ttds[k] or [np.nan] for k in keys], showfliers=True)
+    ax.boxplot([values[k] or [np.nan] for k in keys], showfliers=True)
     ax.set_xticks(range(1, len(keys) + 1), [f"{m}\n{i}" for i, m in keys], rotation=60, fontsize=7)
-    ax.set_ylabel("time to detection (s)")
+    ax.set_ylabel(label)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -4,6 +4,7 @@ read back, missing ones run in a pool of processes and are stored."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Generator, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -11,6 +12,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from lab.data.recording import check_arm_command
 from lab.episode import Driver, make_driver
 from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import policy_dir as default_policy_dir
@@ -20,7 +22,7 @@ from lab.studies.rollouts import Rollout, study_rollout
 from monitor.artifacts import load_models
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, SolverConfig
-from policy.dino_act import load_policies
+from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
 from twin.encoder import Encoder
 
@@ -70,9 +72,9 @@ class StudySetup:
         driver = make_driver(policy, loaded)
         policy_dir = policy_dir if loaded else None
         monitor_dir = monitor_dir or default_monitor_dir(task, encoder.identity)
-        monitor = OnlineMonitor(
-            load_models(monitor_dir, encoder.identity), sorted(SCORERS), solver=SolverConfig()
-        )
+        models = load_models(monitor_dir, encoder.identity)
+        check_current(loaded, policy_dir, monitor_dir)
+        monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
         root = study_dir(task, encoder.identity, rollout_key(policy_dir, monitor_dir))
         return StudySetup(task, encoder, policy, driver, monitor, monitor_dir, policy_dir, root)
 
@@ -159,6 +161,17 @@ class StudySetup:
                 yield study_rollout(scenario, seed, self.driver, self.encoder, self.monitor)
         finally:
             scenario.close()
+
+
+def check_current(
+    policy: PolicyEnsemble | None, policy_dir: Path | None, monitor_dir: Path
+) -> None:
+    """Refuse a policy (its every training) or a monitor trained on demonstrations the twin
+    recorded with another arm command (`lab.data.recording.check_arm_command`)."""
+    if policy is not None:
+        for member in policy.members:
+            check_arm_command(member.meta, str(policy_dir))
+    check_arm_command(json.loads((monitor_dir / "monitor.json").read_text()), str(monitor_dir))
 
 
 @dataclass(frozen=True)

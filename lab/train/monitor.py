@@ -12,7 +12,12 @@ import numpy as np
 
 from lab.data.datasets import demo_actions, ensure_demos, open_dataset
 from lab.data.features import encode_dataset
-from lab.data.recording import recorded_action_noise, recording_meta
+from lab.data.recording import (
+    check_arm_command,
+    recorded_action_noise,
+    recorded_arm_command,
+    recording_meta,
+)
 from lab.paths import monitor_demos, monitor_dir
 from monitor.artifacts import save_models
 from monitor.rnd import RNDConfig
@@ -38,7 +43,9 @@ def train_monitor_run(
     step); returns the monitor folder."""
     demos = demos or monitor_demos(task)
     ensure_demos(task, demos, episodes)
-    noise = recorded_action_noise(recording_meta(demos))
+    recorded = recording_meta(demos)
+    check_arm_command(recorded, str(demos))
+    noise = recorded_action_noise(recorded)
     if noise > 0.0:
         raise ValueError(
             f"{demos} was recorded with executed-action noise ({noise * 1000:g} mm): its actions "
@@ -68,6 +75,7 @@ def train_monitor_run(
     meta = {
         "task": task,
         "demonstrations": str(demos),
+        "arm_command": recorded_arm_command(recorded),
         "frames": len(data.actions),
         "train": asdict(train),
         "training_seconds": round(time.time() - start, 1),

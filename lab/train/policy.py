@@ -11,7 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from lab.data.datasets import ensure_demos, load_demonstrations
-from lab.data.recording import recorded_action_noise, recording_meta
+from lab.data.recording import (
+    check_arm_command,
+    recorded_action_noise,
+    recorded_arm_command,
+    recording_meta,
+)
 from lab.defaults import policy_action_noise, policy_members, with_task_defaults
 from lab.paths import policy_demos, policy_dir
 from policy.dino_act import (
@@ -69,6 +74,7 @@ def train_policy_run(
         )
     demos = demos or policy_demos(task)
     count = ensure_demos(task, demos, episodes, policy_action_noise(task))
+    check_arm_command(recording_meta(demos), str(demos))
     data = load_demonstrations(demos, encoder)
     out.mkdir(parents=True, exist_ok=True)
     config = with_task_defaults(task, config)
@@ -81,7 +87,9 @@ def train_policy_run(
         "frames": int(len(data.states)),
         "size": asdict(size),
     }
-    noise = recorded_action_noise(recording_meta(demos))
+    recorded = recording_meta(demos)
+    meta["arm_command"] = recorded_arm_command(recorded)
+    noise = recorded_action_noise(recorded)
     if noise > 0.0:
         meta["demonstrations_action_noise"] = noise
     if initial is not None:
