@@ -103,9 +103,10 @@ def metrics_of(
     }
 
 
-def annotate(obs, scorer, score, limits, supervisor, shown) -> np.ndarray:  # type: ignore[no-untyped-def]
+def annotate(obs, scorer, score, limits, supervisor, shown, delivered=None) -> np.ndarray:  # type: ignore[no-untyped-def]
     """Both views side by side with one caption line per shown view (its score and threshold)
-    below them and, once the supervisor left NOMINAL, an alarm banner."""
+    below them and, once the supervisor left NOMINAL, an alarm banner with the alarm's scored
+    step and its delivery time `delivered` (s)."""
     frame = side_by_side(obs[f"observation.images.{v}"] for v in CAMERA_NAMES)
     line = 18
     strip = np.full((6 + line * len(shown), frame.shape[1], 3), 255, dtype=np.uint8)
@@ -129,7 +130,8 @@ def annotate(obs, scorer, score, limits, supervisor, shown) -> np.ndarray:  # ty
     image = np.concatenate([frame, strip], axis=0)
     if supervisor.mode is not Mode.NOMINAL:
         cv2.rectangle(image, (0, 0), (image.shape[1], 22), (200, 0, 0), -1)
-        label = f"ALARM step {supervisor.alarm_step} - {supervisor.mode.value}"
+        when = "" if delivered is None else f", delivered {delivered:.3f} s"
+        label = f"ALARM step {supervisor.alarm_step}{when} - {supervisor.mode.value}"
         cv2.putText(
             image, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
         )
@@ -211,12 +213,17 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
         window = (t > delivered - 0.5) & (t < (rest_s or t[-1]) + 0.5)
         ax.plot(t[window], speed[window], "b-", lw=1.0)
         _events(ax, metrics, delivered, rest_s)
+        if window.any():
+            ax.set_xlim(t[window][0], t[window][-1])
         ax.set_title("tool-tip speed around the stop")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("mm/s")
+    latency = (
+        config.latency if isinstance(config.latency, str) else f"{config.latency * 1e3:.1f} ms"
+    )
     fig.suptitle(
-        f"{metrics['scenario']} seed {config.seed}, {config.intervene}, latency "
-        f"{config.latency}; {parts.encoder.identity}",
+        f"{metrics['scenario']} seed {config.seed}, {config.intervene}, monitor latency "
+        f"{latency}; {parts.encoder.identity}",
         fontsize=8,
     )
     fig.tight_layout()

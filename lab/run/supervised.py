@@ -206,6 +206,7 @@ class SupervisedDriver(Driver):
                 self.view_limits,
                 self.supervisor,
                 self.shown,
+                None if self.record.delivery is None else self.record.delivery / PHYSICS_HZ,
             )
         )
 

@@ -1,0 +1,79 @@
+"""How often the hand-off operator completes the task after a failure, with no monitor in the way:
+the scripted expert drives until `--delay` steps after the failure's onset (an alarm that came
+then), the arm pauses, and the operator (`lab.operators`) drives to the hand-off's step limit.
+
+    .venv/bin/python benchmarks/handoff_recovery.py [--seeds 10] [--delay 3]
+
+Per failure mode of every task (seeds 0, 1, ...; seeds whose failure never fires are left out):
+the tasks completed, whether the mode is declared recoverable, and the seeds that failed.
+Prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from machine import describe
+
+from intervene.controllers import Pause
+from intervene.handoff import make_operator
+from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+from lab.defaults import HANDOFF_EXTRA_STEPS
+from lab.run.supervised import PSM_LIMITS, InterventionTick
+from scenarios import FAILURES, Scenario
+from scenarios.base import TASKS
+from scenarios.scenario import failure_names
+from twin.constants import PHYSICS_HZ
+
+
+def recovered(scenario: Scenario, seed: int, delay: int) -> bool | None:
+    """Whether the operator completed `seed` (None: the failure never fired)."""
+    scenario.reset(seed)
+    failure = scenario.failure
+    assert failure is not None
+    while failure.onset is None or scenario.steps < failure.onset + delay:
+        if scenario.done:
+            return None
+        scenario.step(scenario.expert_action())
+    assert scenario.world is not None
+    tick = InterventionTick(scenario.world.psm, Pause(PSM_LIMITS, 1.0 / PHYSICS_HZ))
+    while not tick.done:
+        scenario.step_supervised(tick)
+    operator = make_operator("scripted_expert", scenario=scenario)
+    operator.take_over()
+    while scenario.steps < scenario.task.max_steps + HANDOFF_EXTRA_STEPS:
+        scenario.step(operator.act(None))
+    return bool(scenario.evaluate()["success"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per failure mode")
+    parser.add_argument("--delay", type=int, default=3, help="steps from the onset to the pause")
+    args = parser.parse_args()
+    print(describe())
+    print("\n| failure mode | recoverable | completed after the hand-off | failed seeds |")
+    print("|---|---|---|---|")
+    for task in TASKS.names():
+        totals = {True: [0, 0], False: [0, 0]}
+        for mode in failure_names(task):
+            name = f"{task}/{mode}"
+            scenario = Scenario(name)
+            outcomes = {s: recovered(scenario, s, args.delay) for s in range(args.seeds)}
+            scenario.close()
+            fired = {s: ok for s, ok in outcomes.items() if ok is not None}
+            failed = [s for s, ok in fired.items() if not ok]
+            declared = FAILURES.get(name).recoverable
+            totals[declared][0] += len(fired) - len(failed)
+            totals[declared][1] += len(fired)
+            print(
+                f"| {name} | {'yes' if declared else 'no'} | {len(fired) - len(failed)}/"
+                f"{len(fired)} | {failed or '-'} |",
+                flush=True,
+            )
+        done, of = totals[True]
+        print(f"| {task}, recoverable modes | yes | {done}/{of} | |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
