@@ -26,15 +26,23 @@ from scenarios.scenario import failure_names
 from twin.constants import PHYSICS_HZ
 
 
-def recovered(scenario: Scenario, seed: int, delay: int) -> bool | None:
-    """Whether the operator completed `seed` (None: the failure never fired)."""
+def drive_to_alarm(scenario: Scenario, seed: int, delay: int) -> bool:
+    """Reset to `seed` and let the expert drive until `delay` steps after the failure's onset;
+    False if the episode ended with the failure never fired."""
     scenario.reset(seed)
     failure = scenario.failure
     assert failure is not None
     while failure.onset is None or scenario.steps < failure.onset + delay:
         if scenario.done:
-            return None
+            return False
         scenario.step(scenario.expert_action())
+    return True
+
+
+def recovered(scenario: Scenario, seed: int, delay: int) -> bool | None:
+    """Whether the operator completed `seed` (None: the failure never fired)."""
+    if not drive_to_alarm(scenario, seed, delay):
+        return None
     assert scenario.world is not None
     tick = InterventionTick(scenario.world.psm, Pause(PSM_LIMITS, 1.0 / PHYSICS_HZ))
     while not tick.done:

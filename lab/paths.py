@@ -110,3 +110,10 @@ def rollout_key(policy: Path | None, monitor: Path) -> str:
 
     driver = "expert" if policy is None else f"act@{policy_digest(policy)}"
     return f"{driver}_monitor@{file_digest(monitor / WEIGHTS)}"
+
+
+def require_built(path: Path, what: str, command: str) -> None:
+    """Refuse, in one line naming the command that builds it, an artifact folder that does not
+    exist (a folder that exists but is not one is refused by its loader, as corrupt)."""
+    if not path.exists():
+        raise FileNotFoundError(f"no {what} at {path}: build it with `{command}`")

@@ -31,9 +31,23 @@ def test_sim_writes_a_video_of_both_views_and_the_first_frame(tmp_path: Path) ->
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (("sim", "--steps", "-3"), "non-negative integer"),
-        (("sim", "--steps", "0"), "positive integer"),
-        (("sim", "--seed", "abc"), "expected an integer"),
+        (("sim", "--steps", "-3"), "expected a positive integer, got '-3'"),
+        (("sim", "--steps", "0"), "expected a positive integer, got '0'"),
+        (("sim", "--seed", "abc"), "expected a non-negative integer, got 'abc'"),
+        (("sim", "--seed", "-1"), "expected a non-negative integer, got '-1'"),
+        (("calibrate", "--task", "needle_pickup", "--alpha", "2"), "miscoverage level in (0, 1)"),
+        (
+            ("calibrate", "--task", "needle_pickup", "--alpha", "0.01"),
+            "--alpha 0.01 needs at least 99 calibration episodes (--episodes 19)",
+        ),
+        (
+            ("study", "offline", "--task", "needle_pickup", "--alpha", "0.2", "--calibration", "3"),
+            "needs at least 4 calibration episodes (--calibration 3)",
+        ),
+        (
+            ("train", "monitor", "--task", "needle_pickup", "--demos", "no/such/folder"),
+            "--demos no/such/folder does not exist: record it with `twin demo --task needle_pickup",
+        ),
         (("fly",), "invalid choice"),
         (("sim", "--bogus"), "unrecognized arguments"),
     ],
@@ -45,6 +59,23 @@ def test_bad_arguments_give_one_line_and_a_non_zero_exit(
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1
     assert message in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "command"),
+    [
+        (("--policy", "act"), "twin train policy --task needle_pickup --encoder dinov2_tiny"),
+        (("--policy", "expert"), "twin train monitor --task needle_pickup --encoder dinov2_tiny"),
+    ],
+)
+def test_a_missing_artifact_names_the_command_that_builds_it(
+    tmp_path: Path, args: tuple[str, ...], command: str
+) -> None:
+    task = ("--task", "needle_pickup", "--encoder", "dinov2_tiny")
+    result = run_twin("calibrate", *task, *args, cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].endswith(f"build it with `{command}`")
+    assert not any(tmp_path.iterdir())  # nothing made before the refusal
 
 
 def test_an_unwritable_output_folder_is_a_one_line_error(tmp_path: Path) -> None:

@@ -131,8 +131,10 @@ def test_wrong_or_corrupt_weights_are_refused_with_the_reason(
         Encoder("dinov2_tiny", weights=resized)
     corrupt = tmp_path / "corrupt.pth"
     corrupt.write_bytes(b"not a checkpoint")
-    with pytest.raises(EncoderWeightsError, match="cannot read"):
+    with pytest.raises(EncoderWeightsError, match="cannot read") as refused:
         Encoder("dinov2_tiny", weights=corrupt)
+    # one line, and never torch's advice to unpickle the file
+    assert "\n" not in str(refused.value) and "weights_only" not in str(refused.value)
     with pytest.raises(EncoderWeightsError, match="do not exist"):
         Encoder("dinov2_tiny", weights=tmp_path / "missing.safetensors")
 

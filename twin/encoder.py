@@ -151,7 +151,11 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         else:
             state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001  (any unreadable file is refused the same way)
-        raise EncoderWeightsError(f"cannot read encoder weights {path}: {error}") from None
+        # one line of our own: torch's message advises weights_only=False, which we never use
+        raise EncoderWeightsError(
+            f"cannot read encoder weights {path}: not a readable safetensors or PyTorch state "
+            f"dict ({type(error).__name__}); pickled code is never loaded"
+        ) from None
     for key in ("model", "state_dict", "teacher"):
         if isinstance(state, dict) and key in state and isinstance(state[key], dict):
             state = state[key]

@@ -28,6 +28,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help()
         return 2
+    for check in getattr(args, "checks", ()):  # options checked together, before any work
+        if (message := check(args)) is not None:
+            args.usage_error(message)
     try:
         return handler(args)
     except (OSError, ValueError, RuntimeError) as error:

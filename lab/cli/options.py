@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
-from lab.defaults import ALPHA, DEMONSTRATIONS
+from lab.defaults import ALPHA, DEFAULT_ENCODER, DEMONSTRATIONS
 
 
 class Formatter(argparse.RawDescriptionHelpFormatter):
@@ -92,21 +92,66 @@ VIEW_CHOICES = ("wrist", "fixed", "both")
 SIZE_CHOICES = ("default", "tiny")
 
 
-def positive_int(text: str) -> int:
-    value = non_negative_int(text)
-    if value == 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def non_negative_int(text: str) -> int:
+def _integer(text: str, least: int, what: str) -> int:
+    """`text` as an integer of at least `least`, else a usage error naming `what` it must be."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+        value = least - 1
+    if value < least:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
     return value
+
+
+def miscoverage(text: str) -> float:
+    """A conformal miscoverage level, in (0, 1) (`alpha_allowed` checks it against N)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a miscoverage level in (0, 1), got {text!r}")
+    return value
+
+
+Check = Callable[[argparse.Namespace], "str | None"]
+"""A check of a command's parsed options together, before any work: the usage error, or None."""
+
+
+def alpha_allowed(option: str) -> Check:
+    """`--alpha` against the number of calibration episodes that `option` gives: the conformal
+    threshold needs alpha in [1/(N+1), 1)."""
+
+    def check(args: argparse.Namespace) -> str | None:
+        n = getattr(args, option.lstrip("-").replace("-", "_"))
+        if args.alpha >= 1.0 / (n + 1):
+            return None
+        needed = math.ceil(1.0 / args.alpha - 1.0 - 1e-12)
+        return (
+            f"--alpha {args.alpha} needs at least {needed} calibration episodes ({option} {n}): "
+            "alpha must lie in [1/(N+1), 1)"
+        )
+
+    return check
+
+
+def demos_exist(args: argparse.Namespace) -> str | None:
+    """A `--demos` folder that does not exist is refused (the default one is recorded)."""
+    if args.demos is None or args.demos.exists():
+        return None
+    return (
+        f"--demos {args.demos} does not exist: record it with `twin demo --task {args.task} "
+        f"--out {args.demos} --episodes {args.episodes}`, or leave --demos unset to use (and "
+        "record) the task's default"
+    )
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    return _integer(text, 0, "a non-negative integer")
 
 
 def non_negative_float(text: str) -> float:
@@ -155,7 +200,7 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--encoder",
         choices=ENCODER_CHOICES,
-        default="dinov2_vits14",
+        default=DEFAULT_ENCODER,
         metavar="NAME",
         help="visual encoder of the policy and the monitor, a registered name: "
         "dinov2_vits14, dinov2_vits14_smooth (a smooth stand-in without pretrained weights), "
@@ -195,8 +240,8 @@ def add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None
         "--demos",
         type=Path,
         metavar="DIR",
-        help="demonstrations folder, recorded there when missing (unset: the task's default "
-        "under data/demos/)",
+        help="demonstrations folder, made by `twin demo --out DIR` (unset: the task's default "
+        "under data/demos/, recorded when missing)",
     )
     parser.add_argument(
         "--episodes",
@@ -210,6 +255,7 @@ def add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None
     )
     parser.add_argument("--out", type=Path, metavar="DIR", help=out_help)
     add_encoder_options(parser)
+    parser.set_defaults(checks=[demos_exist])
 
 
 def add_study_options(parser: argparse.ArgumentParser) -> None:
@@ -230,7 +276,7 @@ def add_study_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--alpha",
-        type=float,
+        type=miscoverage,
         default=ALPHA,
         help="conformal miscoverage level: the false-alarm rate a threshold promises at most",
     )

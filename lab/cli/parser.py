@@ -20,6 +20,7 @@ from lab.cli.options import (
     add_study_options,
     add_training_options,
     add_workers_option,
+    alpha_allowed,
     latency,
     non_negative_float,
     non_negative_int,
@@ -46,7 +47,7 @@ def _command(
     parser = sub.add_parser(
         name, help=summary, description=summary, epilog=f"example:\n  {example}"
     )
-    parser.set_defaults(handler=handler)
+    parser.set_defaults(handler=handler, usage_error=parser.error)
     return parser
 
 
@@ -282,6 +283,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         default=CALIBRATION_EPISODES,
         help="successful rollouts to calibrate on",
     )
+    calibrate.set_defaults(checks=[alpha_allowed("--episodes")])
     study = sub.add_parser("study", help="run a study").add_subparsers(
         dest="what", metavar="WHAT", parser_class=Parser, required=True
     )
@@ -306,6 +308,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         metavar="N",
         help="calibration successes",
     )
+    offline.set_defaults(checks=[alpha_allowed("--calibration")])
     offline.add_argument(
         "--ablate",
         choices=("action", "horizon"),

@@ -13,10 +13,11 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lab.data.recording import check_arm_command
+from lab.defaults import DEFAULT_ENCODER
 from lab.episode import Driver, make_driver
 from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import policy_dir as default_policy_dir
-from lab.paths import rollout_key, study_dir
+from lab.paths import require_built, rollout_key, study_dir
 from lab.pool import default_workers, in_order, worker_pool
 from lab.studies.rollouts import Rollout, study_rollout
 from monitor.artifacts import load_models
@@ -66,12 +67,16 @@ class StudySetup:
     ) -> StudySetup:
         """The setup with `policy` (`act` or `expert`) driving; folders default to the task's."""
         loaded = None
+        flags = f"--task {task}"
+        flags += "" if encoder.name == DEFAULT_ENCODER else f" --encoder {encoder.name}"
         if policy == "act":
             policy_dir = policy_dir or default_policy_dir(task, encoder.identity)
+            require_built(policy_dir, "DINOv2-ACT policy", f"twin train policy {flags}")
             loaded = load_policies([policy_dir], encoder.identity)
         driver = make_driver(policy, loaded)
         policy_dir = policy_dir if loaded else None
         monitor_dir = monitor_dir or default_monitor_dir(task, encoder.identity)
+        require_built(monitor_dir, "FoMo-FD monitor", f"twin train monitor {flags}")
         models = load_models(monitor_dir, encoder.identity)
         check_current(loaded, policy_dir, monitor_dir)
         monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
