@@ -115,7 +115,7 @@ def test_non_finite_commands_are_refused_and_change_nothing(world: World, bad: n
     assert not psm.is_busy()
 
 
-def test_goals_beyond_the_limits_are_clipped(world: World) -> None:
+def test_goals_beyond_the_limits_are_clipped_and_counted(world: World) -> None:
     psm = world.psm
     psm.servo_jp(JOINT_UPPER + 1.0)
     np.testing.assert_array_equal(psm.setpoint_js().position, JOINT_UPPER)
@@ -123,6 +123,12 @@ def test_goals_beyond_the_limits_are_clipped(world: World) -> None:
     run_until_idle(world, limit=200)
     np.testing.assert_allclose(psm.setpoint_js().position, JOINT_LOWER, atol=1e-9)
     assert np.all(psm.measured_js().position >= JOINT_LOWER - 1e-3)
+    assert psm.clipped_goals == 2
+    beyond = (JOINT_LOWER + JOINT_UPPER) / 2
+    beyond[0] = JOINT_UPPER[0] + 0.1
+    psm.interpolate_jp(beyond)
+    psm.interpolate_jp((JOINT_LOWER + JOINT_UPPER) / 2)  # inside: not counted
+    assert psm.clipped_goals == 3
 
 
 def test_jaw_moves_opens_and_clips(world: World) -> None:

@@ -5,7 +5,8 @@ step (`World.step()`), so a command takes effect over the following control peri
 
 Command rules, the same for the arm and the jaw:
 - a command with the wrong shape or any NaN/inf raises `CommandError` and changes nothing;
-- joint goals outside the joint limits are **clipped** to the limits (`servo_*`, `move_*`);
+- joint goals outside the joint limits are **clipped** to the limits (`servo_*`, `interpolate_jp`,
+  `move_*`), as the dVRK clips them, and counted (`PSM.clipped_goals`);
 - Cartesian goals go through inverse kinematics and raise `IKError` when unreachable;
 - `servo_*` goals are taken as they are, as the dVRK's PID takes each goal (the motors are
   capped at the dVRK's `move_*` velocity limits), so a slow stream of them leaves the arm at rest
@@ -97,6 +98,8 @@ class _Setpoint:
         self.trajectory: JointTrajectory | None = None
         self.goal: np.ndarray | None = None
         """The goal `interpolate` moves towards (None once reached, or for the other commands)."""
+        self.clipped = 0
+        """Goals that lay outside the position limits and were clipped to them."""
 
     def finite(self, command: np.ndarray) -> np.ndarray:
         """`command` as a float array of the setpoint's shape; `CommandError` otherwise."""
@@ -108,8 +111,11 @@ class _Setpoint:
         return command
 
     def checked(self, goal: np.ndarray) -> np.ndarray:
-        """A finite goal clipped to the position limits."""
-        return np.clip(self.finite(goal), self.lower, self.upper)
+        """A finite goal clipped to the position limits (counted in `clipped` when it was out)."""
+        goal = self.finite(goal)
+        inside = np.clip(goal, self.lower, self.upper)
+        self.clipped += int(not np.array_equal(inside, goal))
+        return inside
 
     def servo(self, goal: np.ndarray, velocity: np.ndarray | None = None) -> None:
         self.position = self.checked(goal)
@@ -276,6 +282,12 @@ class PSM:
         velocity fed forward (clipped to the velocity limits, the goal then reached later). For a
         client streaming goals once per period, as the policies and experts do at 10 Hz."""
         self._setpoint.interpolate(q, CONTROL_PERIOD)
+
+    @property
+    def clipped_goals(self) -> int:
+        """Joint goals of the arm that lay outside the joint limits and were clipped to them, as
+        the dVRK clips them, since the arm was made."""
+        return self._setpoint.clipped
 
     def servo_jr(self, dq: np.ndarray) -> None:
         """Joint goal relative to the current setpoint, `(6,)`."""

@@ -71,17 +71,29 @@ def rest_index(velocity: np.ndarray) -> int | None:
     return None
 
 
+def at_rest(log: MotionLog) -> bool:
+    """Whether every joint has been below `REST_SPEED` for the last `REST_STEPS` physics steps."""
+    if len(log) < REST_STEPS:
+        return False
+    recent = np.abs(np.array(log.velocity[-REST_STEPS:]))
+    return bool(np.all(recent < REST_SPEED))
+
+
 def _peak(values: np.ndarray, limits: np.ndarray) -> float:
     return float(np.max(np.abs(values) / limits)) if len(values) else 0.0
 
 
-def stop_metrics(log: MotionLog, delivery: int, limits: JointLimits) -> dict:
+def stop_metrics(
+    log: MotionLog, delivery: int, limits: JointLimits, end: int | None = None
+) -> dict:
     """What the log says of the stop that began at physics step `delivery` (the alarm's
-    delivery): `rest_s` (from the delivery; None if the arm never rested), `distance_mm` (the
+    delivery), read from the sample before it so that the switch itself is seen: `rest_s` (from
+    there; None if the arm never rested), `distance_mm` (the
     tool tip's path until rest, or until the log ends), peak tip deceleration and jerk, peaks of
     the commanded and of the measured joint motion as fractions of the limits, the largest
-    tracking error (rotary joints in rad, insertion in mm), and whether the limits held."""
-    samples = log.arrays(delivery)
+    tracking error (rotary joints in rad, insertion in mm), and whether the limits held. With
+    `end` (the physics step an operator took over) the stop is read up to there."""
+    samples = log.arrays(max(delivery - 1, 0), end)
     rest = rest_index(samples["velocity"])
     end = len(samples["tip"]) if rest is None else rest + 1
     tip = samples["tip"][:end]

@@ -51,6 +51,7 @@ def metrics_of(
     """`metrics.json` of a finished run."""
     from lab.run.supervised import PSM_LIMITS
 
+    assert scenario.world is not None
     supervisor, record = driver.supervisor, driver.record
     kind = intervention_kind(config.intervene)
     onset = scenario.failure_onset
@@ -62,7 +63,9 @@ def metrics_of(
     consequence = next((s for s in grasp_losses if onset is not None and s >= onset), None)
     stop = None
     if record.delivery is not None and kind.motion is not None:
-        stop = stop_metrics(record.log, max(record.delivery - 1, 0), PSM_LIMITS)
+        stop = stop_metrics(
+            record.log, record.delivery, PSM_LIMITS, record.settled if kind.hand_off else None
+        )
         stop["jerk_limited"] = kind.jerk_limited
         if not kind.jerk_limited:
             stop["note"] = MOTOR_NOTE
@@ -88,6 +91,7 @@ def metrics_of(
         if consequence is None or delivered is None
         else _seconds(consequence * CONTROL_PERIOD - delivered),
         "stop": stop,
+        "goals_clipped_to_joint_limits": scenario.world.psm.clipped_goals,
         "task_success": bool(flags["success"]),
         "recovered": bool(flags["success"]) if kind.hand_off and alarm is not None else None,
         "final_mode": supervisor.mode.value,

@@ -7,7 +7,9 @@ physics resolution (`RunConfig.latency`): the policy drives until the physics st
 alarm lands, and the intervention takes over from that step, from the interpolator's position
 and velocity. The watchdog turns a verdict later than `RunConfig.latency_budget` (one control
 period by default) into an alarm at the budget's end, as a real arm's supervisor would: it
-stops the arm when the monitor falls behind. Every physics step is logged (`lab.run.motion`).
+stops the arm when the monitor falls behind. The intervention's final state (paused, retracted,
+handed off) is entered once its motion is over and the arm is at rest, so that an operator takes
+over a resting arm. Every physics step is logged (`lab.run.motion`).
 """
 
 from __future__ import annotations
@@ -28,13 +30,14 @@ from intervene.supervisor import Mode, Supervisor
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
-from lab.run.motion import MotionLog
+from lab.run.motion import MotionLog, at_rest
 from lab.run.record import annotate, metrics_of, write_run
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
 from twin.constants import (
     ACCELERATION_LIMITS,
     CAMERA_NAMES,
+    CONTROL_PERIOD,
     JERK_LIMITS,
     JOINT_LOWER,
     JOINT_UPPER,
@@ -71,6 +74,11 @@ class InterventionTick:
         self.psm.servo_jp(self.sample.position, self.sample.velocity)
 
 
+SETTLE_LIMIT = 1.0
+"""Seconds the supervisor waits after an intervention's motion for the arm to come to rest before
+it enters the final state anyway (the rest then missing from `metrics.json`)."""
+
+
 def _hold() -> None:
     """The arm keeps its setpoint."""
 
@@ -100,6 +108,9 @@ class RunRecord:
     frames: list[np.ndarray] = field(default_factory=list)
     log: MotionLog = field(default_factory=MotionLog)
     delivery: int | None = None
+    settled: int | None = None
+    """The physics step the intervention's final state was entered (its motion over, the arm at
+    rest or waited for)."""
     compute: list[float] = field(default_factory=list)
 
 
@@ -122,6 +133,7 @@ class SupervisedDriver(Driver):
         scenario.world.substep_hooks.append(lambda _step: self.record.log.record(self.psm))
         self.pending: list[Verdict] = []
         self.intervention: InterventionTick | None = None
+        self.motion_ended: int | None = None
         self.operator: Operator | None = None
         self.steps = scenario.task.max_steps
         self.action = self._setpoint()
@@ -167,6 +179,17 @@ class SupervisedDriver(Driver):
         self.ticked = True
         return self.intervention
 
+    def _settle(self, step: int) -> None:
+        """The intervention's motion is over: enter its final state once the arm is at rest
+        (`lab.run.motion.at_rest`), or `SETTLE_LIMIT` s after the motion ended if it never is,
+        so that an operator takes over a resting arm."""
+        self.motion_ended = step if self.motion_ended is None else self.motion_ended
+        waited = (step - self.motion_ended) * CONTROL_PERIOD >= SETTLE_LIMIT
+        if at_rest(self.record.log) or waited:
+            self.supervisor.finished(step)
+            self.record.settled = len(self.record.log)
+            self.psm.hold()
+
     def _deliver(self, step: int, start: int) -> int | None:
         """Deliver the first pending verdict that lands in this period (physics steps `start` to
         `start + SUBSTEPS`): the supervisor hears the alarm; returns the physics step of the
@@ -185,8 +208,7 @@ class SupervisedDriver(Driver):
             assert self.intervention is not None
             self.action = self._setpoint()
             if self.intervention.done:
-                self.supervisor.finished(scenario.steps)
-                self.psm.hold()
+                self._settle(scenario.steps)
         if self.score is None:  # the monitor keeps watching while an intervention drives
             self.score = self._monitor_step(frame)
         score = self.score

@@ -1,0 +1,160 @@
+"""Faults in the loop: every fault the supervisor watches (the policy raises or returns NaN, the
+monitor raises or returns NaN, the monitor's verdict comes later than its budget) crossed with
+every intervention that stops the arm. Each run ends with the arm brought to rest by the
+intervention, the watchdog's reason in `metrics.json`, and no non-finite command at the arm.
+
+The faults are injected by wrapping the real expert driver and the real tiny monitor (the code
+under test is the supervised loop around them). A covering subset runs by default (each fault
+and each intervention at least once); the whole matrix is behind the slow marker."""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import math
+import os
+import shutil
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lab.episode import Driver, Frame
+from lab.run.config import RunConfig, RunParts, build_parts
+from lab.run.supervised import run_episode
+from monitor.online import MonitorStep
+from scenarios import Scenario
+
+FAULT_STEP = 5
+"""The control step from which the injected fault acts."""
+
+
+class FaultyDriver(Driver):
+    """The expert, raising or proposing NaN from `FAULT_STEP` on."""
+
+    def __init__(self, inner: Driver, fault: str) -> None:
+        self.inner, self.fault = inner, fault
+
+    def reset(self, scenario: Scenario) -> None:
+        self.inner.reset(scenario)
+
+    def command(self, scenario: Scenario, frame: Frame):  # type: ignore[no-untyped-def]
+        action = self.inner.command(scenario, frame)
+        if frame.step < FAULT_STEP:
+            return action
+        if self.fault == "raises":
+            raise RuntimeError("injected policy fault")
+        return np.full(7, math.nan)
+
+
+class FaultyMonitor:
+    """The monitor, raising or scoring NaN from `FAULT_STEP` on (everything else its own)."""
+
+    def __init__(self, inner, fault: str) -> None:  # type: ignore[no-untyped-def]
+        self.inner, self.fault, self.steps = inner, fault, 0
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self.inner, name)
+
+    def reset(self) -> None:
+        self.steps = 0
+        self.inner.reset()
+
+    def update(self, latents, action) -> MonitorStep:  # type: ignore[no-untyped-def]
+        result = self.inner.update(latents, action)
+        self.steps += 1
+        if self.steps <= FAULT_STEP:
+            return result
+        if self.fault == "raises":
+            raise RuntimeError("injected monitor fault")
+        result.scores = {s: dict.fromkeys(v, math.nan) for s, v in result.scores.items()}
+        return result
+
+
+FAULTS = {
+    "policy raises": "watchdog: policy raised RuntimeError: injected policy fault",
+    "policy returns NaN": "watchdog: policy returned a non-finite value",
+    "monitor raises": "watchdog: monitor raised RuntimeError: injected monitor fault",
+    "monitor returns NaN": "watchdog: monitor returned a non-finite value",
+    "monitor late": "watchdog: monitor verdict after 200 ms > 100 ms",
+}
+INTERVENTIONS = ("pause", "hold", "retract", "handoff")
+COVERING = {(f, INTERVENTIONS[k % len(INTERVENTIONS)]) for k, f in enumerate(FAULTS)}
+"""Each fault once, each intervention at least once."""
+
+
+@contextlib.contextmanager
+def working_directory(path: Path) -> Iterator[None]:
+    before = Path.cwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(before)
+
+
+@pytest.fixture(scope="module")
+def monitored(tmp_path_factory: pytest.TempPathFactory, tiny_monitored: Path) -> Path:
+    cwd = tmp_path_factory.mktemp("faults") / "work"
+    shutil.copytree(tiny_monitored, cwd)
+    return cwd
+
+
+def faulty(parts: RunParts, fault: str) -> RunParts:
+    part, _, kind = fault.partition(" ")
+    if part == "policy":
+        return replace(parts, driver=FaultyDriver(parts.driver, kind))
+    if kind in ("raises", "returns NaN"):
+        return replace(parts, monitor=FaultyMonitor(parts.monitor, kind.split()[0]))
+    return parts  # late: the run's latency is over the budget
+
+
+def run_with(monitored: Path, fault: str, intervention: str) -> dict:
+    latency = 0.2 if fault == "monitor late" else 0.0
+    config = RunConfig(
+        "needle_pickup/needle_drop",
+        intervention,
+        seed=2,
+        policy="expert",
+        latency=latency,
+        encoder="dinov2_tiny",
+    )
+    with working_directory(monitored):
+        parts = build_parts(config)
+        return run_episode(config, faulty(parts, fault), monitored / f"{fault}_{intervention}")
+
+
+def cells(covering: bool) -> list[tuple[str, str]]:
+    every = itertools.product(FAULTS, INTERVENTIONS)
+    return [cell for cell in every if (cell in COVERING) == covering]
+
+
+def check_stopped(metrics: dict, fault: str, intervention: str) -> None:
+    assert metrics["alarm_reason"] == FAULTS[fault]
+    assert metrics["alarm_step"] == (FAULT_STEP if fault != "monitor late" else 0)
+    assert metrics["transitions"][0]["reason"] == FAULTS[fault]
+    stop = metrics["stop"]
+    assert stop is not None and stop["rest_s"] is not None, stop
+    assert stop["measured_velocity_within_limits"]
+    if intervention != "hold":  # hold is not jerk-limited: its setpoint stops at once
+        assert stop["commanded_within_limits"], stop
+    final = {"pause": "paused", "hold": "paused", "retract": "retracted", "handoff": "handed_off"}
+    assert metrics["final_mode"] == final[intervention]
+    assert metrics["goals_clipped_to_joint_limits"] == 0
+
+
+@pytest.mark.parametrize(("fault", "intervention"), cells(covering=True))
+def test_a_fault_stops_the_arm_with_its_reason(
+    monitored: Path, fault: str, intervention: str
+) -> None:
+    check_stopped(run_with(monitored, fault, intervention), fault, intervention)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("fault", "intervention"), cells(covering=False))
+def test_every_fault_under_every_intervention(
+    monitored: Path, fault: str, intervention: str
+) -> None:
+    check_stopped(run_with(monitored, fault, intervention), fault, intervention)
