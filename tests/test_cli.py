@@ -82,9 +82,11 @@ def test_an_unwritable_output_folder_is_a_one_line_error(tmp_path: Path) -> None
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     result = run_twin("sim", "--steps", "2", "--out", str(blocker / "sub"))
-    assert result.returncode == 1
-    assert result.stderr.strip().splitlines()[-1].startswith("twin: error:")
-    assert "Traceback" not in result.stderr
+    assert result.returncode == 2  # refused at parse, before any work
+    assert result.stderr.strip().splitlines() == [
+        f"twin sim: error: argument --out: cannot write under '{blocker / 'sub'}': {blocker} is a "
+        "file (see 'twin sim --help')"
+    ]
 
 
 def test_list_names_tasks_and_failure_modes() -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
@@ -146,6 +147,54 @@ def demos_exist(args: argparse.Namespace) -> str | None:
     )
 
 
+def existing_path(text: str) -> Path:
+    """A file or folder that must exist (weights, a policy or monitor folder)."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{text!r} does not exist")
+    return path
+
+
+def output_folder(text: str) -> Path:
+    """A folder to write into: refused when it, or the first of its parents that exists, is a
+    file or cannot be written to."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file, not a folder")
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write under {text!r}: {parent} is a file")
+    if not os.access(parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write under {text!r}: {parent} is read-only")
+    return path
+
+
+def intervention_list(text: str) -> str:
+    """Comma-separated registered interventions (`twin study online --intervene`)."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in INTERVENTION_CHOICES]
+    if unknown or not names:
+        valid = ", ".join(INTERVENTION_CHOICES)
+        wrong = ", ".join(unknown) if unknown else repr(text)
+        raise argparse.ArgumentTypeError(f"unknown intervention(s) {wrong}; valid: {valid}")
+    return text
+
+
+def ensemble_coefficient(text: str) -> str:
+    """ACT's temporal-ensembling coefficient (a finite number >= 0) or `none`."""
+    if text == "none":
+        return text
+    try:
+        non_negative_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number >= 0 or 'none', got {text!r}"
+        ) from None
+    return text
+
+
 def positive_int(text: str) -> int:
     return _integer(text, 1, "a positive integer")
 
@@ -208,7 +257,7 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--encoder-weights",
-        type=Path,
+        type=existing_path,
         metavar="FILE",
         help="pretrained encoder weights (.safetensors/.pth); unset: $DVRK_TWIN_ENCODER_WEIGHTS, "
         "then the Hugging Face cache, else a seeded random initialisation",
@@ -253,7 +302,7 @@ def add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None
     parser.add_argument(
         "--size", choices=SIZE_CHOICES, default="default", help="tiny: for tests and smoke runs"
     )
-    parser.add_argument("--out", type=Path, metavar="DIR", help=out_help)
+    parser.add_argument("--out", type=output_folder, metavar="DIR", help=out_help)
     add_encoder_options(parser)
     parser.set_defaults(checks=[demos_exist])
 
@@ -264,13 +313,13 @@ def add_study_options(parser: argparse.ArgumentParser) -> None:
     add_policy_option(parser, "the rollouts")
     parser.add_argument(
         "--policy-dir",
-        type=Path,
+        type=existing_path,
         metavar="DIR",
         help="policy folder with --policy act (unset: artifacts/policy/<task>/<encoder>)",
     )
     parser.add_argument(
         "--monitor",
-        type=Path,
+        type=existing_path,
         metavar="DIR",
         help="monitor folder (unset: artifacts/monitor/<task>/<encoder>)",
     )

@@ -21,9 +21,13 @@ from lab.cli.options import (
     add_training_options,
     add_workers_option,
     alpha_allowed,
+    ensemble_coefficient,
+    existing_path,
+    intervention_list,
     latency,
     non_negative_float,
     non_negative_int,
+    output_folder,
     positive_int,
     scenario_name,
     task_name,
@@ -114,7 +118,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="seconds the monitor's verdict may take before the watchdog raises the alarm",
     )
     run.add_argument(
-        "--out", type=Path, metavar="DIR", help="run folder (unset: runs/<date>/<time>_...)"
+        "--out",
+        type=output_folder,
+        metavar="DIR",
+        help="run folder (unset: runs/<date>/<time>_...)",
     )
     run.add_argument("--json", action="store_true", help="print metrics.json, not a summary")
     add_encoder_options(run)
@@ -135,7 +142,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     demo.add_argument("--episodes", type=positive_int, default=50, help="episodes to keep")
     demo.add_argument(
         "--out",
-        type=Path,
+        type=output_folder,
         metavar="DIR",
         help="dataset folder, appended to when it exists (unset: data/demos/<task>_<failure>)",
     )
@@ -201,7 +208,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )
     policy.add_argument(
         "--init-from",
-        type=Path,
+        type=existing_path,
         metavar="CKPT",
         help="go on training this checkpoint (one training of the same size and encoder; its "
         "normalisation kept) for --steps more steps instead of starting afresh",
@@ -240,7 +247,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     )
     policy.add_argument(
         "--policy-dir",
-        type=Path,
+        type=existing_path,
         nargs="+",
         metavar="DIR",
         help="policy folder (unset: artifacts/policy/<task>/<encoder>); several act as one, "
@@ -248,12 +255,13 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     )
     policy.add_argument(
         "--out",
-        type=Path,
+        type=output_folder,
         metavar="DIR",
         help="folder for metrics.json and videos (unset: runs/eval/<task>/<date>/<time>)",
     )
     policy.add_argument(
         "--ensemble",
+        type=ensemble_coefficient,
         metavar="COEFF",
         help="temporal-ensembling coefficient, or 'none' to run chunks (unset: the checkpoint's)",
     )
@@ -330,6 +338,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     online.add_argument("--task", type=task_name, required=True, help="the task to run")
     online.add_argument(
         "--intervene",
+        type=intervention_list,
         default="pause,hold,retract,handoff",
         metavar="LIST",
         help="comma-separated interventions ('twin list' names them)",
@@ -375,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--steps", type=positive_int, default=60, metavar="N", help="control steps of 0.1 s"
     )
-    sim.add_argument("--out", type=Path, default=Path("runs/sim"), help="output folder")
+    sim.add_argument("--out", type=output_folder, default=Path("runs/sim"), help="output folder")
     _command(
         sub,
         "list",
