@@ -8,6 +8,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 
+def calibration_episodes_needed(alpha: float) -> int:
+    """The smallest N of calibration episodes for which alpha lies in [1/(N+1), 1)."""
+    return math.ceil(1.0 / alpha - 1.0 - 1e-12)
+
+
 def conformal_threshold(peak_scores: Sequence[float] | np.ndarray, alpha: float) -> float:
     """The ceil((N+1)(1-alpha))-th smallest of the N episode-peak scores.
 
@@ -20,7 +25,7 @@ def conformal_threshold(peak_scores: Sequence[float] | np.ndarray, alpha: float)
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     if n == 0 or alpha < 1.0 / (n + 1):
-        needed = math.ceil(1.0 / alpha - 1.0 - 1e-12)
+        needed = calibration_episodes_needed(alpha)
         raise ValueError(
             f"alpha = {alpha} needs at least N = {needed} calibration episodes (have {n}); "
             f"alpha must be in [1/(N+1), 1)"

@@ -12,9 +12,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
-import os
 import shutil
-from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -85,16 +83,6 @@ COVERING = {(f, INTERVENTIONS[k % len(INTERVENTIONS)]) for k, f in enumerate(FAU
 """Each fault once, each intervention at least once."""
 
 
-@contextlib.contextmanager
-def working_directory(path: Path) -> Iterator[None]:
-    before = Path.cwd()
-    os.chdir(path)
-    try:
-        yield
-    finally:
-        os.chdir(before)
-
-
 @pytest.fixture(scope="module")
 def monitored(tmp_path_factory: pytest.TempPathFactory, tiny_monitored: Path) -> Path:
     cwd = tmp_path_factory.mktemp("faults") / "work"
@@ -121,7 +109,7 @@ def run_with(monitored: Path, fault: str, intervention: str) -> dict:
         latency=latency,
         encoder="dinov2_tiny",
     )
-    with working_directory(monitored):
+    with contextlib.chdir(monitored):
         parts = build_parts(config)
         return run_episode(config, faulty(parts, fault), monitored / f"{fault}_{intervention}")
 

@@ -112,7 +112,7 @@ def eval_policy(args: argparse.Namespace) -> int:
     out = args.out or eval_dir(args.task)
     execution = None
     if args.ensemble is not None:
-        execution = (None if args.ensemble == "none" else float(args.ensemble), args.action_steps)
+        execution = (None if args.ensemble == "none" else args.ensemble, args.action_steps)
     spec = EvalSpec(args.task, folders, encoder.spec, execution, args.policy)
     metrics = eval_policy_run(
         spec, args.episodes, args.seed, out, encoder, workers=args.workers or default_workers()
@@ -235,14 +235,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def study_online(args: argparse.Namespace) -> int:
-    from intervene.interventions import intervention_kind
     from lab.studies.online import online_study
 
-    interventions = [name.strip() for name in args.intervene.split(",") if name.strip()]
-    for name in interventions:
-        intervention_kind(name)  # an unknown name lists the valid ones
     base = _run_config(args, scenario=f"{args.task}/nominal", latency=args.latency)
-    root = online_study(args.task, interventions, args.per_mode, args.nominal, base, args.workers)
+    root = online_study(args.task, args.intervene, args.per_mode, args.nominal, base, args.workers)
     print((root / "table.md").read_text())
     print(f"table.md, table.csv and ttd.png in {root}")
     return 0

@@ -124,10 +124,12 @@ def alpha_allowed(option: str) -> Check:
     threshold needs alpha in [1/(N+1), 1)."""
 
     def check(args: argparse.Namespace) -> str | None:
+        from monitor.calibration import calibration_episodes_needed
+
         n = getattr(args, option.lstrip("-").replace("-", "_"))
         if args.alpha >= 1.0 / (n + 1):
             return None
-        needed = math.ceil(1.0 / args.alpha - 1.0 - 1e-12)
+        needed = calibration_episodes_needed(args.alpha)
         return (
             f"--alpha {args.alpha} needs at least {needed} calibration episodes ({option} {n}): "
             "alpha must lie in [1/(N+1), 1)"
@@ -171,28 +173,27 @@ def output_folder(text: str) -> Path:
     return path
 
 
-def intervention_list(text: str) -> str:
-    """Comma-separated registered interventions (`twin study online --intervene`)."""
+def intervention_list(text: str) -> list[str]:
+    """Comma-separated registered interventions (`twin study online --intervene`): their names."""
     names = [name.strip() for name in text.split(",") if name.strip()]
     unknown = [name for name in names if name not in INTERVENTION_CHOICES]
     if unknown or not names:
         valid = ", ".join(INTERVENTION_CHOICES)
         wrong = ", ".join(unknown) if unknown else repr(text)
         raise argparse.ArgumentTypeError(f"unknown intervention(s) {wrong}; valid: {valid}")
-    return text
+    return names
 
 
-def ensemble_coefficient(text: str) -> str:
+def ensemble_coefficient(text: str) -> float | str:
     """ACT's temporal-ensembling coefficient (a finite number >= 0) or `none`."""
     if text == "none":
         return text
     try:
-        non_negative_float(text)
+        return non_negative_float(text)
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
             f"expected a finite number >= 0 or 'none', got {text!r}"
         ) from None
-    return text
 
 
 def positive_int(text: str) -> int:

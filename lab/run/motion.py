@@ -73,10 +73,7 @@ def rest_index(velocity: np.ndarray) -> int | None:
 
 def at_rest(log: MotionLog) -> bool:
     """Whether every joint has been below `REST_SPEED` for the last `REST_STEPS` physics steps."""
-    if len(log) < REST_STEPS:
-        return False
-    recent = np.abs(np.array(log.velocity[-REST_STEPS:]))
-    return bool(np.all(recent < REST_SPEED))
+    return len(log) >= REST_STEPS and rest_index(np.array(log.velocity[-REST_STEPS:])) == 0
 
 
 def _peak(values: np.ndarray, limits: np.ndarray) -> float:
