@@ -4,19 +4,22 @@ and with several simulator processes.
     .venv/bin/python benchmarks/recording_speed.py --task ring_over_post --episodes 8
 
 Records the same seeds into a fresh temporary dataset per worker count and prints a markdown
-table: seconds in all, seconds per kept episode, and the speed-up over one process.
+table: seconds in all, seconds per kept episode, the speed-up over one process, and the median
+seconds of an episode's commit (`Recorder.commit`: its parquet files closed, the sidecar written),
+the price of a recording that a kill cannot break.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 from machine import describe
 
-from lab.data.recording import record
+from lab.data.recording import Recorder, record
 from lab.pool import default_workers
 
 
@@ -29,10 +32,20 @@ def main() -> None:
     )
     args = parser.parse_args()
     print(f"{describe()}; task {args.task}")
-    print("| processes | episodes | seconds | s / episode | speed-up |")
-    print("|---|---|---|---|---|")
+    print("| processes | episodes | seconds | s / episode | speed-up | commit s |")
+    print("|---|---|---|---|---|---|")
+    commits: list[float] = []
+    commit = Recorder.commit
+
+    def timed_commit(recorder: Recorder, seed: int) -> None:
+        start = time.perf_counter()
+        commit(recorder, seed)
+        commits.append(time.perf_counter() - start)
+
+    Recorder.commit = timed_commit  # type: ignore[method-assign,assignment]
     base = None
     for workers in args.workers:
+        commits.clear()
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
             result = record(
@@ -43,7 +56,7 @@ def main() -> None:
         base = base or per_episode
         print(
             f"| {workers} | {result.kept} | {seconds:.1f} | {per_episode:.2f} | "
-            f"{base / per_episode:.2f}x |"
+            f"{base / per_episode:.2f}x | {statistics.median(commits):.3f} |"
         )
 
 

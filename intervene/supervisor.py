@@ -3,10 +3,11 @@
     NOMINAL --alarm or watchdog--> ALARM --intervention--> INTERVENING
         --> PAUSED | RETRACTED | HANDED_OFF
 
-The interventions are registered in `intervene.interventions`. With `none` the alarm is recorded
-and the policy keeps control (the state stays ALARM). Every transition is logged with its control
-step and reason. The watchdog turns a failing component (an exception, a NaN output, or a step
-slower than its latency budget) into an alarm.
+The interventions are registered in `intervene.interventions`. With `none` the monitor's alarm is
+recorded and the policy keeps control (the state stays ALARM). Every transition is logged with its
+control step and reason. The watchdog turns a failing component (an exception, a NaN output, or a
+step slower than its latency budget) into an alarm, which under `none` engages
+`WATCHDOG_FALLBACK`: a component that failed or fell behind never keeps the arm.
 """
 
 from __future__ import annotations
@@ -50,6 +51,12 @@ class Transition:
     reason: str
 
 
+WATCHDOG = "watchdog: "
+"""How every watchdog alarm's reason begins."""
+WATCHDOG_FALLBACK = "pause"
+"""The intervention a watchdog alarm engages when the run's is `none`."""
+
+
 class WatchdogFault(RuntimeError):
     """A supervised component failed; the message says which and how."""
 
@@ -83,13 +90,15 @@ class Supervisor:
             return
         self.alarm_step, self.alarm_reason = step, reason
         self._go(step, Mode.ALARM, reason)
+        if self.kind.motion is None and reason.startswith(WATCHDOG):
+            self.kind = intervention_kind(WATCHDOG_FALLBACK)
         if self.kind.motion is not None:
-            self._go(step, Mode.INTERVENING, f"{self.intervention} engaged")
+            self._go(step, Mode.INTERVENING, f"{self.kind.name} engaged")
 
     def finished(self, step: int) -> None:
         """The intervention's motion is over: enter its final state."""
         if self.mode is Mode.INTERVENING and self.kind.final is not None:
-            self._go(step, Mode(self.kind.final), f"{self.intervention} complete")
+            self._go(step, Mode(self.kind.final), f"{self.kind.name} complete")
 
     @property
     def policy_in_control(self) -> bool:
@@ -102,16 +111,16 @@ class Supervisor:
         try:
             result = call()
         except Exception as error:  # noqa: BLE001  (any failure of a supervised part pauses)
-            self.report(step, True, f"watchdog: {name} raised {type(error).__name__}: {error}")
+            self.report(step, True, f"{WATCHDOG}{name} raised {type(error).__name__}: {error}")
             return None
         elapsed = time.perf_counter() - start
         if not _finite(result):
-            self.report(step, True, f"watchdog: {name} returned a non-finite value")
+            self.report(step, True, f"{WATCHDOG}{name} returned a non-finite value")
             return None
         if elapsed > self.latency_budget:
             budget = self.latency_budget * 1e3
             self.report(
-                step, True, f"watchdog: {name} took {elapsed * 1e3:.0f} ms > {budget:.0f} ms"
+                step, True, f"{WATCHDOG}{name} took {elapsed * 1e3:.0f} ms > {budget:.0f} ms"
             )
             return None
         return result

@@ -21,6 +21,14 @@ class MonitorCheckpointError(ValueError):
     """A monitor folder that is missing, corrupt or made for another encoder."""
 
 
+RETRAIN = "delete it to train it again (`twin train monitor`; `twin run` builds what is missing)"
+
+
+def _first_line(error: BaseException) -> str:
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0][:160]}" if lines else type(error).__name__
+
+
 def _modules(models: MonitorModels) -> dict[str, object]:
     out: dict[str, object] = {"world_model": models.world_model, "logpzo": models.logpzo}
     out.update({f"vae.{v}": m for v, m in models.vaes.items()})
@@ -57,21 +65,28 @@ def load_models(directory: Path, encoder: str) -> MonitorModels:
         raise MonitorCheckpointError(f"{directory} is not a monitor checkpoint (no {CONFIG})")
     try:
         config = json.loads((directory / CONFIG).read_text())
-    except json.JSONDecodeError as error:
-        raise MonitorCheckpointError(f"{directory / CONFIG} is corrupt: {error}") from None
+    except ValueError as error:  # not JSON, or not text at all
+        raise MonitorCheckpointError(
+            f"{directory / CONFIG} is corrupt ({_first_line(error)}); {RETRAIN}"
+        ) from None
     if config.get("encoder") != encoder:
         raise MonitorCheckpointError(
             f"monitor {directory} was made with encoder {config.get('encoder')}, but the encoder "
             f"now is {encoder}; use the same encoder weights or retrain"
         )
-    wm = _config(WorldModelConfig, config["world_model"])
-    models = MonitorModels(
-        vaes={v: FeatureVAE(_config(VAEConfig, config["vae"])) for v in wm.views},
-        world_model=FlowWorldModel(wm),
-        logpzo=FlowWorldModel(_config(WorldModelConfig, config["logpzo"])),
-        rnd={v: RND(_config(RNDConfig, config["rnd"])) for v in wm.views},
-        encoder=encoder,
-    )
+    try:
+        wm = _config(WorldModelConfig, config["world_model"])
+        models = MonitorModels(
+            vaes={v: FeatureVAE(_config(VAEConfig, config["vae"])) for v in wm.views},
+            world_model=FlowWorldModel(wm),
+            logpzo=FlowWorldModel(_config(WorldModelConfig, config["logpzo"])),
+            rnd={v: RND(_config(RNDConfig, config["rnd"])) for v in wm.views},
+            encoder=encoder,
+        )
+    except (KeyError, TypeError, ValueError) as error:
+        raise MonitorCheckpointError(
+            f"{directory / CONFIG} does not describe a monitor ({_first_line(error)}); {RETRAIN}"
+        ) from None
     try:
         tensors = load_file(str(directory / WEIGHTS))
         for prefix, module in _modules(models).items():
@@ -80,5 +95,7 @@ def load_models(directory: Path, encoder: str) -> MonitorModels:
             }
             module.load_state_dict(state, strict=True)  # type: ignore[attr-defined]
     except Exception as error:  # noqa: BLE001  (safetensors and torch raise many kinds)
-        raise MonitorCheckpointError(f"cannot load monitor {directory}: {error}") from None
+        raise MonitorCheckpointError(
+            f"cannot load monitor {directory} ({_first_line(error)}); {RETRAIN}"
+        ) from None
     return models.eval()

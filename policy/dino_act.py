@@ -176,6 +176,14 @@ class CheckpointError(ValueError):
     """A policy checkpoint that is missing, corrupt or made for another encoder."""
 
 
+RETRAIN = "delete it to train it again (`twin train policy`; `twin run` builds what is missing)"
+
+
+def _first_line(error: BaseException) -> str:
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0][:160]}" if lines else type(error).__name__
+
+
 @dataclass
 class LoadedPolicy:
     """A trained policy with lerobot's processors and what it was trained on."""
@@ -309,8 +317,8 @@ def ensemble_members(directory: Path) -> list[Path]:
         return [Path(directory)]
     try:
         names = json.loads(meta_path.read_text())["members"]
-    except (json.JSONDecodeError, KeyError, TypeError) as error:
-        raise CheckpointError(f"{meta_path} is corrupt: {error!r}") from None
+    except (ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(f"{meta_path} is corrupt ({_first_line(error)}); {RETRAIN}") from None
     return [Path(directory) / str(name) for name in names]
 
 
@@ -348,8 +356,8 @@ def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
         raise CheckpointError(f"{directory} is not a dvrk-twin policy checkpoint (no {TWIN_META})")
     try:
         meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as error:
-        raise CheckpointError(f"{meta_path} is corrupt: {error}") from None
+    except ValueError as error:  # not JSON, or not text at all
+        raise CheckpointError(f"{meta_path} is corrupt ({_first_line(error)}); {RETRAIN}") from None
     check_identity(meta.get("encoder", "?"), encoder_identity, f"policy checkpoint {directory}")
     try:
         with _temporary_files_removed():
@@ -367,7 +375,9 @@ def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
             to_output=transition_to_policy_action,
         )
     except Exception as error:  # noqa: BLE001  (lerobot/safetensors raise many kinds)
-        raise CheckpointError(f"cannot load policy checkpoint {directory}: {error}") from None
+        raise CheckpointError(
+            f"cannot load policy checkpoint {directory} ({_first_line(error)}); {RETRAIN}"
+        ) from None
     policy.eval()
     return LoadedPolicy(policy, preprocessor, postprocessor, meta)
 

@@ -1,7 +1,8 @@
 """Faults in the loop: every fault the supervisor watches (the policy raises or returns NaN, the
 monitor raises or returns NaN, the monitor's verdict comes later than its budget) crossed with
-every intervention that stops the arm. Each run ends with the arm brought to rest by the
-intervention, the watchdog's reason in `metrics.json`, and no non-finite command at the arm.
+every intervention, `none` included (a watchdog alarm then engages the pause). Each run ends with
+the arm brought to rest by the intervention, the watchdog's reason in `metrics.json`, and no
+non-finite command at the arm.
 
 The faults are injected by wrapping the real expert driver and the real tiny monitor (the code
 under test is the supervised loop around them). A covering subset runs by default (each fault
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from intervene.supervisor import WATCHDOG_FALLBACK
 from lab.episode import Driver, Frame
 from lab.run.config import RunConfig, RunParts, build_parts
 from lab.run.supervised import run_episode
@@ -78,7 +80,8 @@ FAULTS = {
     "monitor returns NaN": "watchdog: monitor returned a non-finite value",
     "monitor late": "watchdog: monitor verdict after 200 ms > 100 ms",
 }
-INTERVENTIONS = ("pause", "hold", "retract", "handoff")
+INTERVENTIONS = ("pause", "hold", "retract", "handoff", "none")
+"""Every intervention; under `none` a watchdog alarm engages `WATCHDOG_FALLBACK` (pause)."""
 COVERING = {(f, INTERVENTIONS[k % len(INTERVENTIONS)]) for k, f in enumerate(FAULTS)}
 """Each fault once, each intervention at least once."""
 
@@ -129,6 +132,7 @@ def check_stopped(metrics: dict, fault: str, intervention: str) -> None:
     if intervention != "hold":  # hold is not jerk-limited: its setpoint stops at once
         assert stop["commanded_within_limits"], stop
     final = {"pause": "paused", "hold": "paused", "retract": "retracted", "handoff": "handed_off"}
+    final["none"] = final[WATCHDOG_FALLBACK]
     assert metrics["final_mode"] == final[intervention]
     assert metrics["goals_clipped_to_joint_limits"] == 0
 

@@ -48,6 +48,9 @@ class EncoderWeightsError(ValueError):
     """A weights file that cannot be loaded into the encoder; the message says why."""
 
 
+GIVE_WEIGHTS = "give the encoder's own weights (timm or torch-hub layout, safetensors or .pt)"
+
+
 @dataclass(frozen=True)
 class EncoderSpec:
     """How to build one registered encoder."""
@@ -154,13 +157,13 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         # one line of our own: torch's message advises weights_only=False, which we never use
         raise EncoderWeightsError(
             f"cannot read encoder weights {path}: not a readable safetensors or PyTorch state "
-            f"dict ({type(error).__name__}); pickled code is never loaded"
+            f"dict ({type(error).__name__}); pickled code is never loaded; {GIVE_WEIGHTS}"
         ) from None
     for key in ("model", "state_dict", "teacher"):
         if isinstance(state, dict) and key in state and isinstance(state[key], dict):
             state = state[key]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise EncoderWeightsError(f"{path} does not hold a state dict of tensors")
+        raise EncoderWeightsError(f"{path} does not hold a state dict of tensors; {GIVE_WEIGHTS}")
     return state
 
 
@@ -174,12 +177,15 @@ def load_weights(model: VisionTransformer, path: Path) -> None:
     if missing or unexpected:
         raise EncoderWeightsError(
             f"{path} does not match the encoder: {len(missing)} keys missing {missing[:3]}, "
-            f"{len(unexpected)} unexpected {unexpected[:3]}"
+            f"{len(unexpected)} unexpected {unexpected[:3]}; {GIVE_WEIGHTS}"
         )
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as error:
-        raise EncoderWeightsError(f"{path} does not match the encoder: {error}") from None
+        first = str(error).strip().splitlines()[0]
+        raise EncoderWeightsError(
+            f"{path} does not match the encoder ({first}); {GIVE_WEIGHTS}"
+        ) from None
 
 
 def _hub_weights(repo: str) -> Path | None:

@@ -15,13 +15,19 @@ twin study online --task ring_over_post --intervene pause,retract,handoff
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
 from lab.cli.parser import build_parser
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _interrupt)  # a `kill` or a scheduler stops it as Ctrl-C does
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int] | None = getattr(args, "handler", None)
@@ -34,10 +40,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return handler(args)
     except (OSError, ValueError, RuntimeError) as error:
-        print(f"twin: error: {error}", file=sys.stderr)
+        message = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())
+        print(f"twin: error: {message or type(error).__name__}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("twin: interrupted", file=sys.stderr)
+        print(
+            "twin: interrupted; what was finished is kept: run it again to go on", file=sys.stderr
+        )
         return 130
 
 

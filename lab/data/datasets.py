@@ -7,19 +7,22 @@ from pathlib import Path
 import numpy as np
 
 from lab.data.features import encode_dataset
-from lab.data.recording import SIDECAR, record, recording_meta
+from lab.data.recording import SIDECAR, record, recording_meta, restore
 from lab.durations import SECONDS_PER_DEMONSTRATION
 from lab.pool import default_workers
+from lab.stored import reading
 from policy.train import Demonstrations
 from twin.encoder import Encoder
 
 
 def open_dataset(root: Path):  # type: ignore[no-untyped-def]
-    """The LeRobotDataset recorded at `root` (offline, from its folder)."""
+    """The LeRobotDataset recorded at `root` (offline, from its folder), put back to its last
+    finished episode first if a recording into it was killed (`restore`)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    meta = recording_meta(root)
-    return LeRobotDataset(meta["repo_id"], root=root)
+    meta = restore(Path(root))
+    with reading(Path(root), f"delete {root} to record it again"):
+        return LeRobotDataset(meta["repo_id"], root=root)
 
 
 def ensure_demos(task: str, root: Path, episodes: int, action_noise: float = 0.0) -> int:

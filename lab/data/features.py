@@ -8,7 +8,6 @@ encoder identity is never used. Episodes appended to the dataset later are encod
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from tqdm import tqdm
 from lab.data.recording import SIDECAR, recording_meta
 from lab.durations import SECONDS_PER_FRAME, rough_minutes
 from lab.paths import feature_cache_dir
+from lab.stored import StoredFileError, read_json, reading, write_json
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder, check_identity
 
@@ -48,13 +48,27 @@ def _cache_meta(dataset_root: Path, identity: str) -> dict | None:
     meta_path = feature_cache_dir(dataset_root, identity) / "meta.json"
     if not meta_path.exists():
         return None
-    meta = json.loads(meta_path.read_text())
+    meta = read_json(meta_path, _REMEDY.format(meta_path.parent), ("identity", "num_frames"))
     check_identity(meta["identity"], identity, f"feature cache {meta_path.parent}")
     return meta
 
 
-def _open(root: Path) -> dict[str, np.ndarray]:
-    return {name: np.load(root / f"{name}.npy", mmap_mode="r") for name in CAMERA_NAMES}
+_REMEDY = "delete {} to encode the frames again"
+
+
+def _open(root: Path, frames: int) -> dict[str, np.ndarray]:
+    """The cache's arrays `{view: (N, H, W, C)}`, refused when one is unreadable or holds fewer
+    than `frames`."""
+    views = {}
+    for name in CAMERA_NAMES:
+        with reading(root / f"{name}.npy", _REMEDY.format(root)):
+            views[name] = np.load(root / f"{name}.npy", mmap_mode="r")
+        if views[name].shape[0] < frames:
+            raise StoredFileError(
+                f"{root / name}.npy holds {views[name].shape[0]} frames, fewer than the "
+                f"{frames} of its meta.json; {_REMEDY.format(root)}"
+            )
+    return views
 
 
 def _reusable_frames(meta: dict | None, seeds: list[int] | None, num_frames: int) -> int:
@@ -76,7 +90,7 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
     root = feature_cache_dir(root_dataset, encoder.identity)
     meta = _cache_meta(root_dataset, encoder.identity)
     if meta is not None and meta["num_frames"] == n:
-        return FeatureCache(root, encoder.identity, _open(root))
+        return FeatureCache(root, encoder.identity, _open(root, n))
     root.mkdir(parents=True, exist_ok=True)
     seeds = _recorded_seeds(root_dataset)
     reuse = _reusable_frames(meta, seeds, n)
@@ -86,7 +100,7 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
         for name in CAMERA_NAMES
     }
     if reuse:
-        for name, old in _open(root).items():
+        for name, old in _open(root, meta["num_frames"]).items():  # type: ignore[index]
             arrays[name][:reuse] = old[:reuse]
     table = dataset.hf_dataset
     batches = range(reuse, n, batch_size)
@@ -109,5 +123,5 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
         array.flush()
         (root / f"{name}.partial.npy").replace(root / f"{name}.npy")
     meta = {"identity": encoder.identity, "num_frames": n, "seeds": seeds}
-    (root / "meta.json").write_text(json.dumps(meta))
-    return FeatureCache(root, encoder.identity, _open(root))
+    write_json(root / "meta.json", meta)
+    return FeatureCache(root, encoder.identity, _open(root, n))

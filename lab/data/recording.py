@@ -5,17 +5,20 @@ state (6 joints + jaw), the 7-D joint-target action, the task string, and the pe
 studies need: the episode's `seed`, `failure_onset` (control step, -1 for none), whether the
 failure is `failure_active` at that frame, and the episode's final `success`.
 
-Episodes are buffered in memory and written whole when they end, so an interruption loses at most
-the episodes in progress; `twin_recording.json` beside the dataset lists the seeds recorded so far,
-and recording into an existing folder appends. With `workers > 1` the episodes are rolled out by
-that many processes (one simulator each) and written in seed order by this one, so the dataset is
-the same as a one-process recording of the same seeds.
+Episodes are buffered in memory and written whole when they end, each then made durable (its
+parquet files closed, so complete) and committed in `twin_recording.json` beside the dataset: the
+seeds recorded so far and the dataset's files and texts after the last finished episode. So a
+recording killed at any moment (SIGKILL included) loses at most the episode in progress: the next
+open puts the folder back to its last commit (`restore`), and recording into an existing folder
+appends. With `workers > 1` the episodes are rolled out by that many processes (one simulator
+each) and written in seed order by this one, so the dataset is the same as a one-process recording
+of the same seeds.
 """
 
 from __future__ import annotations
 
-import json
 import logging
+import shutil
 from dataclasses import dataclass
 from itertools import count, islice
 from pathlib import Path
@@ -27,6 +30,7 @@ from tqdm import tqdm
 from lab.defaults import RECORDING_ATTEMPTS
 from lab.episode import Driver, ExpertDriver, FrameKeeper, rollout
 from lab.pool import map_items
+from lab.stored import read_json, write_json
 from scenarios.action_noise import ActionNoise
 from scenarios.scenario import ARM_COMMAND, Scenario
 from twin.constants import (
@@ -100,10 +104,12 @@ class Recorder:
         self.root = Path(root)
         self.scenario_name, self.instruction = scenario_name, instruction
         sidecar = self.root / SIDECAR
+        if sidecar.exists() and not recording_meta(self.root)["seeds"]:
+            shutil.rmtree(self.root)  # ours, and not one episode finished: start it afresh
         if (self.root / "meta" / "info.json").exists():
             if not sidecar.exists():
                 raise ValueError(f"{self.root} holds a dataset that dvrk-twin did not record")
-            self.meta = recording_meta(self.root)
+            self.meta = restore(self.root)
             if self.meta["task"] != instruction:
                 raise ValueError(
                     f"{self.root} holds episodes of {self.meta['scenario']!r}; cannot append "
@@ -138,14 +144,18 @@ class Recorder:
                 root=self.root,
                 robot_type="dvrk_psm",
                 use_videos=False,
+                metadata_buffer_size=1,
             )
             self._write_sidecar()
+        # every episode in files of its own, so that closing them completes it (`commit`)
+        self.dataset.meta.update_chunk_settings(data_files_size_in_mb=ONE_EPISODE_PER_FILE)
 
     @property
     def seeds(self) -> list[int]:
         return list(self.meta["seeds"])
 
     def add(self, episode: Episode) -> None:
+        """Write `episode` and commit it (see the module docstring)."""
         onset = -1 if episode.failure_onset is None else episode.failure_onset
         success = int(episode.flags["success"])
         for step, (observation, action) in enumerate(episode.frames):
@@ -161,12 +171,20 @@ class Recorder:
             }
             self.dataset.add_frame(frame)
         self.dataset.save_episode()
-        self.meta["seeds"].append(episode.seed)
+        self.commit(episode.seed)
+
+    def commit(self, seed: int) -> None:
+        """Make the episode just saved durable (its parquet files closed, so complete; the next
+        episode opens new ones) and record it, with the dataset's files and texts, in the
+        sidecar."""
+        self.dataset.writer.close_writer()  # the episode's frames
+        self.dataset.meta._close_writer()  # its row of episode metadata (lerobot 0.6.1)
+        self.meta["seeds"].append(seed)
+        self.meta["committed"] = _snapshot(self.root)
         self._write_sidecar()
 
     def _write_sidecar(self) -> None:
-        (self.root / SIDECAR).parent.mkdir(parents=True, exist_ok=True)
-        (self.root / SIDECAR).write_text(json.dumps(self.meta, indent=2))
+        write_json(self.root / SIDECAR, self.meta)
 
     def close(self) -> None:
         if self.dataset.has_pending_frames():
@@ -174,9 +192,53 @@ class Recorder:
         self.dataset.finalize()
 
 
+ONE_EPISODE_PER_FILE = 1e-6
+"""lerobot's `data_files_size_in_mb` for a recording: below any episode's size, so that lerobot
+starts new data and metadata files for every episode (a closed parquet file cannot grow)."""
+DATASET_FOLDERS = ("data", "meta")
+"""The folders lerobot writes a dataset into (the feature cache beside them is not its)."""
+REWRITTEN = ("meta/info.json", "meta/stats.json")
+"""The dataset's files that lerobot rewrites in place at every episode; all others are new files."""
+
+
+def _snapshot(root: Path) -> dict:
+    """What a commit records: the dataset's files and the texts of those rewritten in place."""
+    files = sorted(
+        str(path.relative_to(root))
+        for folder in DATASET_FOLDERS
+        for path in (root / folder).rglob("*")
+        if path.is_file()
+    )
+    return {"files": files, "texts": {name: (root / name).read_text() for name in REWRITTEN}}
+
+
+def restore(root: Path) -> dict:
+    """Put the recording at `root` back to its last commit, and return its sidecar: the files of
+    an episode killed before its commit are removed, the texts rewritten in place restored."""
+    meta = recording_meta(root)
+    committed = meta.get("committed")
+    if committed is None:  # recorded before commits were (2026-12-18): kept as it is
+        return meta
+    now = set(_snapshot(root)["files"]) if (root / REWRITTEN[0]).exists() else set()
+    lost = sorted(set(committed["files"]) - now - set(REWRITTEN))
+    if lost:
+        raise ValueError(
+            f"{root} is damaged: {lost[0]} of its last finished episode is missing; delete the "
+            "folder to record it again"
+        )
+    for name in sorted(now - set(committed["files"])):
+        (root / name).unlink()
+    for name, text in committed["texts"].items():
+        path = root / name
+        if not path.exists() or path.read_text() != text:
+            path.write_text(text)
+    return meta
+
+
 def recording_meta(root: Path) -> dict:
-    """The sidecar (`SIDECAR`) of the recording at `root`: repo id, scenario, task, noise, seeds."""
-    return json.loads((Path(root) / SIDECAR).read_text())
+    """The sidecar (`SIDECAR`) of the recording at `root`: repo id, scenario, task, noise, seeds
+    and the last commit."""
+    return read_json(Path(root) / SIDECAR, f"delete {root} to record it again", ("seeds",))
 
 
 def recorded_action_noise(meta: dict) -> float:

@@ -3,7 +3,6 @@ loaded parts it runs with (`RunParts`), built on first use (`lab.train.build`)."
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +71,8 @@ class RunParts:
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (`lab.train.build`)."""
+    from lab.stored import read_json
+    from lab.studies.calibration import RECALIBRATE
     from lab.studies.setup import check_current
     from lab.train.build import build_missing
     from monitor.artifacts import load_models
@@ -85,7 +86,7 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     policy = load_policies([built.policy_dir], encoder.identity) if acting else None
     models = load_models(built.monitor_dir, encoder.identity)
     check_current(policy, built.policy_dir if policy else None, built.monitor_dir)
-    calibration = json.loads(built.thresholds.read_text())
+    calibration = read_json(built.thresholds, RECALIBRATE, ("thresholds", "scales"))
     scales = calibration["scales"][config.scorer]
     monitor = OnlineMonitor(
         models, [config.scorer], solver=SolverConfig(), scales={config.scorer: scales}

@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from intervene.interventions import intervention_kind
 from intervene.supervisor import Mode
 from lab.run.motion import derivative, stop_metrics
+from lab.stored import write_json
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, CONTROL_PERIOD, PHYSICS_HZ
@@ -53,7 +53,7 @@ def metrics_of(
 
     assert scenario.world is not None
     supervisor, record = driver.supervisor, driver.record
-    kind = intervention_kind(config.intervene)
+    kind = supervisor.kind  # what acted: the run's intervention, or the watchdog's fallback
     onset = scenario.failure_onset
     alarm = supervisor.alarm_step
     delivered = None if record.delivery is None else record.delivery / PHYSICS_HZ
@@ -165,7 +165,8 @@ def _mark_rest(frames: list[np.ndarray], rest_step: int | None) -> list[np.ndarr
 
 
 def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> None:  # type: ignore[no-untyped-def]
-    """The run folder: `config.json`, `metrics.json`, `scores.csv`, `episode.mp4`, `scores.png`."""
+    """The run folder: `config.json`, `scores.csv`, `episode.mp4`, `scores.png`, and last
+    `metrics.json` (an online study takes a folder with it for a finished episode)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
         json.dumps(
@@ -173,7 +174,6 @@ def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> 
             indent=2,
         )
     )
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     with (out / "scores.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(record.rows[0]))
         writer.writeheader()
@@ -183,6 +183,7 @@ def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> 
     rest_step = None if rest_s is None else int(rest_s / CONTROL_PERIOD)
     write_mp4(out / "episode.mp4", _mark_rest(record.frames, rest_step), fps=1.0 / CONTROL_PERIOD)
     _plot(out / "scores.png", config, parts, metrics, record, limits, shown, rest_s)
+    write_json(out / "metrics.json", metrics)  # last: a folder with it is a finished run
 
 
 def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None:  # type: ignore[no-untyped-def]

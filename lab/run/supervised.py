@@ -25,8 +25,8 @@ import numpy as np
 
 from intervene.controllers import Intervention, JointLimits, JointSample
 from intervene.handoff import Operator, make_operator
-from intervene.interventions import MotionSettings, intervention_kind
-from intervene.supervisor import Mode, Supervisor
+from intervene.interventions import MotionSettings
+from intervene.supervisor import WATCHDOG, Mode, Supervisor
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
@@ -121,7 +121,6 @@ class SupervisedDriver(Driver):
     def __init__(self, config: RunConfig, parts: RunParts, view_limits: dict[str, float]) -> None:
         self.config, self.parts, self.view_limits = config, parts, view_limits
         self.shown = (*CAMERA_NAMES, JOINT_VIEW) if parts.monitor.scales else CAMERA_NAMES
-        self.kind = intervention_kind(config.intervene)
 
     def reset(self, scenario: Scenario) -> None:
         assert scenario.world is not None
@@ -172,9 +171,10 @@ class SupervisedDriver(Driver):
 
     def _takeover(self) -> InterventionTick:
         if self.intervention is None:
-            assert self.kind.motion is not None, f"{self.kind.name} has no motion"
+            kind = self.supervisor.kind  # the run's, or the watchdog's fallback under none
+            assert kind.motion is not None, f"{kind.name} has no motion"
             settings = MotionSettings(self.config.retract_distance)
-            motion = self.kind.motion(PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
+            motion = kind.motion(PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
             self.intervention = InterventionTick(self.psm, motion)
         self.ticked = True
         return self.intervention
@@ -254,7 +254,7 @@ class SupervisedDriver(Driver):
         start = frame.step * SUBSTEPS
         if budget is not None and self.latency > budget:
             late, allowed = self.latency * 1e3, budget * 1e3
-            reason = f"watchdog: monitor verdict after {late:.0f} ms > {allowed:.0f} ms"
+            reason = f"{WATCHDOG}monitor verdict after {late:.0f} ms > {allowed:.0f} ms"
             self.pending.append(Verdict(frame.step, start + physics_steps(budget), reason))
         elif failure:
             self.pending.append(
@@ -275,11 +275,11 @@ class SupervisedDriver(Driver):
         try:
             result = self.parts.monitor.update(latents, self.action)
         except Exception as error:  # noqa: BLE001  (any failure of the monitor stops the arm)
-            failure.append(f"watchdog: monitor raised {type(error).__name__}: {error}")
+            failure.append(f"{WATCHDOG}monitor raised {type(error).__name__}: {error}")
             return None
         values = [v for by_view in result.scores.values() for v in by_view.values()]
         if any(v is not None and not math.isfinite(v) for v in values):
-            failure.append("watchdog: monitor returned a non-finite value")
+            failure.append(f"{WATCHDOG}monitor returned a non-finite value")
             return None
         return result
 

@@ -3,7 +3,6 @@ retrained per variant on the same demonstrations, the study's stored rollouts re
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -12,10 +11,11 @@ import torch
 from tqdm import tqdm
 
 from lab.defaults import ALPHA
+from lab.stored import read_json
 from lab.studies.calibration import monitor_demo_latents
 from lab.studies.offline import StudyRollouts
 from lab.studies.rollouts import Rollout
-from lab.studies.setup import StudySetup
+from lab.studies.setup import RETRAIN_MONITOR, StudySetup
 from lab.tables import write_tables
 from monitor.calibration import conformal_threshold
 from monitor.scoring import MonitorModels, SolverConfig, batch_scores, make_scorer
@@ -69,7 +69,7 @@ def ablation_run(
         else [replace(base, horizon=k) for k in (1, 2, 3, 4)]
     )
     train = train or MonitorTrainConfig()
-    trained_as = json.loads((setup.monitor_dir / "monitor.json").read_text())["train"]
+    trained_as = read_json(setup.monitor_dir / "monitor.json", RETRAIN_MONITOR, ("train",))["train"]
     header = ["variant", "world model", "FDR fixed", "FDR wrist", "FAR fixed", "FAR wrist"]
     everything = (*cal, *held, *failed)
     rows = []

@@ -18,6 +18,7 @@ from lab.data.datasets import demo_actions, open_dataset
 from lab.data.features import encode_dataset
 from lab.defaults import ALPHA, CALIBRATION_SEEDS, SCALE_DEMOS, SUCCESS_ATTEMPTS
 from lab.paths import file_digest, rollout_key, thresholds_path
+from lab.stored import read_json, write_json
 from lab.studies.rollouts import Rollout
 from lab.studies.setup import StudySetup
 from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
@@ -28,6 +29,9 @@ from twin.constants import CAMERA_NAMES
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
 """The views a threshold is calibrated for: each camera and both together."""
 SCALE_STATISTIC = "median episode peak"
+
+
+RECALIBRATE = "delete it to calibrate again (`twin calibrate`; `twin run` does it on first use)"
 
 
 def thresholds_from(calibration: list[Rollout], alpha: float) -> dict[str, dict[str, float]]:
@@ -71,7 +75,7 @@ def score_scales(setup: StudySetup, demos: int = SCALE_DEMOS) -> dict[str, dict[
     path = setup.monitor_dir / "score_scales.json"
     digest = file_digest(setup.monitor_dir / MONITOR_WEIGHTS)
     if path.exists():
-        stored = json.loads(path.read_text())
+        stored = read_json(path, "delete it to compute the scales again")
         wanted = {"monitor": digest, "first_demonstrations": demos, "statistic": SCALE_STATISTIC}
         if all(stored.get(k) == x for k, x in wanted.items()):
             return stored["scales"]
@@ -102,7 +106,7 @@ def score_scales(setup: StudySetup, demos: int = SCALE_DEMOS) -> dict[str, dict[
         "episodes_scored": len(chosen),
         "scales": scales,
     }
-    path.write_text(json.dumps(record, indent=2))
+    write_json(path, record)
     return scales
 
 
@@ -112,13 +116,14 @@ def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> 
     the calibration makes its thresholds meaningless."""
     if not path.exists():
         return "none calibrated yet"
-    calibrated = json.loads(path.read_text()).get("rollouts")
+    stored = read_json(path, RECALIBRATE)
+    calibrated = stored.get("rollouts")
     if calibrated is None:
         return f"{path} does not say which rollouts it was calibrated on"
     current = rollout_key(policy_dir, monitor_dir)
     if calibrated != current:
         return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
-    if "scales" not in json.loads(path.read_text()):
+    if "scales" not in stored:
         return f"{path} has no threshold for both views together (calibrated before they had one)"
     return None
 
@@ -142,5 +147,5 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
         "thresholds": thresholds_from(calibration, alpha),
         "scales": setup.scales,
     }
-    out.write_text(json.dumps(record, indent=2))
+    write_json(out, record)
     return out

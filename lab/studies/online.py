@@ -10,7 +10,6 @@ thread, so that an episode does not depend on how many run at once.
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import replace
 from pathlib import Path
@@ -23,6 +22,7 @@ from lab.paths import online_study_dir, rollout_key
 from lab.pool import default_workers, map_items
 from lab.run.config import RunConfig, RunParts, build_parts
 from lab.run.supervised import run_episode
+from lab.stored import read_json
 from lab.tables import write_tables
 from scenarios.base import FAILURES
 from scenarios.scenario import failure_names
@@ -89,7 +89,10 @@ def online_study(
         [e for group in plan.values() for e in group], parts, base, workers or default_workers()
     )
     results = {
-        group: [json.loads((folder / "metrics.json").read_text()) for _, folder in episodes]
+        group: [
+            read_json(folder / "metrics.json", "delete its folder to run it again")
+            for _, folder in episodes
+        ]
         for group, episodes in plan.items()
     }
     rows = [

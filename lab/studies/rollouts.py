@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from lab.episode import Driver, Frame, Hook, rollout
+from lab.stored import reading
 from monitor.calibration import JOINT_VIEW, joint_scores
 from monitor.online import MonitorStep, OnlineMonitor
 from scenarios import Scenario
@@ -58,7 +59,7 @@ class Rollout:
 
     @staticmethod
     def load(path: Path) -> Rollout:
-        with np.load(path) as f:
+        with reading(path, "delete it to roll it out again"), np.load(path) as f:
             meta = json.loads(str(f["meta"]))
             latents = {
                 k.split("/", 1)[1]: f[k].astype(np.float32)

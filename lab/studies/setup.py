@@ -4,7 +4,6 @@ read back, missing ones run in a pool of processes and are stored."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Generator, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -19,6 +18,7 @@ from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import policy_dir as default_policy_dir
 from lab.paths import require_built, rollout_key, study_dir
 from lab.pool import default_workers, in_order, worker_pool
+from lab.stored import read_json
 from lab.studies.rollouts import Rollout, study_rollout
 from monitor.artifacts import load_models
 from monitor.online import OnlineMonitor
@@ -26,6 +26,10 @@ from monitor.scoring import SCORERS, SolverConfig
 from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
 from twin.encoder import Encoder
+
+RETRAIN_MONITOR = (
+    "delete it to train it again (`twin train monitor`; `twin run` builds what is missing)"
+)
 
 
 @dataclass
@@ -176,7 +180,7 @@ def check_current(
     if policy is not None:
         for member in policy.members:
             check_arm_command(member.meta, str(policy_dir))
-    check_arm_command(json.loads((monitor_dir / "monitor.json").read_text()), str(monitor_dir))
+    check_arm_command(read_json(monitor_dir / "monitor.json", RETRAIN_MONITOR), str(monitor_dir))
 
 
 @dataclass(frozen=True)

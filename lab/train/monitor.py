@@ -19,7 +19,7 @@ from lab.data.recording import (
     recording_meta,
 )
 from lab.paths import monitor_demos, monitor_dir
-from monitor.artifacts import save_models
+from monitor.artifacts import CONFIG, save_models
 from monitor.rnd import RNDConfig
 from monitor.train import MonitorData, MonitorTrainConfig, train_monitor
 from monitor.vae import VAEConfig
@@ -62,6 +62,7 @@ def train_monitor_run(
     start = time.time()
     log = out / "train_log.jsonl"
     log.unlink(missing_ok=True)
+    (out / CONFIG).unlink(missing_ok=True)  # an interrupted training never looks finished
     models, curves = train_monitor(
         data,
         encoder.identity,

@@ -19,6 +19,7 @@ from lab.data.recording import (
 )
 from lab.defaults import policy_action_noise, policy_members, with_task_defaults
 from lab.paths import policy_demos, policy_dir
+from lab.stored import read_json
 from policy.dino_act import (
     ENSEMBLE_META,
     TWIN_META,
@@ -124,12 +125,13 @@ def _train_member(
     """Train one checkpoint into `out` (from `init`'s weights when given), unless `out`
     already holds one of the same `meta` and `config`."""
     if (out / TWIN_META).exists():
-        saved = json.loads((out / TWIN_META).read_text())
+        saved = read_json(out / TWIN_META, f"delete {out} to train it again")
         wanted = json.loads(json.dumps({**meta, "train": asdict(config)}, default=str))
         if {k: saved.get(k) for k in wanted} == wanted:
             print(f"{out} already holds this training; kept", flush=True)
             return
     out.mkdir(parents=True, exist_ok=True)
+    (out / TWIN_META).unlink(missing_ok=True)  # an interrupted training never looks finished
     result = run_training(data, size, config, out / "train_log.jsonl", on_step, init)
     trained = {
         **meta,
