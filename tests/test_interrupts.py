@@ -1,7 +1,8 @@
 """Interrupted work resumes: a recording, a training, a study's rollouts and a first build, killed
 mid-way with SIGTERM (as `kill` or a scheduler stops a job) or SIGKILL (nothing can be caught), at
-tiny size. The next run keeps every finished piece and redoes only the rest; a killed training
-restarts from its first step (it keeps no checkpoint of its own mid-way, and never looks finished).
+tiny size, and a feature cache's encoding interrupted in-process. The next run keeps every finished
+piece and redoes only the rest; a killed training restarts from its first step (it keeps no
+checkpoint of its own mid-way, and never looks finished).
 
 Each command runs in its own process group, killed whole, as a scheduler kills a job."""
 
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from lab.cli import main
 
@@ -162,3 +164,46 @@ def test_a_killed_first_build_keeps_its_finished_stages(tmp_path: Path) -> None:
     assert "recording 1 demonstrations" in done.stdout
     assert list((tmp_path / "artifacts" / "policy").rglob("twin_ensemble.json"))
     assert list((tmp_path / "artifacts" / "monitor").rglob("monitor.json"))
+
+
+def test_a_killed_encoding_goes_on_from_its_last_saved_batch(
+    one_demo: Path,
+    tmp_path: Path,
+    tiny_encoder,
+    monkeypatch: pytest.MonkeyPatch,  # type: ignore[no-untyped-def]
+) -> None:
+    import lab.data.features as features
+    from lab.data.datasets import open_dataset
+
+    monkeypatch.setattr(features, "PROGRESS_BATCHES", 2)
+    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
+    for copy in (whole, resumed):
+        shutil.copytree(one_demo, copy, ignore=shutil.ignore_patterns("features"))
+    reference = features.encode_dataset(open_dataset(whole), tiny_encoder, batch_size=4)
+    calls: list[int] = []
+
+    class Killed(torch.nn.Module):
+        """The tiny encoder, killed (Ctrl-C) in its call `after + 1`."""
+
+        def __init__(self, after: int | None) -> None:
+            super().__init__()
+            self.after = after
+            self.identity, self.grid = tiny_encoder.identity, tiny_encoder.grid
+            self.dim = tiny_encoder.dim
+
+        def forward(self, views: torch.Tensor) -> torch.Tensor:
+            calls.append(len(views))
+            if self.after is not None and len(calls) > self.after:
+                raise KeyboardInterrupt  # in the 8th batch: the first 6 were saved
+            return tiny_encoder(views)
+
+    with pytest.raises(KeyboardInterrupt):
+        features.encode_dataset(open_dataset(resumed), Killed(7), batch_size=4)  # type: ignore[arg-type]
+    calls.clear()
+    cache = features.encode_dataset(open_dataset(resumed), Killed(None), batch_size=4)  # type: ignore[arg-type]
+    assert len(calls) == 15 - 6  # 60 frames in batches of 4, the first 6 batches kept
+    for view, tokens in reference.views.items():
+        np.testing.assert_array_equal(cache.views[view], tokens)
+    assert (
+        not list(cache.root.glob("*.partial.npy")) and not (cache.root / "progress.json").exists()
+    )

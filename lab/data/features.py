@@ -4,6 +4,8 @@
 `(N, 16, 16, C)`, frame order of the dataset) and `meta.json` (identity, frame count, the
 recorded episode seeds). Training and the studies read the cache; a cache made with another
 encoder identity is never used. Episodes appended to the dataset later are encoded on their own.
+An encoding under way writes `*.partial.npy` and `progress.json` (the frames done so far, saved
+every `PROGRESS_BATCHES` batches); a killed one goes on from there when run again.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder, check_identity
 
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
+PROGRESS_BATCHES = 16
+"""Batches between two saves of an encoding's progress (about a minute of dinov2_vits14 here)."""
 
 
 @dataclass(frozen=True)
@@ -93,13 +97,15 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
         return FeatureCache(root, encoder.identity, _open(root, n))
     root.mkdir(parents=True, exist_ok=True)
     seeds = _recorded_seeds(root_dataset)
-    reuse = _reusable_frames(meta, seeds, n)
     shape = (n, *encoder.grid, encoder.dim)
+    wanted = {"identity": encoder.identity, "num_frames": n, "seeds": seeds}
+    reuse = _frames_done(root, wanted)
+    mode = "r+" if reuse else "w+"
     arrays = {
-        name: np.lib.format.open_memmap(root / f"{name}.partial.npy", "w+", np.float16, shape)
+        name: np.lib.format.open_memmap(root / f"{name}.partial.npy", mode, np.float16, shape)
         for name in CAMERA_NAMES
     }
-    if reuse:
+    if not reuse and (reuse := _reusable_frames(meta, seeds, n)):
         for name, old in _open(root, meta["num_frames"]).items():  # type: ignore[index]
             arrays[name][:reuse] = old[:reuse]
     table = dataset.hf_dataset
@@ -109,7 +115,9 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
         f"cache (with dinov2_vits14 {rough_minutes((n - reuse) * SECONDS_PER_FRAME / 60)}) ...",
         flush=True,
     )
-    for start in tqdm(batches, desc="encoding frames", unit="batch"):
+    for k, start in enumerate(tqdm(batches, desc="encoding frames", unit="batch")):
+        if k and k % PROGRESS_BATCHES == 0:
+            _save_progress(root, arrays, {**wanted, "done": start})
         rows = table[start : start + batch_size]
         views = [
             torch.stack([torch.as_tensor(img) for img in rows[VIEW_KEYS[name]]])
@@ -122,6 +130,22 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
     for name, array in arrays.items():
         array.flush()
         (root / f"{name}.partial.npy").replace(root / f"{name}.npy")
-    meta = {"identity": encoder.identity, "num_frames": n, "seeds": seeds}
-    write_json(root / "meta.json", meta)
+    write_json(root / "meta.json", wanted)
+    (root / "progress.json").unlink(missing_ok=True)
     return FeatureCache(root, encoder.identity, _open(root, n))
+
+
+def _save_progress(root: Path, arrays: dict[str, np.ndarray], progress: dict) -> None:
+    """The frames before `progress["done"]` are on disk (flushed first, then said so)."""
+    for array in arrays.values():
+        array.flush()  # type: ignore[attr-defined]
+    write_json(root / "progress.json", progress)
+
+
+def _frames_done(root: Path, wanted: dict) -> int:
+    """Frames an interrupted encoding of the same frames with the same encoder finished, or 0."""
+    path = root / "progress.json"
+    if not path.exists() or not all((root / f"{v}.partial.npy").exists() for v in CAMERA_NAMES):
+        return 0
+    progress = read_json(path, "delete it to encode the frames from the start")
+    return int(progress.get("done", 0)) if {k: progress.get(k) for k in wanted} == wanted else 0
