@@ -61,8 +61,11 @@ _state: Any = None
 def _start(build: Callable[..., Any], args: tuple[Any, ...], threads: int) -> None:
     import torch
 
+    from lab.plugins import load_plugins
+
     global _state
     torch.set_num_threads(threads)
+    load_plugins()  # a spawned worker knows the plug-ins' tasks and modes too
     _state = build(*args)
 
 

@@ -37,8 +37,12 @@ class ScenarioName:
 
 
 def failure_names(task: str) -> list[str]:
-    """The failure modes registered for `task` (unqualified)."""
-    return [name.split("/", 1)[1] for name in FAILURES.names() if name.startswith(f"{task}/")]
+    """The failure modes registered for `task` (unqualified): the twin's own in name order, then
+    those of plug-ins (`lab.plugins`) in name order, so that a plug-in's mode never moves a
+    built-in one (the studies draw each mode's seeds from its place in this list)."""
+    names = [name for name in FAILURES.names() if name.startswith(f"{task}/")]
+    names.sort(key=lambda name: not FAILURES.get(name).__module__.startswith("scenarios."))
+    return [name.split("/", 1)[1] for name in names]
 
 
 def scenario_names() -> list[str]:

@@ -29,6 +29,7 @@ BY_TYPE: dict[Callable[[str], object], tuple[str, str]] = {
     types.output_folder: (BLOCKER, "is a file"),
     types.ensemble_coefficient: ("soft", "expected a finite number >= 0 or 'none', got 'soft'"),
     types.intervention_list: ("pause,freeze", "unknown intervention(s) freeze; valid: none, pause"),
+    types.mode_list: (",", "expected comma-separated failure modes, got ','"),
 }
 """The bad value and the message for every option of a type."""
 

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from lab.cli.parser import build_parser
+from lab.plugins import PluginError, load_plugins
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -28,6 +29,11 @@ def _interrupt(signum: int, frame: object) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)  # a `kill` or a scheduler stops it as Ctrl-C does
+    try:
+        load_plugins()  # before the arguments: their names are valid choices
+    except PluginError as error:
+        print(f"twin: error: {error}", file=sys.stderr)
+        return 1
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int] | None = getattr(args, "handler", None)

@@ -22,6 +22,7 @@ def listing(args: argparse.Namespace) -> int:
     from intervene.handoff import OPERATORS
     from intervene.interventions import INTERVENTIONS
     from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+    from lab.plugins import GROUP, load_plugins
     from scenarios.base import FAILURES, TASKS
     from scenarios.scenario import failure_names
 
@@ -33,6 +34,7 @@ def listing(args: argparse.Namespace) -> int:
         print(f"  {task}, not recoverable by hand-off: {', '.join(lost) or 'none'}")
     print(f"interventions: {', '.join(INTERVENTIONS)}")
     print(f"hand-off operators: {', '.join(sorted(OPERATORS))}")
+    print(f"plug-ins: {', '.join(load_plugins()) or 'none'} (entry points {GROUP!r})")
     return 0
 
 
@@ -176,13 +178,22 @@ def study_offline(args: argparse.Namespace) -> int:
     from lab.studies.offline import study_offline_run
 
     with _study_setup(args) as setup:
-        root = study_offline_run(setup, args.per_mode, args.nominal, args.calibration, args.alpha)
+        root = study_offline_run(
+            setup, args.per_mode, args.nominal, args.calibration, args.alpha, args.modes
+        )
         if args.ablate:
             from lab.studies.ablation import ablation_run
 
             train, _ = monitor_sizes(args.size)
             ablation_run(
-                setup, args.ablate, args.per_mode, args.nominal, args.calibration, args.alpha, train
+                setup,
+                args.ablate,
+                args.per_mode,
+                args.nominal,
+                args.calibration,
+                args.alpha,
+                train,
+                args.modes,
             )
             print((root / f"ablation_{args.ablate}.md").read_text())
     print((root / "table.md").read_text())
@@ -238,7 +249,9 @@ def study_online(args: argparse.Namespace) -> int:
     from lab.studies.online import online_study
 
     base = _run_config(args, scenario=f"{args.task}/nominal", latency=args.latency)
-    root = online_study(args.task, args.intervene, args.per_mode, args.nominal, base, args.workers)
+    root = online_study(
+        args.task, args.intervene, args.per_mode, args.nominal, base, args.workers, args.modes
+    )
     print((root / "table.md").read_text())
     print(f"table.md, table.csv and ttd.png in {root}")
     return 0

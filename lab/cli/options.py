@@ -184,6 +184,42 @@ def intervention_list(text: str) -> list[str]:
     return names
 
 
+def mode_list(text: str) -> list[str]:
+    """Comma-separated failure modes (`--modes`; checked against the task by `modes_of_task`)."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated failure modes, got {text!r}")
+    return names
+
+
+def add_modes_option(parser: argparse.ArgumentParser) -> None:
+    """`--modes`, checked against `--task` once parsed (`modes_of_task`, among the checks)."""
+    parser.set_defaults(checks=[*(parser.get_default("checks") or []), modes_of_task])
+    parser.add_argument(
+        "--modes",
+        type=mode_list,
+        metavar="LIST",
+        help="comma-separated failure modes of the task to run (unset: all; 'twin list' names "
+        "them); a subset's tables go to the study folder's modes_<a+b>/",
+    )
+
+
+def modes_of_task(args: argparse.Namespace) -> str | None:
+    """The check of `--modes` (after parsing, with `--task`): each one of the task's modes."""
+    if args.modes is None:
+        return None
+    from scenarios.scenario import failure_names
+
+    valid = failure_names(args.task)
+    unknown = [mode for mode in args.modes if mode not in valid]
+    if not unknown:
+        return None
+    return (
+        f"argument --modes: unknown failure mode(s) {', '.join(unknown)} of {args.task}; valid: "
+        f"{', '.join(valid)}"
+    )
+
+
 def ensemble_coefficient(text: str) -> float | str:
     """ACT's temporal-ensembling coefficient (a finite number >= 0) or `none`."""
     if text == "none":

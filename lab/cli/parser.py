@@ -16,6 +16,7 @@ from lab.cli.options import (
     VIEW_CHOICES,
     Parser,
     add_encoder_options,
+    add_modes_option,
     add_policy_option,
     add_study_options,
     add_training_options,
@@ -317,6 +318,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         help="calibration successes",
     )
     offline.set_defaults(checks=[alpha_allowed("--calibration")])
+    add_modes_option(offline)
     offline.add_argument(
         "--ablate",
         choices=("action", "horizon"),
@@ -360,6 +362,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         metavar="S|zero|measured",
         help="simulated seconds from an observation to the monitor's verdict (as twin run)",
     )
+    add_modes_option(online)
     add_workers_option(online, "episode")
     add_encoder_options(online)
 
@@ -388,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     _command(
         sub,
         "list",
-        "list the tasks, failure modes, interventions and operators",
+        "list the tasks, failure modes, interventions, operators and plug-ins",
         "twin list",
         commands.listing,
     )

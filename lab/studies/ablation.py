@@ -13,7 +13,7 @@ from tqdm import tqdm
 from lab.defaults import ALPHA
 from lab.stored import read_json
 from lab.studies.calibration import monitor_demo_latents
-from lab.studies.offline import StudyRollouts
+from lab.studies.offline import StudyRollouts, results_folder
 from lab.studies.rollouts import Rollout
 from lab.studies.setup import RETRAIN_MONITOR, StudySetup
 from lab.tables import write_tables
@@ -46,19 +46,20 @@ def ablation_run(
     calibration: int,
     alpha: float = ALPHA,
     train: MonitorTrainConfig | None = None,
+    modes: list[str] | None = None,
 ) -> Path:
     """The paper's ablations (`action`: conditioning modes; `horizon`: K = 1..4): retrain the
     world model per variant on the same demonstrations and rescore the study's stored rollouts
     with WM-NC. The variant the monitor was trained as, with the same training config, is the
     monitor's own world model (its row matches `table.md`). Writes `ablation_<kind>.md` and
-    `.csv` into the study folder."""
+    `.csv` into the study's results folder (`lab.studies.offline.results_folder`)."""
     if kind not in ABLATIONS:
         raise ValueError(f"unknown ablation {kind!r}; valid: {', '.join(ABLATIONS)}")
 
     from monitor.train import train_world_model
     from monitor.world_model import CONDITIONING_MODES
 
-    study = StudyRollouts.gather(setup, per_mode, nominal, calibration)
+    study = StudyRollouts.gather(setup, per_mode, nominal, calibration, modes)
     cal, held, failed = study.calibration, study.held_out, study.failed
     models = setup.monitor.models
     latents, actions, episodes = monitor_demo_latents(setup)
@@ -118,5 +119,6 @@ def ablation_run(
         f"Encoder: {setup.encoder.identity}; {len(cal)} calibration, {len(held)} held-out "
         f"successes, {len(failed)} failed rollouts; alpha = {alpha}.",
     ]
-    write_tables(setup.root / f"ablation_{kind}", title, header, rows)
-    return setup.root
+    root = results_folder(setup, modes)
+    write_tables(root / f"ablation_{kind}", title, header, rows)
+    return root

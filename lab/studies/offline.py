@@ -51,8 +51,15 @@ class StudyRollouts:
         return [r for rollouts, _ in self.failures.values() for r in rollouts]
 
     @staticmethod
-    def gather(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
-        """The saved rollouts of the study, running those that are missing."""
+    def gather(
+        setup: StudySetup,
+        per_mode: int,
+        nominal: int,
+        calibration: int,
+        modes: list[str] | None = None,
+    ) -> StudyRollouts:
+        """The saved rollouts of the study (the failure modes `modes`, None: all), running those
+        that are missing."""
         cal, cal_failed = setup.collect(
             "nominal", CALIBRATION_SEEDS, calibration, True, SUCCESS_ATTEMPTS * calibration
         )
@@ -65,7 +72,9 @@ class StudyRollouts:
                 f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}"
             )
         failures = {}
-        for k, mode in enumerate(failure_names(setup.task)):
+        for k, mode in enumerate(failure_names(setup.task)):  # k, so the seeds, fixed per mode
+            if modes is not None and mode not in modes:
+                continue
             first = FAILURE_SEEDS + MODE_SEED_STRIDE * k
             failed, succeeded = setup.collect(
                 mode, first, per_mode, False, FAILURE_ATTEMPTS * per_mode
@@ -82,15 +91,30 @@ class StudyRollouts:
             return StudyRollouts.gather(setup, per_mode, nominal, calibration)
 
 
+def results_folder(setup: StudySetup, modes: list[str] | None) -> Path:
+    """Where a study's tables go: `setup.root`, or for a subset of the failure modes its
+    subfolder `modes_<a+b>` (the rollouts stay shared)."""
+    root = setup.root if modes is None else setup.root / f"modes_{'+'.join(modes)}"
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
 def study_offline_run(
-    setup: StudySetup, per_mode: int, nominal: int, calibration: int, alpha: float = ALPHA
+    setup: StudySetup,
+    per_mode: int,
+    nominal: int,
+    calibration: int,
+    alpha: float = ALPHA,
+    modes: list[str] | None = None,
 ) -> Path:
-    """Table I and the Fig. 3 analog for one task, in `setup.root`."""
-    study = StudyRollouts.gather(setup, per_mode, nominal, calibration)
+    """Table I and the Fig. 3 analog for one task, in `setup.root` (for a subset of the failure
+    modes, in its subfolder `modes_<a+b>`: the rollouts are shared); returns that folder."""
+    study = StudyRollouts.gather(setup, per_mode, nominal, calibration, modes)
+    root = results_folder(setup, modes)
     thresholds = thresholds_from(study.calibration, alpha)
-    write_table(setup.root, setup.task, setup.encoder, alpha, thresholds, study)
-    plot_traces(setup.root / "wrist_traces.png", study.calibration, study.failures, thresholds)
-    return setup.root
+    write_table(root, setup.task, setup.encoder, alpha, thresholds, study)
+    plot_traces(root / "wrist_traces.png", study.calibration, study.failures, thresholds)
+    return root
 
 
 def write_table(

@@ -62,20 +62,25 @@ def online_study(
     nominal: int,
     base: RunConfig,
     workers: int | None = None,
+    modes: list[str] | None = None,
 ) -> Path:
-    """Run the study with the parts `base` names (built on first use). Writes `table.md` and
-    `table.csv` (a row per intervention and mode, then per intervention the recoverable modes
-    and all failure modes together), `ttd.png` and `stops.png` into the study folder and
-    returns it."""
+    """Run the study with the parts `base` names (built on first use), on the failure modes
+    `modes` (None: all) and nominal seeds. Writes `table.md` and `table.csv` (a row per
+    intervention and mode, then per intervention the recoverable modes and all failure modes
+    together), `ttd.png` and `stops.png` into the study folder (a subset's into its subfolder
+    `modes_<a+b>`; the episodes are shared) and returns that folder."""
     parts = build_parts(base)
     key = rollout_key(parts.policy_dir, Path(parts.artifacts["monitor"]))
     latency = base.latency if isinstance(base.latency, str) else f"{base.latency * 1e3:.4g}ms"
     alarm = f"{base.scorer}_{base.view}_latency-{latency}"  # another alarm: other episodes
     root = online_study_dir(task, parts.encoder.identity, key, alarm)
-    modes = ["nominal", *failure_names(task)]
+    every = ["nominal", *failure_names(task)]
+    selected = ["nominal", *(modes or every[1:])]
     plan: dict[tuple[str, str], list[Episode]] = {}
     for intervention in interventions:
-        for k, mode in enumerate(modes):
+        for k, mode in enumerate(every):  # k, so the seeds, do not depend on the subset
+            if mode not in selected:
+                continue
             count = nominal if mode == "nominal" else per_mode
             seeds = [ONLINE_SEEDS + MODE_SEED_STRIDE * k + i for i in range(count)]
             plan[(intervention, mode)] = [
@@ -99,7 +104,7 @@ def online_study(
         summary_row(intervention, mode, group, results.get(("none", mode)))
         for (intervention, mode), group in results.items()
     ]
-    recoverable = [m for m in failure_names(task) if FAILURES.get(f"{task}/{m}").recoverable]
+    recoverable = [m for m in selected[1:] if FAILURES.get(f"{task}/{m}").recoverable]
     for intervention in interventions:
         for label, chosen in (("recoverable modes", recoverable), ("all failure modes", None)):
             group = [
@@ -113,6 +118,8 @@ def online_study(
         group: [r["time_to_detection_s"] for r in episodes if r["detected"]]
         for group, episodes in results.items()
     }
+    if modes is not None:
+        root = root / f"modes_{'+'.join(modes)}"
     root.mkdir(parents=True, exist_ok=True)
     header = list(rows[0])
     title = [
