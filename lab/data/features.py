@@ -27,6 +27,7 @@ from twin.encoder import Encoder, check_identity
 VIEW_KEYS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
 PROGRESS_BATCHES = 16
 """Batches between two saves of an encoding's progress (about a minute of dinov2_vits14 here)."""
+_REMEDY = "delete {} to encode the frames again"
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,6 @@ def _cache_meta(dataset_root: Path, identity: str) -> dict | None:
     meta = read_json(meta_path, _REMEDY.format(meta_path.parent), ("identity", "num_frames"))
     check_identity(meta["identity"], identity, f"feature cache {meta_path.parent}")
     return meta
-
-
-_REMEDY = "delete {} to encode the frames again"
 
 
 def _open(root: Path, frames: int) -> dict[str, np.ndarray]:

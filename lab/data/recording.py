@@ -201,15 +201,20 @@ REWRITTEN = ("meta/info.json", "meta/stats.json")
 """The dataset's files that lerobot rewrites in place at every episode; all others are new files."""
 
 
-def _snapshot(root: Path) -> dict:
-    """What a commit records: the dataset's files and the texts of those rewritten in place."""
-    files = sorted(
+def _dataset_files(root: Path) -> list[str]:
+    """The dataset's files, relative to `root`."""
+    return sorted(
         str(path.relative_to(root))
         for folder in DATASET_FOLDERS
         for path in (root / folder).rglob("*")
         if path.is_file()
     )
-    return {"files": files, "texts": {name: (root / name).read_text() for name in REWRITTEN}}
+
+
+def _snapshot(root: Path) -> dict:
+    """What a commit records: the dataset's files and the texts of those rewritten in place."""
+    texts = {name: (root / name).read_text() for name in REWRITTEN}
+    return {"files": _dataset_files(root), "texts": texts}
 
 
 def restore(root: Path) -> dict:
@@ -219,7 +224,7 @@ def restore(root: Path) -> dict:
     committed = meta.get("committed")
     if committed is None:  # recorded before commits were (2026-12-18): kept as it is
         return meta
-    now = set(_snapshot(root)["files"]) if (root / REWRITTEN[0]).exists() else set()
+    now = set(_dataset_files(root))
     lost = sorted(set(committed["files"]) - now - set(REWRITTEN))
     if lost:
         raise ValueError(
