@@ -1,11 +1,12 @@
 """The encoder's backends side by side in one run: seconds to encode one control step's two views,
 and the features' fidelity against eager fp32 (per-patch cosine on demonstration frames).
 
-    .venv/bin/python benchmarks/encoder_speed.py --encoder dinov2_vits14
+    .venv/bin/python benchmarks/encoder_speed.py --encoder dinov2_vits14 [--threads 1]
 
 Backends: eager fp32 (today's default on CPUs without native bf16), eager bf16 (only where the CPU
 has it natively), `torch.compile`, ONNX Runtime fp32, and int8 Linear layers with dynamic
-activations in torch (`quantize_dynamic`) and in ONNX Runtime (`quantize_dynamic`). Both int8
+activations in torch (`twin.encoder.quantize_int8`, the encoder `dinov2_vits14_int8`) and in ONNX
+Runtime (`quantize_dynamic`). Both int8
 backends scale a layer's activations over the whole input tensor, so each image is encoded alone
 (a frame's features must not depend on the batch it is in); their time is of two such calls.
 ONNX Runtime needs `pip install onnxruntime onnx` (`.[bench]`); without it those rows are skipped.
@@ -36,7 +37,7 @@ from timm.models.vision_transformer import VisionTransformer
 from lab.data.datasets import open_dataset
 from lab.data.recording import record
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
-from twin.encoder import Encoder, native_bf16
+from twin.encoder import Encoder, native_bf16, quantize_int8
 
 Backend = Callable[[torch.Tensor], torch.Tensor]
 """Normalised views `(B, 3, 224, 224)` float32 -> the ViT's patch tokens `(B, T, C)`."""
@@ -64,10 +65,8 @@ def torch_backends(vit: VisionTransformer) -> dict[str, Backend]:
         bf16 = copy.deepcopy(vit).to(torch.bfloat16)
         found["eager bf16"] = lambda x: bf16.forward_features(x.to(torch.bfloat16)).float()
     found["torch.compile fp32"] = torch.compile(copy.deepcopy(vit).forward_features)
-    int8 = torch.ao.quantization.quantize_dynamic(
-        copy.deepcopy(vit), {torch.nn.Linear}, dtype=torch.qint8
-    )
-    found["torch int8 dynamic, per image"] = per_image(int8.forward_features)
+    int8 = quantize_int8(copy.deepcopy(vit))
+    found["torch int8 dynamic, per image"] = per_image(int8.forward_features)  # type: ignore[operator,arg-type]
     return found
 
 
@@ -139,7 +138,12 @@ def main() -> None:
     parser.add_argument("--encoder", default="dinov2_vits14")
     parser.add_argument("--frames", type=int, default=16, help="demonstration frames (x2 views)")
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per backend")
+    parser.add_argument(
+        "--threads", type=int, help="torch threads (unset: torch's; 1: as `twin run` and studies)"
+    )
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")  # the quantization API's deprecation notes
     encoder = Encoder.quiet(args.encoder, dtype=torch.float32)
     views = (demonstration_views(args.frames) - encoder.mean) / encoder.std

@@ -173,3 +173,16 @@ def test_the_smooth_stand_in_differs_from_the_default_only_in_its_patch_filters(
         if not torch.equal(value, plain.vit.state_dict()[key])
     ]
     assert differ == ["patch_embed.proj.weight"]
+
+
+def test_the_int8_encoder_is_its_own_identity_and_batch_independent() -> None:
+    fp32 = Encoder.quiet("dinov2_vits14", dtype=torch.float32)
+    int8 = Encoder.quiet("dinov2_vits14_int8")
+    assert int8.identity.startswith("dinov2_vits14_int8[random-init]@")
+    assert int8.identity != fp32.identity  # features differ: caches and checkpoints are its own
+    images = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (3, 3, 224, 224)))
+    together = int8(images.to(torch.uint8))
+    alone = torch.cat([int8(images[i : i + 1].to(torch.uint8)) for i in range(3)])
+    torch.testing.assert_close(together, alone, rtol=0, atol=0)  # a frame's features, any batch
+    cosine = torch.nn.functional.cosine_similarity(together, fp32(images.to(torch.uint8)), dim=-1)
+    assert together.shape == (3, 16, 16, 384) and cosine.min() > 0.99

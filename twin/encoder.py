@@ -62,6 +62,9 @@ class EncoderSpec:
     filter_blur_px: float = 0.0
     """The seeded initialisation's patch filters blurred by a Gaussian of this many pixels (0:
     white noise, as timm initialises them); loaded weights replace them."""
+    int8: bool = False
+    """Linear layers in int8 with dynamic activations (`quantize_int8`), each image encoded
+    alone; its features differ from fp32's, so its identity (its name) is its own."""
 
 
 ENCODERS: Registry[EncoderSpec] = Registry("encoder")
@@ -108,6 +111,16 @@ _register(
 
 _register(
     EncoderSpec(
+        "dinov2_vits14_int8",
+        # dinov2_vits14 with int8 Linear layers: 1.3x faster on a CPU without native bf16, mean
+        # per-patch cosine > 0.999 to fp32 (benchmarks/encoder_speed.py, docs/results/speed.md)
+        lambda: ENCODERS.get("dinov2_vits14").build(),
+        "timm/vit_small_patch14_dinov2.lvd142m",
+        int8=True,
+    )
+)
+_register(
+    EncoderSpec(
         "dinov2_vits14_smooth",
         # A stand-in only (no hub weights): smooth first-layer filters, as a pretrained ViT's are,
         # keep the needle's heading in the features (docs/results/policy.md).
@@ -133,6 +146,15 @@ def blur_patch_filters(vit: VisionTransformer, sigma: float) -> None:
     smooth = flat.reshape(weight.shape)
     norms = weight.flatten(1).norm(dim=1) / smooth.flatten(1).norm(dim=1)
     proj.weight.copy_((smooth * norms.view(-1, 1, 1, 1)).to(proj.weight.dtype))
+
+
+def quantize_int8(vit: VisionTransformer) -> torch.nn.Module:
+    """`vit` with its Linear layers in int8: per-tensor weights, activations quantized at run
+    time over each call's input (so one image a call keeps a frame's features independent of
+    its batch)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.ao's note that torchao will replace it
+        return torch.ao.quantization.quantize_dynamic(vit, {torch.nn.Linear}, dtype=torch.qint8)
 
 
 def _digest(model: torch.nn.Module) -> str:
@@ -250,8 +272,11 @@ class Encoder(torch.nn.Module):
             )
             warnings.warn(message, stacklevel=2)
         self.vit.eval().requires_grad_(False)
-        self.dtype = dtype if dtype is not None else default_dtype()
+        self.int8 = spec.int8
+        self.dtype = torch.float32 if spec.int8 else dtype or default_dtype()
         self.vit.to(self.dtype)
+        if spec.int8:
+            self.vit = cast(VisionTransformer, quantize_int8(self.vit))
         grid = self.vit.patch_embed.grid_size
         self.grid: tuple[int, int] = (int(grid[0]), int(grid[1]))
         self.dim: int = int(self.vit.embed_dim)
@@ -292,7 +317,11 @@ class Encoder(torch.nn.Module):
             raise ValueError(f"expected views of shape (B, 3, H, W), got {tuple(x.shape)}")
         x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
         x = ((x - self.mean) / self.std).to(self.dtype)
-        tokens = self.vit.forward_features(x)[:, self.vit.num_prefix_tokens :]
+        if self.int8:  # one image a call: its activations' scale is its own
+            tokens = torch.cat([self.vit.forward_features(x[i : i + 1]) for i in range(len(x))])
+        else:
+            tokens = self.vit.forward_features(x)
+        tokens = tokens[:, self.vit.num_prefix_tokens :]
         return tokens.float().reshape(x.shape[0], *self.grid, self.dim)
 
     def encode_views(self, views: list[np.ndarray]) -> torch.Tensor:
