@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 
@@ -28,10 +29,19 @@ def cpu() -> str:
     return f"{model} ({' '.join(f for f in FLAGS if f in flags) or 'none of ' + '/'.join(FLAGS)})"
 
 
-def describe() -> str:
-    """One line: host, CPU model and flags, cores, torch's threads and CPU capability."""
-    return (
+def describe(device: str = "cpu") -> str:
+    """One line: host, CPU model and flags, cores, torch's threads and CPU capability, and the
+    GPU when `device` is one."""
+    line = (
         f"machine: {platform.node()}, {cpu()}, {os.cpu_count()} cores, torch "
         f"{torch.__version__} on {torch.get_num_threads()} threads "
         f"(capability {torch.backends.cpu.get_cpu_capability()})"
     )
+    if torch.device(device).type == "cuda":
+        line += f"; device {device}: {torch.cuda.get_device_name(torch.device(device))}"
+    return line
+
+
+def add_device_option(parser: argparse.ArgumentParser) -> None:
+    """`--device` of a benchmark: where the models compute (`twin.device`; default cpu)."""
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (twin.device)")

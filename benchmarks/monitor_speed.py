@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 import torch
-from machine import describe
+from machine import add_device_option, describe
 
 from lab.data.datasets import demo_actions, open_dataset
 from lab.data.features import encode_dataset
@@ -41,9 +41,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--windows", type=int, default=200)
+    add_device_option(parser)
     args = parser.parse_args()
-    encoder = Encoder.quiet()
-    models = load_models(monitor_dir(args.task, encoder.identity), encoder.identity)
+    encoder = Encoder.quiet(device=args.device)
+    folder = monitor_dir(args.task, encoder.identity)
+    models = load_models(folder, encoder.identity, encoder.device)
     dataset = open_dataset(monitor_demos(args.task))
     cache = encode_dataset(dataset, encoder)
     demo_action_array, episodes = demo_actions(dataset)
@@ -62,7 +64,7 @@ def main() -> None:
         return Window(hist, actions[i - K : i][None], endpoint[None])
 
     reference = make_scorer("wm-nc", models, SolverConfig("rk4", 32))
-    print(describe())
+    print(describe(str(encoder.device)))
     print(f"encoder {encoder.identity}")
     print(f"{len(chosen)} demonstration windows (+ as many with a swapped endpoint)\n")
     print("| solver | both views, median ms | p95 ms | Spearman vs rk4-32 (wrist) | (fixed) |")

@@ -42,7 +42,7 @@ from twin.encoder import Encoder
 
 def peaks(world_model: FlowWorldModel, setup: StudySetup, rollouts: list[Rollout]) -> np.ndarray:
     """WM-NC episode peaks `(R, 2)` (views in `CAMERA_NAMES` order) with `world_model`."""
-    models = replace(setup.monitor.models, world_model=world_model)
+    models = replace(setup.models, world_model=world_model)
     return np.array(
         [
             [rescored_peaks(models, r, "wm-nc")[v] for v in CAMERA_NAMES]
@@ -74,7 +74,7 @@ def main() -> None:
     n_cal, n_held = len(study.calibration), len(study.held_out)
     mode_of = [m for m in modes for _ in study.failures[m][0]]
 
-    world_model = setup.monitor.models.world_model
+    world_model = setup.models.world_model
     saved_log = [
         json.loads(line)
         for line in (setup.monitor_dir / "train_log.jsonl").read_text().splitlines()

@@ -20,7 +20,7 @@ from itertools import count
 
 import numpy as np
 import torch
-from machine import describe
+from machine import add_device_option, describe
 
 from lab.episode import ExpertDriver, Frame, Hook, rollout
 from policy.dino_act import LoadedPolicy, PolicyEnsemble, PolicySize, load_policies, new_policy
@@ -31,6 +31,19 @@ from twin.encoder import Encoder
 
 def ms(values: list[float]) -> str:
     return f"{np.median(values) * 1e3:.1f} | {np.percentile(values, 95) * 1e3:.1f}"
+
+
+def fresh_policy(encoder: Encoder) -> PolicyEnsemble:
+    """A DINOv2-ACT policy of the default size with fresh weights and unit statistics (latency
+    does not depend on the weights)."""
+    stats = {
+        k: {"mean": np.zeros(7), "std": np.ones(7), "min": -np.ones(7), "max": np.ones(7)}
+        for k in (OBS_STATE, "action")
+    }
+    policy, pre, post = new_policy(
+        encoder.dim, encoder.grid, PolicySize(), stats, str(encoder.device)
+    )
+    return PolicyEnsemble([LoadedPolicy(policy.eval(), pre, post, {})])
 
 
 class Timing(Hook):
@@ -78,20 +91,16 @@ def main() -> None:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (1: as `twin run` and the studies)"
     )
+    add_device_option(parser)
     args = parser.parse_args()
-    encoder = Encoder.quiet()  # bf16 where the CPU has it natively, fp32 elsewhere
+    encoder = Encoder.quiet(device=args.device)  # bf16 where the CPU has it natively, else fp32
     other_dtype = torch.float32 if encoder.dtype == torch.bfloat16 else torch.bfloat16
-    other = Encoder.quiet(dtype=other_dtype)
-    if args.policy_dir:
-        acting = load_policies([args.policy_dir], encoder.identity)
-    else:
-        stats = {
-            k: {"mean": np.zeros(7), "std": np.ones(7), "min": -np.ones(7), "max": np.ones(7)}
-            for k in (OBS_STATE, "action")
-        }
-        policy, pre, post = new_policy(encoder.dim, encoder.grid, PolicySize(), stats)
-        policy.eval()
-        acting = PolicyEnsemble([LoadedPolicy(policy, pre, post, {})])
+    other = Encoder.quiet(dtype=other_dtype, device=args.device)
+    acting = (
+        load_policies([args.policy_dir], encoder.identity, encoder.device)
+        if args.policy_dir
+        else fresh_policy(encoder)
+    )
     scenario = Scenario("ring_over_post")
     timing = Timing(acting, other, args.steps)
     for seed in count():
@@ -102,7 +111,7 @@ def main() -> None:
         )
     scenario.close()
     torch.set_num_threads(args.threads)
-    print(describe())
+    print(describe(str(encoder.device)))
     print(
         f"encoder {encoder.identity}, {args.steps} steps, {len(acting.members)} policy training(s)"
     )

@@ -30,7 +30,7 @@ class EvalSpec:
 
     task: str
     policy_dirs: tuple[Path, ...]
-    encoder: tuple[str, Path | None]
+    encoder: tuple[str, Path | None, str]
     execution: tuple[float | None, int] | None = None
     policy: str = "act"
 
@@ -42,7 +42,9 @@ class Evaluator:
         self.encoder = encoder or Encoder.from_spec(spec.encoder)
         self.loaded = None
         if spec.policy == "act":
-            self.loaded = load_policies(list(spec.policy_dirs), self.encoder.identity)
+            self.loaded = load_policies(
+                list(spec.policy_dirs), self.encoder.identity, self.encoder.device
+            )
             if spec.execution is not None:
                 self.loaded.set_execution(*spec.execution)
         self.driver = make_driver(spec.policy, self.loaded)

@@ -112,6 +112,13 @@ def rollout_key(policy: Path | None, monitor: Path) -> str:
     return f"{driver}_monitor@{file_digest(monitor / WEIGHTS)}"
 
 
+def on_device(key: str, device: object) -> str:
+    """The folder name of rollouts of `key` computed on `device`: `key` on the CPU,
+    `<key>_on-cuda0` on `cuda:0` (their scores differ in rounding; thresholds hold on both)."""
+    name = str(device)
+    return key if name == "cpu" else f"{key}_on-{name.replace(':', '')}"
+
+
 def require_built(path: Path, what: str, command: str) -> None:
     """Refuse, in one line naming the command that builds it, an artifact folder that does not
     exist (a folder that exists but is not one is refused by its loader, as corrupt)."""

@@ -4,7 +4,8 @@ Recordings, evaluations and study rollouts are written in seed order whatever th
 processes, and every worker runs torch on one thread, so a result does not depend on how many
 processes made it. A worker holds one state, built once when it starts (a simulator, the loaded
 models): `worker_pool(workers, build, args)` starts them, `in_order(pool, task, items)` runs
-`task(state, item)` in them.
+`task(state, item)` in them. After `use_cluster(address)` the rollouts' pools (`rollout_pool`,
+`map_items`) are Ray actors instead (`lab.cluster`), with the same results in the same order.
 """
 
 from __future__ import annotations
@@ -14,14 +15,33 @@ import multiprocessing
 import os
 from collections import deque
 from collections.abc import Callable, Generator, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from functools import partial
 from itertools import islice
 from typing import Any
 
+_cluster: str | None = None
+"""The Ray address the rollouts' pools run on (`use_cluster`; `""`: Ray's default), or None:
+local processes."""
+
+
+def use_cluster(address: str | None) -> None:
+    """Run this process's rollout pools on the Ray cluster at `address` (`lab.cluster.connect`),
+    or (None) in local processes."""
+    global _cluster
+    if address is not None:
+        from lab.cluster import connect
+
+        connect(address)
+    _cluster = address
+
 
 def default_workers() -> int:
-    """Processes by default: one per CPU core."""
+    """Workers by default: one per CPU core, of this machine or of the cluster in use."""
+    if _cluster is not None:
+        from lab.cluster import cluster_cpus
+
+        return cluster_cpus()
     return os.cpu_count() or 1
 
 
@@ -58,7 +78,9 @@ _state: Any = None
 """In a worker process: what `build` made when it started."""
 
 
-def _start(build: Callable[..., Any], args: tuple[Any, ...], threads: int) -> None:
+def start_worker(build: Callable[..., Any], args: tuple[Any, ...], threads: int) -> None:
+    """In a new worker (a process or a Ray actor): torch on `threads` threads, the plug-ins, and
+    the state `build(*args)`."""
     import torch
 
     from lab.plugins import load_plugins
@@ -80,19 +102,31 @@ def worker_pool(
     `build(*args)` (`build` module-level, `args` picklable plain data)."""
     context = multiprocessing.get_context("spawn")
     return ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_start, initargs=(build, args, threads)
+        workers, mp_context=context, initializer=start_worker, initargs=(build, args, threads)
     )
 
 
+def rollout_pool(
+    workers: int, build: Callable[..., Any], args: tuple[Any, ...] = (), threads: int = 1
+) -> Executor:
+    """The workers rollouts run in: Ray actors on the cluster in use (`use_cluster`), else
+    `worker_pool`'s local processes."""
+    if _cluster is not None:
+        from lab.cluster import RayPool
+
+        return RayPool(workers, build, args, threads)
+    return worker_pool(workers, build, args, threads)
+
+
 def submit[Item, Result](
-    pool: ProcessPoolExecutor, task: Callable[[Any, Item], Result], item: Item
+    pool: Executor, task: Callable[[Any, Item], Result], item: Item
 ) -> Future[Result]:
     """`task(state, item)` in one of the pool's workers (`task` module-level)."""
     return pool.submit(partial(_call, task), item)
 
 
 def in_order[Item, Result](
-    pool: ProcessPoolExecutor,
+    pool: Executor,
     task: Callable[[Any, Item], Result],
     items: Iterable[Item],
     ahead: int,
@@ -134,11 +168,11 @@ def map_items[Item, Result](
     args: tuple[Any, ...] = (),
 ) -> Generator[Result, None, None]:
     """`task(state, item)` for each item in order: in this process on the state `here` when
-    `workers` is 1, else in a pool of `workers` processes each holding `build(*args)`, stopped
-    when the generator closes."""
+    `workers` is 1, else in a pool of `workers` workers each holding `build(*args)`
+    (`rollout_pool`), stopped when the generator closes."""
     if workers <= 1:
         for item in items:
             yield task(here, item)
         return
-    with worker_pool(workers, build, args) as pool:
+    with rollout_pool(workers, build, args) as pool:
         yield from in_order(pool, task, items, 2 * workers)

@@ -7,6 +7,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+import torch
 from safetensors.torch import load_file, save_file
 
 from monitor.rnd import RND, RNDConfig
@@ -39,7 +40,7 @@ def _modules(models: MonitorModels) -> dict[str, object]:
 def save_models(directory: Path, models: MonitorModels, meta: dict | None = None) -> None:
     directory.mkdir(parents=True, exist_ok=True)
     tensors = {
-        f"{prefix}.{key}": value.contiguous()
+        f"{prefix}.{key}": value.contiguous().cpu()
         for prefix, module in _modules(models).items()
         for key, value in module.state_dict().items()  # type: ignore[attr-defined]
     }
@@ -59,7 +60,9 @@ def _config(cls, values: dict):  # type: ignore[no-untyped-def]
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
-def load_models(directory: Path, encoder: str) -> MonitorModels:
+def load_models(directory: Path, encoder: str, device: str | torch.device = "cpu") -> MonitorModels:
+    """The monitor in `directory`, on `device`; refused in one line when it is missing, corrupt
+    or made with another encoder than `encoder` (an identity)."""
     directory = Path(directory)
     if not (directory / CONFIG).exists():
         raise MonitorCheckpointError(f"{directory} is not a monitor checkpoint (no {CONFIG})")
@@ -98,4 +101,4 @@ def load_models(directory: Path, encoder: str) -> MonitorModels:
         raise MonitorCheckpointError(
             f"cannot load monitor {directory} ({_first_line(error)}); {RETRAIN}"
         ) from None
-    return models.eval()
+    return models.to(torch.device(device)).eval()

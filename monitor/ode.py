@@ -48,6 +48,6 @@ def integrate(
     step = SOLVERS[method]
     h = (end - start) / steps
     for i in range(steps):
-        tau = torch.full((x.shape[0],), start + i * h, dtype=x.dtype)
+        tau = torch.full((x.shape[0],), start + i * h, dtype=x.dtype, device=x.device)
         x = step(field, x, tau, h)
     return x

@@ -41,6 +41,9 @@ class Window:
     actions: torch.Tensor
     endpoint: torch.Tensor
 
+    def to(self, device: torch.device) -> Window:
+        return Window(self.history.to(device), self.actions.to(device), self.endpoint.to(device))
+
 
 @dataclass
 class MonitorModels:
@@ -65,12 +68,25 @@ class MonitorModels:
     def horizon(self) -> int:
         return self.world_model.config.horizon
 
+    @property
+    def device(self) -> torch.device:
+        """Where the models compute (`twin.device`)."""
+        return next(self.world_model.parameters()).device
+
     def latents(self, view: str, features: torch.Tensor) -> torch.Tensor:
-        """Encoder features `(B, 16, 16, C)` -> frozen latents `(B, 16, 16, Z)`."""
-        return self.vaes[view].latents(features)
+        """Encoder features `(B, 16, 16, C)` -> frozen latents `(B, 16, 16, Z)`, on the CPU."""
+        return self.vaes[view].latents(features.to(self.device)).cpu()
+
+    def to(self, device: torch.device) -> MonitorModels:
+        for module in self.modules():
+            module.to(device)
+        return self
+
+    def modules(self) -> tuple[torch.nn.Module, ...]:
+        return (*self.vaes.values(), self.world_model, self.logpzo, *self.rnd.values())
 
     def eval(self) -> MonitorModels:
-        for module in (*self.vaes.values(), self.world_model, self.logpzo, *self.rnd.values()):
+        for module in self.modules():
             module.eval()
         return self
 
@@ -83,9 +99,15 @@ class Scorer(ABC):
     def __init__(self, models: MonitorModels, solver: SolverConfig) -> None:
         self.models, self.solver = models, solver
 
-    @abstractmethod
+    @torch.no_grad()
     def score(self, view: str, window: Window) -> torch.Tensor:
-        """`(B,)` scores of a batch of windows of `view`."""
+        """`(B,)` scores of a batch of windows of `view`, on the CPU (scored on the models'
+        device)."""
+        return self._score(view, window.to(self.models.device)).cpu()
+
+    @abstractmethod
+    def _score(self, view: str, window: Window) -> torch.Tensor:
+        """`score` on windows already on the models' device."""
 
 
 SCORERS: dict[str, type[Scorer]] = {}
@@ -123,8 +145,7 @@ class _WorldModelScorer(Scorer):
 
 @register("wm-nc")
 class WMNC(_WorldModelScorer):
-    @torch.no_grad()
-    def score(self, view: str, window: Window) -> torch.Tensor:
+    def _score(self, view: str, window: Window) -> torch.Tensor:
         sigma = self.models.world_model.config.sigma
         eps = integrate(
             self.field(view, window),
@@ -139,8 +160,7 @@ class WMNC(_WorldModelScorer):
 
 @register("wm-pe")
 class WMPE(_WorldModelScorer):
-    @torch.no_grad()
-    def score(self, view: str, window: Window) -> torch.Tensor:
+    def _score(self, view: str, window: Window) -> torch.Tensor:
         start = torch.zeros_like(window.endpoint)
         prediction = integrate(
             self.field(view, window), start, 0.0, 1.0, self.solver.steps, self.solver.method
@@ -150,20 +170,18 @@ class WMPE(_WorldModelScorer):
 
 @register("logpzo")
 class LogpZO(Scorer):
-    @torch.no_grad()
-    def score(self, view: str, window: Window) -> torch.Tensor:
+    def _score(self, view: str, window: Window) -> torch.Tensor:
         model = self.models.logpzo
         z = window.endpoint
         empty = z.new_zeros((z.shape[0], 0, *z.shape[1:]))
-        one = torch.ones(z.shape[0])
+        one = torch.ones(z.shape[0], device=z.device)
         x0 = z - model(view, z, one, empty, None)[0]
         return _squared_norm(x0 / model.config.sigma)
 
 
 @register("rnd")
 class RNDScore(Scorer):
-    @torch.no_grad()
-    def score(self, view: str, window: Window) -> torch.Tensor:
+    def _score(self, view: str, window: Window) -> torch.Tensor:
         return self.models.rnd[view].error(window.endpoint)
 
 

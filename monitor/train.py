@@ -77,11 +77,14 @@ def _fit(
     return losses
 
 
-def _frames(array: np.ndarray, indices: np.ndarray) -> torch.Tensor:
+def _frames(
+    array: np.ndarray, indices: np.ndarray, device: torch.device | None = None
+) -> torch.Tensor:
+    """`array[indices]` as float32 on `device` (None: the CPU), read in index order."""
     order = np.argsort(indices)
     out = np.empty((len(indices), *array.shape[1:]), dtype=np.float32)
     out[order] = np.asarray(array[indices[order]], dtype=np.float32)
-    return torch.from_numpy(out)
+    return torch.from_numpy(out).to(device or "cpu")
 
 
 def window_ends(episodes: np.ndarray, history: int, horizon: int) -> np.ndarray:
@@ -103,15 +106,15 @@ def train_world_model(
     on_step: Callable[[], None] | None = None,
     start: FlowWorldModel | None = None,
 ) -> tuple[FlowWorldModel, list[float]]:
-    """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`;
-    with `start`, a copy of that model trained on (its config must be `wm_config`; `start` is
-    left unchanged)."""
+    """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`,
+    on their device; with `start`, a copy of that model trained on (its config must be
+    `wm_config`; `start` is left unchanged)."""
     if start is not None:
         if start.config != wm_config:
             raise ValueError(f"start model's config {start.config} is not {wm_config}")
         world_model = copy.deepcopy(start).train().requires_grad_(True)
     else:
-        world_model = FlowWorldModel(wm_config)
+        world_model = FlowWorldModel(wm_config).to(actions.device)
         if world_model.actions is not None:
             world_model.actions.mean.copy_(actions.mean(0))
             world_model.actions.std.copy_(actions.std(0).clamp_min(1e-6))
@@ -150,13 +153,14 @@ def train_world_model(
 def demo_latents(
     vaes: dict[str, FeatureVAE], features: dict[str, np.ndarray]
 ) -> dict[str, torch.Tensor]:
-    """Frozen latents of every demonstration frame, per view."""
+    """Frozen latents of every demonstration frame, per view, on the CPU (computed on the VAEs'
+    device)."""
     out = {}
     for view, vae in vaes.items():
-        n = len(features[view])
+        n, device = len(features[view]), next(vae.parameters()).device
         out[view] = torch.cat(
             [
-                vae.latents(_frames(features[view], np.arange(i, min(i + 256, n))))
+                vae.latents(_frames(features[view], np.arange(i, min(i + 256, n)), device)).cpu()
                 for i in range(0, n, 256)
             ]
         )
@@ -172,9 +176,11 @@ def train_monitor(
     train: MonitorTrainConfig,
     log: Path | None = None,
     on_step: Callable[[], None] | None = None,
+    device: str | torch.device = "cpu",
 ) -> tuple[MonitorModels, dict[str, list[float]]]:
-    """All four stages; returns the frozen models and the loss curves per stage; `on_step()` is
-    called before every training step."""
+    """All four stages on `device`; returns the frozen models (there) and the loss curves per
+    stage; `on_step()` is called before every training step."""
+    device = torch.device(device)
     torch.manual_seed(train.seed)
     rng = np.random.default_rng(train.seed)
     n = len(data.actions)
@@ -182,15 +188,15 @@ def train_monitor(
     vaes: dict[str, FeatureVAE] = {}
     latents: dict[str, torch.Tensor] = {}
     for view in wm_config.views:
-        vae = FeatureVAE(vae_config)
+        vae = FeatureVAE(vae_config).to(device)
         sample = rng.choice(n, size=min(n, 512), replace=False)
-        vae.set_feature_stats(_frames(data.features[view], sample))
+        vae.set_feature_stats(_frames(data.features[view], sample, device))
         features = data.features[view]
 
         def vae_loss(
             vae: FeatureVAE = vae, features: np.ndarray = features
         ) -> tuple[torch.Tensor, dict]:
-            return vae.loss(_frames(features, rng.integers(0, n, train.batch_size)))
+            return vae.loss(_frames(features, rng.integers(0, n, train.batch_size), device))
 
         curves[f"vae/{view}"] = _fit(
             f"vae/{view}", list(vae.parameters()), train.vae_steps, 1e-3, vae_loss, log, on_step
@@ -199,7 +205,7 @@ def train_monitor(
         with torch.no_grad():
             mus = torch.cat(
                 [
-                    vae.encode(_frames(features, np.arange(i, min(i + 256, n))))[0]
+                    vae.encode(_frames(features, np.arange(i, min(i + 256, n)), device))[0]
                     for i in range(0, n, 256)
                 ]
             )
@@ -207,7 +213,7 @@ def train_monitor(
         latents[view] = (mus - vae.latent_mean) / vae.latent_std
         vaes[view] = vae
 
-    actions = torch.from_numpy(np.asarray(data.actions, dtype=np.float32))
+    actions = torch.from_numpy(np.asarray(data.actions, dtype=np.float32)).to(device)
     world_model, curves["world_model"] = train_world_model(
         latents, actions, data.episodes, wm_config, train, rng, log, on_step
     )
@@ -224,7 +230,7 @@ def train_monitor(
         conditioning="none",
         sigma=wm_config.sigma,
     )
-    logpzo = FlowWorldModel(logpzo_config)
+    logpzo = FlowWorldModel(logpzo_config).to(device)
 
     def logpzo_loss() -> tuple[torch.Tensor, dict]:
         t = torch.from_numpy(rng.integers(0, n, train.batch_size))
@@ -240,7 +246,7 @@ def train_monitor(
         "logpzo", list(logpzo.parameters()), train.logpzo_steps, train.lr, logpzo_loss, log, on_step
     )
 
-    rnds = {view: RND(rnd_config) for view in wm_config.views}
+    rnds = {view: RND(rnd_config).to(device) for view in wm_config.views}
 
     def rnd_loss() -> tuple[torch.Tensor, dict]:
         t = torch.from_numpy(rng.integers(0, n, train.batch_size))

@@ -72,7 +72,8 @@ class WorldModelConfig:
 def timestep_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding `(B, dim)` of flow times `(B,)` in [0, 1]."""
     half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    steps = torch.arange(half, dtype=torch.float32, device=tau.device)
+    freqs = torch.exp(-math.log(10000.0) * (steps / half))
     angles = 1000.0 * tau.float()[:, None] * freqs[None, :]
     return torch.cat([angles.cos(), angles.sin()], dim=-1)
 
@@ -259,7 +260,7 @@ class FlowWorldModel(nn.Module):
         """`lambda_FM * L_FM + lambda_aux * L_aux` for a batch of windows of one view."""
         c = self.config
         x0 = torch.randn_like(endpoint) * c.sigma
-        tau = torch.rand(endpoint.shape[0])
+        tau = torch.rand(endpoint.shape[0], device=endpoint.device)
         t = tau[:, None, None, None]
         x_tau = (1 - t) * x0 + t * endpoint
         velocity, aux = self(view, x_tau, tau, history, actions)

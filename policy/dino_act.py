@@ -84,8 +84,11 @@ TINY = PolicySize(chunk_size=4, dim_model=16, n_heads=2, dim_feedforward=32, lat
 """For tests."""
 
 
-def make_config(feature_dim: int, grid: tuple[int, int], size: PolicySize) -> DinoACTConfig:
-    """An `ACTConfig` for two views of `(feature_dim, *grid)` features, the 7-D state and action."""
+def make_config(
+    feature_dim: int, grid: tuple[int, int], size: PolicySize, device: str = "cpu"
+) -> DinoACTConfig:
+    """An `ACTConfig` for two views of `(feature_dim, *grid)` features, the 7-D state and action,
+    computing on `device`."""
     visual = PolicyFeature(type=FeatureType.VISUAL, shape=(feature_dim, *grid))
     vector = PolicyFeature(type=FeatureType.STATE, shape=(7,))
     return DinoACTConfig(
@@ -110,7 +113,7 @@ def make_config(feature_dim: int, grid: tuple[int, int], size: PolicySize) -> Di
         kl_weight=size.kl_weight,
         dropout=size.dropout,
         pretrained_backbone_weights=None,
-        device="cpu",
+        device=device,
     )
 
 
@@ -327,15 +330,20 @@ def save_ensemble(directory: Path, members: list[str]) -> None:
     (directory / ENSEMBLE_META).write_text(json.dumps({"members": members}, indent=2))
 
 
-def load_policies(directories: list[Path], encoder_identity: str) -> PolicyEnsemble:
+def load_policies(
+    directories: list[Path], encoder_identity: str, device: str | torch.device = "cpu"
+) -> PolicyEnsemble:
     """Every checkpoint of the policy folders `directories` (see `ensemble_members`) as one
-    `PolicyEnsemble`; each refused as `load_policy` refuses it."""
+    `PolicyEnsemble` on `device`; each refused as `load_policy` refuses it."""
     members = [m for directory in directories for m in ensemble_members(directory)]
-    return PolicyEnsemble([load_policy(member, encoder_identity) for member in members])
+    return PolicyEnsemble([load_policy(member, encoder_identity, device) for member in members])
 
 
-def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
-    """Load a checkpoint; refuse one that is missing, corrupt or made with another encoder."""
+def load_policy(
+    directory: Path, encoder_identity: str, device: str | torch.device = "cpu"
+) -> LoadedPolicy:
+    """Load a checkpoint onto `device` (wherever it was trained); refuse one that is missing,
+    corrupt or made with another encoder."""
     from lerobot.processor import PolicyProcessorPipeline
     from lerobot.processor.converters import (
         batch_to_transition,
@@ -361,12 +369,15 @@ def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
     check_identity(meta.get("encoder", "?"), encoder_identity, f"policy checkpoint {directory}")
     try:
         with _temporary_files_removed():
-            policy = DinoACTPolicy.from_pretrained(str(directory))
+            config = DinoACTConfig.from_pretrained(str(directory))
+            config.device = str(device)
+            policy = DinoACTPolicy.from_pretrained(str(directory), config=config)
         preprocessor = PolicyProcessorPipeline.from_pretrained(
             str(directory),
             config_filename="policy_preprocessor.json",
             to_transition=batch_to_transition,
             to_output=transition_to_batch,
+            overrides={"device_processor": {"device": str(device)}},
         )
         postprocessor = PolicyProcessorPipeline.from_pretrained(
             str(directory),
@@ -382,9 +393,11 @@ def load_policy(directory: Path, encoder_identity: str) -> LoadedPolicy:
     return LoadedPolicy(policy, preprocessor, postprocessor, meta)
 
 
-def new_policy(feature_dim: int, grid: tuple[int, int], size: PolicySize, stats: dict):  # type: ignore[no-untyped-def]
-    """A fresh policy with lerobot's pre/post processors for dataset `stats`."""
-    config = make_config(feature_dim, grid, size)
+def new_policy(  # type: ignore[no-untyped-def]
+    feature_dim: int, grid: tuple[int, int], size: PolicySize, stats: dict, device: str = "cpu"
+):
+    """A fresh policy on `device` with lerobot's pre/post processors for dataset `stats`."""
+    config = make_config(feature_dim, grid, size, device)
     policy = DinoACTPolicy(config)
     preprocessor, postprocessor = make_act_pre_post_processors(config, dataset_stats=stats)
     return policy, preprocessor, postprocessor

@@ -122,17 +122,19 @@ def run_training(
     log_path: Path | None = None,
     on_step: Callable[[], None] | None = None,
     init: LoadedPolicy | None = None,
+    device: str | torch.device = "cpu",
 ) -> TrainResult:
-    """Train DINOv2-ACT on `demos`: a fresh one, or (`init`, of the same `size`) a trained
-    checkpoint continued with its own normalisation statistics and a fresh optimiser state.
-    Writes one JSON line per step to `log_path` and calls `on_step()` before every step."""
+    """Train DINOv2-ACT on `demos` on `device`: a fresh one, or (`init`, of the same `size`,
+    loaded onto `device`) a trained checkpoint continued with its own normalisation statistics
+    and a fresh optimiser state. Writes one JSON line per step to `log_path` and calls
+    `on_step()` before every step."""
     if config.state_noise is None:
         raise ValueError("TrainConfig.state_noise is None: give the task's default (0: none)")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     if init is None:
         policy, preprocessor, postprocessor = new_policy(
-            demos.fixed.shape[-1], demos.fixed.shape[1:3], size, stats_of(demos)
+            demos.fixed.shape[-1], demos.fixed.shape[1:3], size, stats_of(demos), str(device)
         )
     else:
         policy, preprocessor, postprocessor = init.policy, init.preprocessor, init.postprocessor
@@ -156,7 +158,8 @@ def run_training(
                 batch[OBS_STATE] = batch[OBS_STATE] + config.state_noise * torch.randn_like(
                     batch[OBS_STATE]
                 )
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+            autocast = torch.device(device).type
+            with torch.autocast(autocast, dtype=torch.bfloat16, enabled=config.bf16):
                 loss, parts = policy.forward(batch)
             optimizer.zero_grad()
             loss.backward()

@@ -1,14 +1,19 @@
 """Shared fixtures: a fresh seeded world per test, a recorded demonstration, the tiny encoder and
-a folder with a tiny trained and calibrated monitor."""
+a folder with a tiny trained and calibrated monitor. The tests compute on the CPU, on a machine
+with a GPU too (`$DVRK_TWIN_DEVICE`, which the CLI processes they start inherit)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from twin import World
+from twin.device import DEVICE_ENV
+
+os.environ[DEVICE_ENV] = "cpu"
 
 
 @pytest.fixture
@@ -60,3 +65,17 @@ def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path, tin
     calibrated = run_twin("calibrate", *common, *calibration, "--monitor", str(monitor), cwd=cwd)
     assert calibrated.returncode == 0, (calibrated.stderr[-3000:], written)
     return cwd
+
+
+@pytest.fixture
+def expert_setup(  # type: ignore[no-untyped-def]
+    tmp_path: Path, tiny_monitored: Path, tiny_encoder, monkeypatch: pytest.MonkeyPatch
+):
+    """The expert's `StudySetup` in a copy of the monitored folder, the working directory."""
+    import shutil
+
+    from lab.studies.setup import StudySetup
+
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    monkeypatch.chdir(tmp_path)
+    return StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)

@@ -11,7 +11,6 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
-import pytest
 from helpers import assert_golden, run_twin
 
 from twin.encoder import Encoder
@@ -125,18 +124,6 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         refused.returncode == 1
         and "made with encoder dinov2_tiny" in refused.stderr.splitlines()[-1]
     )
-
-
-@pytest.fixture
-def expert_setup(  # type: ignore[no-untyped-def]
-    tmp_path: Path, tiny_monitored: Path, tiny_encoder: Encoder, monkeypatch: pytest.MonkeyPatch
-):
-    """The expert's `StudySetup` in a copy of the monitored folder, the working directory."""
-    from lab.studies.setup import StudySetup
-
-    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
-    monkeypatch.chdir(tmp_path)
-    return StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
 
 
 def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_setup) -> None:  # type: ignore[no-untyped-def]

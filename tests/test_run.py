@@ -110,7 +110,9 @@ def test_latency_is_simulated_and_the_watchdog_stops_a_late_monitor(workdir: Pat
 
 def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> None:
     """`twin run` on the seed of the calibration rollout (run by `twin calibrate` in another
-    process) scores every step exactly as stored, on whatever number of threads torch has."""
+    process, scored in batches once it was over) replays it: every step's score as stored, to the
+    rounding of batched against one-window matrix products, on whatever number of threads torch
+    has."""
     (stored,) = (workdir / "runs" / "study").rglob("needle_pickup__nominal/*.npz")
     rollout = Rollout.load(stored)
     out = workdir / "replay"
@@ -125,7 +127,7 @@ def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> No
     assert len(rows) == len(rollout.actions)
     for view in ("fixed", "wrist"):
         replayed = [float(r[f"wm-nc_{view}"]) if r[f"wm-nc_{view}"] else np.nan for r in rows]
-        np.testing.assert_array_equal(replayed, rollout.scores["wm-nc"][view])
+        np.testing.assert_allclose(replayed, rollout.scores["wm-nc"][view], rtol=1e-4, atol=1e-5)
     assert json.loads((out / "metrics.json").read_text())["task_success"] == rollout.success
 
 

@@ -34,6 +34,7 @@ import timm
 import torch
 from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
 
+from twin.device import resolve_device
 from twin.registry import Registry
 
 WEIGHTS_ENV = "DVRK_TWIN_ENCODER_WEIGHTS"
@@ -235,7 +236,9 @@ class Encoder(torch.nn.Module):
     `identity` names the encoder and its weights, e.g. `dinov2_vits14[lvd142m]@1a2b3c4d5e6f` or
     `dinov2_vits14[random-init]@...`; `pretrained` is False for the seeded initialisation;
     `Encoder.from_spec(e.spec)` builds the same encoder again (in another process). `dtype` is
-    its weights' (None: `default_dtype()`, bf16 where the CPU has it natively).
+    its weights' (None: `default_dtype()`, bf16 where the CPU has it natively; fp32 on CUDA).
+    `device` is where it computes (`twin.device.resolve_device`; None: `--device`'s default);
+    the policy and the monitor compute where their encoder does.
     """
 
     def __init__(
@@ -243,9 +246,13 @@ class Encoder(torch.nn.Module):
         name: str = "dinov2_vits14",
         weights: str | Path | None = None,
         dtype: torch.dtype | None = None,
+        device: str | torch.device | None = None,
     ) -> None:
         super().__init__()
         spec = ENCODERS.get(name)
+        self.device = resolve_device(device)
+        if spec.int8 and self.device.type != "cpu":
+            raise ValueError(f"the encoder {name} runs on the CPU only (torch's x86 int8)")
         with torch.random.fork_rng():
             torch.manual_seed(INIT_SEED)
             self.vit = spec.build()
@@ -273,7 +280,8 @@ class Encoder(torch.nn.Module):
             warnings.warn(message, stacklevel=2)
         self.vit.eval().requires_grad_(False)
         self.int8 = spec.int8
-        self.dtype = torch.float32 if spec.int8 else dtype or default_dtype()
+        fallback = default_dtype() if self.device.type == "cpu" else torch.float32
+        self.dtype = torch.float32 if spec.int8 else dtype or fallback
         self.vit.to(self.dtype)
         if spec.int8:
             self.vit = cast(VisionTransformer, quantize_int8(self.vit))
@@ -284,35 +292,37 @@ class Encoder(torch.nn.Module):
         self.std: torch.Tensor
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+        self.to(self.device)
 
     @property
-    def spec(self) -> tuple[str, Path | None]:
-        """`(name, weights file)`: plain data to build the same encoder elsewhere."""
-        return self.name, self.weights
+    def spec(self) -> tuple[str, Path | None, str]:
+        """`(name, weights file, device)`: plain data to build the same encoder elsewhere."""
+        return self.name, self.weights, str(self.device)
 
     @staticmethod
     def quiet(
         name: str = "dinov2_vits14",
         weights: str | Path | None = None,
         dtype: torch.dtype | None = None,
+        device: str | torch.device | None = None,
     ) -> Encoder:
         """The encoder without the missing-weights warning, for a caller that names its
         `identity` with every result it prints (benchmarks) or whose process has warned."""
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return Encoder(name, weights=weights, dtype=dtype)
+            return Encoder(name, weights=weights, dtype=dtype, device=device)
 
     @staticmethod
-    def from_spec(spec: tuple[str, Path | None]) -> Encoder:
+    def from_spec(spec: tuple[str, Path | None, str]) -> Encoder:
         """The encoder of `spec`, without repeating the start-up warning (the process that
         made the spec has given it)."""
-        return Encoder.quiet(spec[0], weights=spec[1])
+        return Encoder.quiet(spec[0], weights=spec[1], device=spec[2])
 
     @torch.inference_mode()
     def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
         """Views `(B, 3, 224, 224)` uint8 or float in [0, 1] -> patch tokens `(B, 16, 16, C)`
-        float32."""
-        x = torch.as_tensor(images)
+        float32, on the CPU."""
+        x = torch.as_tensor(images).to(self.device)
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"expected views of shape (B, 3, H, W), got {tuple(x.shape)}")
         x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
@@ -322,7 +332,7 @@ class Encoder(torch.nn.Module):
         else:
             tokens = self.vit.forward_features(x)
         tokens = tokens[:, self.vit.num_prefix_tokens :]
-        return tokens.float().reshape(x.shape[0], *self.grid, self.dim)
+        return tokens.float().reshape(x.shape[0], *self.grid, self.dim).cpu()
 
     def encode_views(self, views: list[np.ndarray]) -> torch.Tensor:
         """Several RGB images `(224, 224, 3)` uint8 in one batched call -> `(V, 16, 16, C)`."""

@@ -41,7 +41,7 @@ def step_medians(setup: StudySetup, scorer: str, demos: int) -> dict[str, np.nda
     """Per view, the median score of every control step `(T,)` over the first `demos`
     demonstrations (NaN where no window is full yet)."""
     latents, actions, episodes = monitor_demo_latents(setup)
-    score = make_scorer(scorer, setup.monitor.models, SolverConfig())
+    score = make_scorer(scorer, setup.models, SolverConfig())
     chosen = np.unique(episodes)[:demos]
     traces: dict[str, list[np.ndarray]] = {v: [] for v in CAMERA_NAMES}
     for episode in tqdm(chosen, desc="scoring demonstrations", unit="episode"):

@@ -27,6 +27,21 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _join_cluster(args: argparse.Namespace) -> None:
+    """`--cluster` (or `$RAY_ADDRESS` for a command that has `--cluster`): its workers are Ray
+    actors (`lab.cluster`)."""
+    import os
+
+    from lab.cluster import CLUSTER_ENV
+    from lab.pool import use_cluster
+
+    if not hasattr(args, "cluster"):
+        return
+    address = args.cluster if args.cluster is not None else os.environ.get(CLUSTER_ENV)
+    if address is not None:
+        use_cluster(address)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)  # a `kill` or a scheduler stops it as Ctrl-C does
     try:
@@ -44,6 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if (message := check(args)) is not None:
             args.usage_error(message)
     try:
+        _join_cluster(args)
         return handler(args)
     except (OSError, ValueError, RuntimeError) as error:
         message = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())

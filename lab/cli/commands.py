@@ -65,7 +65,7 @@ def demo(args: argparse.Namespace) -> int:
 def _encoder(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from twin.encoder import Encoder
 
-    return Encoder(args.encoder, weights=args.encoder_weights)
+    return Encoder(args.encoder, weights=args.encoder_weights, device=args.device)
 
 
 def _policy_size(name: str, token_merge: str | None = None):  # type: ignore[no-untyped-def]
@@ -209,6 +209,7 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
         view=args.view,
         encoder=args.encoder,
         encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
+        device=args.device,
         **given,  # type: ignore[arg-type]
     )
 

@@ -299,6 +299,25 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
         help="pretrained encoder weights (.safetensors/.pth); unset: $DVRK_TWIN_ENCODER_WEIGHTS, "
         "then the Hugging Face cache, else a seeded random initialisation",
     )
+    parser.add_argument(
+        "--device",
+        type=device_option,
+        default="",  # resolved by device_option: $DVRK_TWIN_DEVICE, else auto
+        metavar="DEVICE",
+        help="where the encoder, the policy and the monitor compute, in training and in use: "
+        "auto (CUDA when torch sees a GPU, else cpu), cpu, cuda, cuda:N; unset: "
+        "$DVRK_TWIN_DEVICE, else auto",
+    )
+
+
+def device_option(text: str) -> str:
+    """`--device`: the device it resolves to here (`cpu`, `cuda:0`), or one line on why not."""
+    from twin.device import resolve_device
+
+    try:
+        return str(resolve_device(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def add_policy_option(parser: argparse.ArgumentParser, what: str) -> None:
@@ -315,8 +334,27 @@ def add_workers_option(parser: argparse.ArgumentParser, what: str) -> None:
         "--workers",
         type=positive_int,
         metavar="N",
-        help=f"{what} processes, one torch thread each (unset: one per CPU core)",
+        help=f"{what} processes, one torch thread each (unset: one per CPU core, of the cluster "
+        "with --cluster)",
     )
+    parser.add_argument(
+        "--cluster",
+        type=cluster_option,
+        metavar="ray[:ADDRESS]",
+        help="run the workers as actors on a Ray cluster: `ray` (one started here, or "
+        "$RAY_ADDRESS's) or `ray:ADDRESS` (e.g. ray:auto on a node of a running cluster); unset: "
+        "local processes, or the cluster at $RAY_ADDRESS when it is set",
+    )
+
+
+def cluster_option(text: str) -> str:
+    """`--cluster`: the Ray address it names (`""`: Ray's default), or one line on why not."""
+    from lab.cluster import parse_cluster
+
+    try:
+        return parse_cluster(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None:

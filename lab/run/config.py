@@ -41,6 +41,8 @@ class RunConfig:
     latency check)."""
     encoder: str = "dinov2_vits14"
     encoder_weights: str | None = None
+    device: str = "cpu"
+    """Where the encoder, the policy and the monitor compute (`twin.device`: `cpu`, `cuda:0`)."""
 
     def __post_init__(self) -> None:
         if self.view not in VIEW_CHOICES:
@@ -80,11 +82,11 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     from scenarios import resolve
 
     task = resolve(config.scenario).task
-    encoder = Encoder(config.encoder, weights=config.encoder_weights)
+    encoder = Encoder(config.encoder, weights=config.encoder_weights, device=config.device)
     built = build_missing(task, encoder, config.policy, demonstrations, CALIBRATION_EPISODES)
     acting = config.policy == "act"
-    policy = load_policies([built.policy_dir], encoder.identity) if acting else None
-    models = load_models(built.monitor_dir, encoder.identity)
+    policy = load_policies([built.policy_dir], encoder.identity, encoder.device) if acting else None
+    models = load_models(built.monitor_dir, encoder.identity, encoder.device)
     check_current(policy, built.policy_dir if policy else None, built.monitor_dir)
     calibration = read_json(built.thresholds, RECALIBRATE, ("thresholds", "scales"))
     scales = calibration["scales"][config.scorer]

@@ -7,18 +7,17 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from lab.defaults import ALPHA
 from lab.stored import read_json
 from lab.studies.calibration import monitor_demo_latents
 from lab.studies.offline import StudyRollouts, results_folder
-from lab.studies.rollouts import Rollout
+from lab.studies.rollouts import Rollout, rollout_scores
 from lab.studies.setup import RETRAIN_MONITOR, StudySetup
 from lab.tables import write_tables
 from monitor.calibration import conformal_threshold
-from monitor.scoring import MonitorModels, SolverConfig, batch_scores, make_scorer
+from monitor.scoring import MonitorModels
 from monitor.train import MonitorTrainConfig
 from twin.constants import CAMERA_NAMES
 
@@ -26,16 +25,10 @@ ABLATIONS = ("action", "horizon")
 
 
 def rescored_peaks(models: MonitorModels, rollout: Rollout, scorer: str) -> dict[str, float]:
-    """Peak score per view of a stored rollout, scored again with `models` (the default solver;
-    batch scoring gives the `OnlineMonitor`'s scores, tested) without simulating it again."""
-    score = make_scorer(scorer, models, SolverConfig())
-    actions = torch.from_numpy(rollout.actions)
-    return {
-        v: float(
-            np.nanmax(batch_scores(score, v, torch.from_numpy(rollout.latents[v]), actions).numpy())
-        )
-        for v in CAMERA_NAMES
-    }
+    """Peak score per view of a stored rollout, scored again with `models`
+    (`lab.studies.rollouts.rollout_scores`) without simulating it again."""
+    scores = rollout_scores(models, rollout.latents, rollout.actions, [scorer])[scorer]
+    return {v: float(np.nanmax(scores[v])) for v in CAMERA_NAMES}
 
 
 def ablation_run(
@@ -61,7 +54,7 @@ def ablation_run(
 
     study = StudyRollouts.gather(setup, per_mode, nominal, calibration, modes)
     cal, held, failed = study.calibration, study.held_out, study.failed
-    models = setup.monitor.models
+    models = setup.models
     latents, actions, episodes = monitor_demo_latents(setup)
     base = models.world_model.config
     variants = (

@@ -19,11 +19,11 @@ from lab.data.features import encode_dataset
 from lab.defaults import ALPHA, CALIBRATION_SEEDS, SCALE_DEMOS, SUCCESS_ATTEMPTS
 from lab.paths import file_digest, rollout_key, thresholds_path
 from lab.stored import read_json, write_json
-from lab.studies.rollouts import Rollout
+from lab.studies.rollouts import Rollout, rollout_scores
 from lab.studies.setup import StudySetup
 from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
 from monitor.calibration import JOINT_VIEW, conformal_threshold
-from monitor.scoring import SCORERS, SolverConfig, batch_scores, make_scorer
+from monitor.scoring import SCORERS
 from twin.constants import CAMERA_NAMES
 
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
@@ -60,7 +60,7 @@ def monitor_demo_latents(
     actions, episodes = demo_actions(dataset)
     frames = np.isin(episodes, np.unique(episodes)[:first]) if first else slice(None)
     features = {v: np.asarray(x[frames]) for v, x in cache.views.items()}
-    latents = demo_latents(setup.monitor.models.vaes, features)
+    latents = demo_latents(setup.models.vaes, features)
     return latents, torch.from_numpy(actions[frames]), episodes[frames]
 
 
@@ -84,14 +84,14 @@ def score_scales(setup: StudySetup, demos: int = SCALE_DEMOS) -> dict[str, dict[
     traces: dict[str, dict[str, list[np.ndarray]]] = {
         s: {v: [] for v in CAMERA_NAMES} for s in SCORERS
     }
-    scorers = {s: make_scorer(s, setup.monitor.models, SolverConfig()) for s in SCORERS}
     bar = tqdm(chosen, desc="scoring demonstrations for the joint view's scales", unit="episode")
     for episode in bar:
         frames = torch.from_numpy(np.flatnonzero(episodes == episode))
-        for s, score in scorers.items():
+        episode_latents = {v: latents[v][frames].numpy() for v in CAMERA_NAMES}
+        scores = rollout_scores(setup.models, episode_latents, actions[frames].numpy())
+        for s in SCORERS:
             for v in CAMERA_NAMES:
-                trace = batch_scores(score, v, latents[v][frames], actions[frames]).numpy()
-                traces[s][v].append(trace)
+                traces[s][v].append(scores[s][v])
     scales = {
         s: {
             v: float(np.median([np.nanmax(t) for t in traces[s][v] if np.isfinite(t).any()]))
@@ -143,7 +143,7 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
         "alpha": alpha,
         "episodes": episodes,
         "encoder": setup.encoder.identity,
-        "rollouts": setup.root.name,
+        "rollouts": rollout_key(setup.policy_dir, setup.monitor_dir),
         "thresholds": thresholds_from(calibration, alpha),
         "scales": setup.scales,
     }

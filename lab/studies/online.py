@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lab.defaults import MODE_SEED_STRIDE, ONLINE_SEEDS
-from lab.paths import online_study_dir, rollout_key
+from lab.paths import on_device, online_study_dir, rollout_key
 from lab.pool import default_workers, map_items
 from lab.run.config import RunConfig, RunParts, build_parts
 from lab.run.supervised import run_episode
@@ -70,7 +70,9 @@ def online_study(
     together), `ttd.png` and `stops.png` into the study folder (a subset's into its subfolder
     `modes_<a+b>`; the episodes are shared) and returns that folder."""
     parts = build_parts(base)
-    key = rollout_key(parts.policy_dir, Path(parts.artifacts["monitor"]))
+    key = on_device(
+        rollout_key(parts.policy_dir, Path(parts.artifacts["monitor"])), parts.encoder.device
+    )
     latency = base.latency if isinstance(base.latency, str) else f"{base.latency * 1e3:.4g}ms"
     alarm = f"{base.scorer}_{base.view}_latency-{latency}"  # another alarm: other episodes
     root = online_study_dir(task, parts.encoder.identity, key, alarm)

@@ -1,20 +1,23 @@
-"""A study rollout: one closed-loop episode with the monitor scoring every step with every scorer,
-kept as `.npz` (latents, actions, per-step scores, outcome), so that scoring it again with another
-scorer or threshold never re-simulates."""
+"""A study rollout: one closed-loop episode, its latents and actions kept at every step and every
+scorer's per-step scores computed on the whole rollout afterwards, kept as `.npz` (latents,
+actions, per-step scores, outcome), so that scoring it again with another scorer or threshold never
+re-simulates."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from lab.episode import Driver, Frame, Hook, rollout
 from lab.stored import reading
 from monitor.calibration import JOINT_VIEW, joint_scores
-from monitor.online import MonitorStep, OnlineMonitor
+from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, make_scorer
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder
@@ -102,56 +105,63 @@ class Rollout:
         return int(after[0]) - self.failure_onset if len(after) else None
 
 
-class MonitorKeeper(Hook):
-    """Feeds each step's latents and chosen action to the monitor before the action runs, and
-    keeps the latents, actions and the monitor's verdicts."""
+class LatentKeeper(Hook):
+    """Keeps each step's frozen latents of both views (the monitor's VAEs on the step's tokens)
+    and the chosen action: all that scoring the rollout afterwards needs."""
 
-    def __init__(self, monitor: OnlineMonitor) -> None:
-        self.monitor = monitor
+    def __init__(self, models: MonitorModels) -> None:
+        self.models = models
         self.latents: dict[str, list[np.ndarray]] = {}
         self.actions: list[np.ndarray] = []
-        self.steps: list[MonitorStep] = []
 
     def reset(self, scenario: Scenario) -> None:
-        self.monitor.reset()
         self.latents = {v: [] for v in CAMERA_NAMES}
-        self.actions, self.steps = [], []
+        self.actions = []
 
     def before(self, scenario: Scenario, frame: Frame) -> None:
         tokens = frame.tokens
         assert tokens is not None, "the monitor needs an encoder"
-        models = self.monitor.models
-        z = {v: models.latents(v, tokens[i : i + 1])[0] for i, v in enumerate(CAMERA_NAMES)}
-        self.steps.append(self.monitor.update(z, frame.action))
-        for v in CAMERA_NAMES:
-            self.latents[v].append(z[v].numpy())
-        self.actions.append(frame.action)
+        for i, v in enumerate(CAMERA_NAMES):
+            self.latents[v].append(self.models.latents(v, tokens[i : i + 1])[0].numpy())
+        self.actions.append(np.asarray(frame.action, dtype=np.float32))
 
-    def scores(self) -> dict[str, dict[str, np.ndarray]]:
-        """`{scorer: {view: (T,)}}`, NaN where the monitor had no full window yet."""
-        return {
-            s: {
-                v: np.array(
-                    [np.nan if st.scores[s][v] is None else st.scores[s][v] for st in self.steps]
-                )
-                for v in CAMERA_NAMES
-            }
-            for s in self.monitor.scorers
+
+def rollout_scores(
+    models: MonitorModels,
+    latents: dict[str, np.ndarray],
+    actions: np.ndarray,
+    scorers: Iterable[str] = SCORERS,
+) -> dict[str, dict[str, np.ndarray]]:
+    """`{scorer: {view: (T,)}}` of a whole rollout (`latents[view]` `(T, H, W, Z)`, `actions`
+    `(T, A)`), scored in batches of windows (`monitor.scoring.batch_scores`, tested equal to the
+    `OnlineMonitor`'s step-by-step scores to float rounding); NaN before the first full window."""
+    a = torch.from_numpy(np.asarray(actions, dtype=np.float32))
+    scores: dict[str, dict[str, np.ndarray]] = {}
+    for name in scorers:
+        scorer = make_scorer(name, models, SolverConfig())
+        scores[name] = {
+            v: batch_scores(scorer, v, torch.from_numpy(np.asarray(latents[v])).float(), a).numpy()
+            for v in CAMERA_NAMES
         }
+    return scores
 
 
 def study_rollout(
-    scenario: Scenario, seed: int, driver: Driver, encoder: Encoder, monitor: OnlineMonitor
+    scenario: Scenario, seed: int, driver: Driver, encoder: Encoder, models: MonitorModels
 ) -> Rollout:
-    """The driver in closed loop with the monitor scoring every step (`lab.episode.rollout`)."""
-    keeper = MonitorKeeper(monitor)
+    """The driver in closed loop (`lab.episode.rollout`) keeping each step's latents and action,
+    then every scorer on the whole rollout at once: a study rollout raises no alarm, so nothing
+    needs its scores while it runs."""
+    keeper = LatentKeeper(models)
     outcome = rollout(scenario, seed, driver, encoder=encoder, hooks=[keeper])
+    latents = {v: np.stack(x) for v, x in keeper.latents.items()}
+    actions = np.stack(keeper.actions)
     return Rollout(
         str(scenario.name),
         seed,
         bool(outcome.flags["success"]),
         -1 if outcome.failure_onset is None else outcome.failure_onset,
-        {v: np.stack(x) for v, x in keeper.latents.items()},
-        np.stack(keeper.actions).astype(np.float32),
-        keeper.scores(),
+        latents,
+        actions,
+        rollout_scores(models, latents, actions),
     )

@@ -1,11 +1,11 @@
-"""What a calibration or a study runs with (`StudySetup`: the encoder, who drives, the monitor
-with every scorer, the folder its rollouts go to), and gathering its rollouts: stored ones are
+"""What a calibration or a study runs with (`StudySetup`: the encoder, who drives, the monitor's
+models, the folder its rollouts go to), and gathering its rollouts: stored ones are
 read back, missing ones run in a pool of processes and are stored."""
 
 from __future__ import annotations
 
 from collections.abc import Generator, Iterable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -15,14 +15,13 @@ from lab.data.recording import check_arm_command
 from lab.defaults import DEFAULT_ENCODER
 from lab.episode import Driver, make_driver
 from lab.paths import monitor_dir as default_monitor_dir
+from lab.paths import on_device, require_built, rollout_key, study_dir
 from lab.paths import policy_dir as default_policy_dir
-from lab.paths import require_built, rollout_key, study_dir
-from lab.pool import default_workers, in_order, worker_pool
+from lab.pool import default_workers, in_order, rollout_pool
 from lab.stored import read_json
 from lab.studies.rollouts import Rollout, study_rollout
 from monitor.artifacts import load_models
-from monitor.online import OnlineMonitor
-from monitor.scoring import SCORERS, SolverConfig
+from monitor.scoring import MonitorModels
 from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
 from twin.encoder import Encoder
@@ -42,13 +41,14 @@ class StudySetup:
     policy: str
     """Who drives: `act` or `expert`."""
     driver: Driver
-    monitor: OnlineMonitor
+    models: MonitorModels
+    """The monitor's models, which score a rollout once it is over (`study_rollout`)."""
     monitor_dir: Path
     policy_dir: Path | None
     """The policy folder (None with the expert)."""
     root: Path
     workers: int = field(default_factory=default_workers)
-    _pool: ProcessPoolExecutor | None = field(default=None, repr=False)
+    _pool: Executor | None = field(default=None, repr=False)
     _scales: dict[str, dict[str, float]] | None = field(default=None, repr=False)
 
     @property
@@ -76,16 +76,16 @@ class StudySetup:
         if policy == "act":
             policy_dir = policy_dir or default_policy_dir(task, encoder.identity)
             require_built(policy_dir, "DINOv2-ACT policy", f"twin train policy {flags}")
-            loaded = load_policies([policy_dir], encoder.identity)
+            loaded = load_policies([policy_dir], encoder.identity, encoder.device)
         driver = make_driver(policy, loaded)
         policy_dir = policy_dir if loaded else None
         monitor_dir = monitor_dir or default_monitor_dir(task, encoder.identity)
         require_built(monitor_dir, "FoMo-FD monitor", f"twin train monitor {flags}")
-        models = load_models(monitor_dir, encoder.identity)
+        models = load_models(monitor_dir, encoder.identity, encoder.device)
         check_current(loaded, policy_dir, monitor_dir)
-        monitor = OnlineMonitor(models, sorted(SCORERS), solver=SolverConfig())
-        root = study_dir(task, encoder.identity, rollout_key(policy_dir, monitor_dir))
-        return StudySetup(task, encoder, policy, driver, monitor, monitor_dir, policy_dir, root)
+        key = on_device(rollout_key(policy_dir, monitor_dir), encoder.device)
+        root = study_dir(task, encoder.identity, key)
+        return StudySetup(task, encoder, policy, driver, models, monitor_dir, policy_dir, root)
 
     def collect(
         self,
@@ -144,9 +144,9 @@ class StudySetup:
             self.task, self.encoder.spec, self.policy, self.policy_dir, self.monitor_dir
         )
 
-    def _workers(self) -> ProcessPoolExecutor:
+    def _workers(self) -> Executor:
         if self._pool is None:
-            self._pool = worker_pool(self.workers, _worker_state, (self.spec(),))
+            self._pool = rollout_pool(self.workers, _worker_state, (self.spec(),))
         return self._pool
 
     def close(self) -> None:
@@ -167,7 +167,7 @@ class StudySetup:
         scenario = Scenario(name)
         try:
             for _, seed in items:
-                yield study_rollout(scenario, seed, self.driver, self.encoder, self.monitor)
+                yield study_rollout(scenario, seed, self.driver, self.encoder, self.models)
         finally:
             scenario.close()
 
@@ -188,7 +188,7 @@ class StudySpec:
     """What a worker process needs to build the same `StudySetup` (plain, picklable data)."""
 
     task: str
-    encoder: tuple[str, Path | None]
+    encoder: tuple[str, Path | None, str]
     policy: str
     policy_dir: Path | None
     monitor_dir: Path
@@ -214,4 +214,4 @@ def _rollout_in_worker(worker: _Worker, item: tuple[str, int]) -> Rollout:
     if name not in worker.scenarios:
         worker.scenarios[name] = Scenario(name)
     setup = worker.setup
-    return study_rollout(worker.scenarios[name], seed, setup.driver, setup.encoder, setup.monitor)
+    return study_rollout(worker.scenarios[name], seed, setup.driver, setup.encoder, setup.models)

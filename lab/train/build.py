@@ -101,7 +101,7 @@ def _events(policy_done: Any, monitor_done: Any) -> tuple[Any, Any]:
 
 def _train_monitor_in_worker(
     events: tuple[Any, Any],
-    job: tuple[str, int, Path, tuple[str, Path | None], BuildSizes, int],
+    job: tuple[str, int, Path, tuple[str, Path | None, str], BuildSizes, int],
 ) -> None:
     """`_train_monitor` in the worker process, on the threads it started with and on `job[-1]`
     once the policy is done; its bars in progress.log; sets "monitor done" when it ends."""

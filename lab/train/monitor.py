@@ -21,10 +21,35 @@ from lab.data.recording import (
 from lab.paths import monitor_demos, monitor_dir
 from monitor.artifacts import CONFIG, save_models
 from monitor.rnd import RNDConfig
+from monitor.scoring import MonitorModels
 from monitor.train import MonitorData, MonitorTrainConfig, train_monitor
 from monitor.vae import VAEConfig
 from monitor.world_model import WorldModelConfig
 from twin.encoder import Encoder
+
+
+def train_monitor_models(
+    data: MonitorData,
+    encoder: Encoder,
+    wm: WorldModelConfig,
+    train: MonitorTrainConfig,
+    log: Path | None = None,
+    on_step: Callable[[], None] | None = None,
+) -> tuple[MonitorModels, dict[str, list[float]]]:
+    """`monitor.train.train_monitor` with the sizes `twin train monitor` gives `encoder`'s
+    features (the VAE on its feature width, RND on the world model's latent shape), on the
+    encoder's device."""
+    return train_monitor(
+        data,
+        encoder.identity,
+        VAEConfig(feature_dim=encoder.dim),
+        wm,
+        RNDConfig(latent_shape=wm.latent_shape),
+        train,
+        log,
+        on_step,
+        encoder.device,
+    )
 
 
 def train_monitor_run(
@@ -63,16 +88,7 @@ def train_monitor_run(
     log = out / "train_log.jsonl"
     log.unlink(missing_ok=True)
     (out / CONFIG).unlink(missing_ok=True)  # an interrupted training never looks finished
-    models, curves = train_monitor(
-        data,
-        encoder.identity,
-        VAEConfig(feature_dim=encoder.dim),
-        wm,
-        RNDConfig(latent_shape=wm.latent_shape),
-        train,
-        log,
-        on_step,
-    )
+    models, curves = train_monitor_models(data, encoder, wm, train, log, on_step)
     meta = {
         "task": task,
         "demonstrations": str(demos),
@@ -80,6 +96,7 @@ def train_monitor_run(
         "frames": len(data.actions),
         "train": asdict(train),
         "training_seconds": round(time.time() - start, 1),
+        "device": str(encoder.device),
         "final_losses": {k: float(np.mean(v[-50:])) for k, v in curves.items()},
         "encoder_pretrained": encoder.pretrained,
     }

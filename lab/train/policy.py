@@ -62,7 +62,7 @@ def train_policy_run(
         raise ValueError(f"members must be at least 1, not {members}")
     initial = None
     if init is not None:
-        initial = load_policy(init, encoder.identity)
+        initial = load_policy(init, encoder.identity, encoder.device)
         if initial.meta.get("size") != asdict(size):
             raise ValueError(
                 f"{init} was trained with size {initial.meta.get('size')}, not {asdict(size)}: a "
@@ -101,14 +101,14 @@ def train_policy_run(
         }
     if members == 1:
         (out / ENSEMBLE_META).unlink(missing_ok=True)
-        _train_member(out, data, size, config, meta, on_step, initial)
+        _train_member(out, data, size, config, meta, on_step, initial, str(encoder.device))
         return out
     names = []
     for k in range(members):
         member = replace(config, seed=config.seed + k)
         names.append(f"seed_{member.seed}")
         print(f"training member {k + 1} of {members} ({names[-1]}) ...", flush=True)
-        _train_member(out / names[-1], data, size, member, meta, on_step)
+        _train_member(out / names[-1], data, size, member, meta, on_step, None, str(encoder.device))
     save_ensemble(out, names)
     return out
 
@@ -121,6 +121,7 @@ def _train_member(
     meta: dict,
     on_step: Callable[[], None] | None,
     init: LoadedPolicy | None = None,
+    device: str = "cpu",
 ) -> None:
     """Train one checkpoint into `out` (from `init`'s weights when given), unless `out`
     already holds one of the same `meta` and `config`."""
@@ -132,12 +133,13 @@ def _train_member(
             return
     out.mkdir(parents=True, exist_ok=True)
     (out / TWIN_META).unlink(missing_ok=True)  # an interrupted training never looks finished
-    result = run_training(data, size, config, out / "train_log.jsonl", on_step, init)
+    result = run_training(data, size, config, out / "train_log.jsonl", on_step, init, device)
     trained = {
         **meta,
         "train": asdict(config),
         "total_steps": meta.get("initialised_from", {}).get("steps", 0) + config.steps,
         "training_seconds": round(result.seconds, 1),
+        "device": device,
         "final_loss_mean_last_100": float(np.mean(result.losses[-100:])),
     }
     save_policy(out, result.policy, result.preprocessor, result.postprocessor, trained)
