@@ -35,6 +35,8 @@ class Task(ABC):
     def __init__(self, world: World) -> None:
         self.world = world
         self.object: int = -1
+        self.object_link = -1
+        """The link of `object` the jaws grasp (-1: its base, for objects without links)."""
         self.grasp: Grasp
 
     @abstractmethod
@@ -70,27 +72,29 @@ class Task(ABC):
         axes; None for a task without a placement goal."""
         return None
 
-    def attach_object(self, body: int, support: int) -> None:
-        """Make `body` the task's object: graspable by the jaws, which may sink into the soft
-        `support` it lies on (finger-support collisions off)."""
+    def attach_object(self, body: int, support: int, link: int = -1) -> None:
+        """Make `body` (its link `link`) the task's object: graspable by the jaws, which may sink
+        into the soft `support` it lies on (finger-support collisions off)."""
         psm, c = self.world.psm, self.world.client
         for finger in ("jaw_left_link", "jaw_right_link"):
             pb.setCollisionFilterPair(
                 psm.body, support, psm.link_index[finger], -1, 0, physicsClientId=c
             )
-        self.object = body
-        self.grasp = Grasp(psm, body)
+        self.object, self.object_link = body, link
+        self.grasp = Grasp(psm, body, link)
         self.world.substep_hooks.append(self.grasp.update)
 
     def object_touches_scene(self) -> bool:
         """Whether the object touches anything but the arm (the post, the board, the pad)."""
         c, psm = self.world.client, self.world.psm
-        contacts = pb.getContactPoints(bodyA=self.object, physicsClientId=c)
+        contacts = pb.getContactPoints(
+            bodyA=self.object, linkIndexA=self.object_link, physicsClientId=c
+        )
         return any(contact[2] != psm.body for contact in contacts)
 
     def object_position(self) -> np.ndarray:
-        """World position `(3,)` of the task's object (its body origin)."""
-        return link_pose(self.world.client, self.object, -1)[:3, 3]
+        """World position `(3,)` of the task's object (the origin of its grasped link)."""
+        return link_pose(self.world.client, self.object, self.object_link)[:3, 3]
 
 
 class FailureMode:
@@ -108,6 +112,9 @@ class FailureMode:
     """Whether an operator taking over after the alarm can still complete the task (a lost grasp
     can be made again, an offset it sees corrected); not where the object cannot be held or
     reached any more."""
+    sensing: ClassVar[bool] = False
+    """A failure of what the robot sees, not of what it does: once it has fired the episode is a
+    failure whatever the task's outcome, since the robot acts blind (`Scenario.evaluate`)."""
 
     def __init__(self, task: Task, rng: np.random.Generator) -> None:
         self.task, self.rng = task, rng
@@ -132,6 +139,11 @@ class FailureMode:
 
     def after_step(self, step: int) -> None:
         """Scene effects after each control step from the onset on."""
+
+    def observe(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """What the robot's sensors deliver for the observation the scene gives (images
+        `(224, 224, 3)` uint8 and the state `(7,)`); called for every observation."""
+        return observation
 
     def disarm(self) -> None:
         """A failure that has not fired by now never fires (an operator took over first)."""

@@ -8,6 +8,7 @@ an object that moves after planning, makes it fail, as it would make a scripted 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,13 +63,19 @@ def pose(rotation: np.ndarray, position: ArrayLike) -> np.ndarray:
 class WaypointExpert:
     """Follows waypoints from the arm's current setpoint (or from the joint positions `start`);
     `action()` gives the next 7-D joint target (6 joints, jaw). Holds its last reachable command
-    when IK fails."""
+    when IK fails. With `then`, once the waypoints are done it plans the rest from what it
+    perceives at that moment (`then()`, called once; e.g. an object's pose in the jaws)."""
 
     def __init__(
-        self, psm: PSM, waypoints: list[Waypoint], start: np.ndarray | None = None
+        self,
+        psm: PSM,
+        waypoints: list[Waypoint],
+        start: np.ndarray | None = None,
+        then: Callable[[], list[Waypoint]] | None = None,
     ) -> None:
         self.psm = psm
         self.waypoints = waypoints
+        self._then = then
         self.index = 0
         self._dwell = 0
         self._q = (psm.setpoint_js().position if start is None else np.asarray(start)).copy()
@@ -86,9 +93,12 @@ class WaypointExpert:
 
     @property
     def finished(self) -> bool:
-        return self.index >= len(self.waypoints)
+        return self.index >= len(self.waypoints) and self._then is None
 
     def action(self) -> np.ndarray:
+        if self.index >= len(self.waypoints) and self._then is not None:
+            self.waypoints = [*self.waypoints, *self._then()]
+            self._then = None
         if not self.finished:
             wp = self.waypoints[self.index]
             reached = self._advance(wp)

@@ -12,9 +12,11 @@ import numpy as np
 from scenarios.base import FAILURES, FailureMode, Task
 from scenarios.objects import make_blood_pool
 from twin.bullet import pb
+from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.world import TABLE_TOP
 
 JAW_OPEN = 1.0
+CAMERA_KEYS = (OBS_IMAGE_FIXED, OBS_IMAGE_WRIST)
 
 
 @FAILURES.register("needle_pickup/needle_drop")
@@ -97,12 +99,13 @@ class ExecutionMismatch(FailureMode):
 
 
 @FAILURES.register("ring_over_post/lateral_grasp_drift")
+@FAILURES.register("shunt_insertion/lateral_grasp_drift")
 class LateralGraspDrift(FailureMode):
     """Lateral grasp drift: from the onset (during the approach) the tool drifts sideways across
     its jaws (along the tool's y axis at the onset, either way), the yaw and pitch joints
     executing with an offset that keeps growing by 0.01 rad per step (about 1.2 mm at the tip,
-    up to 0.3 rad): the jaws close beside the rim or on the wrong part of the ring, and a ring
-    that is caught drifts on with the tool and misses the post."""
+    up to 0.3 rad): the jaws close beside the object or on the wrong part of it, and an object
+    that is caught drifts on with the tool and misses its goal (the post, the vessel)."""
 
     onset_window = (4, 12)
     rate = 0.01
@@ -215,3 +218,24 @@ class OODInitialCondition(FailureMode):
         height = TABLE_TOP + position[2] - self.task.surface_height
         new = [distance * np.cos(angle), distance * np.sin(angle), height]
         pb.resetBasePositionAndOrientation(self.task.object, new, orientation, physicsClientId=c)
+
+
+@FAILURES.register("shunt_insertion/camera_freeze")
+class CameraFreeze(FailureMode):
+    """Camera freeze: from the onset both cameras deliver the last images they delivered before
+    it, while the arm's state goes on. A sensing failure: the episode counts as failed from the
+    onset whatever the task's outcome, since the robot acts blind."""
+
+    onset_window = (10, 40)
+    recoverable = False  # the operator's view is frozen too
+    sensing = True
+
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
+        super().__init__(task, rng)
+        self.images: dict[str, np.ndarray] = {}
+
+    def observe(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        frozen = {k: v for k, v in observation.items() if k in CAMERA_KEYS}
+        if not self.active or not self.images:
+            self.images = frozen
+        return {**observation, **{k: v.copy() for k, v in self.images.items()}}

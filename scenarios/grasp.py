@@ -53,10 +53,11 @@ class GraspEvent:
 
 
 class Grasp:
-    """The grasp of one object by the PSM's jaws; `update(step)` runs after every physics step."""
+    """The grasp of one object by the PSM's jaws (the link `link` of `body`, -1 its base);
+    `update(step)` runs after every physics step."""
 
-    def __init__(self, psm: PSM, body: int) -> None:
-        self.psm, self.body, self.client = psm, body, psm.client
+    def __init__(self, psm: PSM, body: int, link: int = -1) -> None:
+        self.psm, self.body, self.link, self.client = psm, body, link, psm.client
         self._fingers = (psm.link_index["jaw_left_link"], psm.link_index["jaw_right_link"])
         self._anchor_link = psm.link_index["tool_tip_link"]
         self.constraint: int | None = None
@@ -69,6 +70,9 @@ class Grasp:
         self._tip_from_object = np.eye(4)
         self._armed = True
         """Whether a grasp can be made: the jaw was commanded open since the last one broke."""
+        self.fingers_collide = True
+        """Whether the fingers collide with the object while it is not held (False: they pass
+        through it, e.g. an object they would otherwise be inside of as they open)."""
 
     @property
     def held(self) -> bool:
@@ -115,13 +119,14 @@ class Grasp:
                 self.body,
                 TOUCH_DISTANCE,
                 linkIndexA=finger,
+                linkIndexB=self.link,
                 physicsClientId=self.client,
             )
             for finger in self._fingers
         )
 
     def _object_pose(self) -> np.ndarray:
-        return link_pose(self.client, self.body, -1)
+        return link_pose(self.client, self.body, self.link)
 
     def _make(self, step: int) -> None:
         tip = link_pose(self.client, self.psm.body, self._anchor_link)
@@ -135,6 +140,7 @@ class Grasp:
                 self.body,
                 TOUCH_DISTANCE,
                 linkIndexA=finger,
+                linkIndexB=self.link,
                 physicsClientId=self.client,
             )
         ]
@@ -142,13 +148,22 @@ class Grasp:
         # Depth along the tool's approach axis (z) from the jaw pivot (the tool tip).
         self.depth = float(np.dot(contact - tip[:3, 3], tip[:3, 2]))
         self.grip_scale = 1.0
+        self._attach()
+        for finger in self._fingers:
+            pb.setCollisionFilterPair(
+                self.psm.body, self.body, finger, self.link, 0, physicsClientId=self.client
+            )
+        self.events.append(GraspEvent(step, "made"))
+
+    def _attach(self) -> None:
+        """Fix the object to the tool tip where `_tip_from_object` says, with the grip's force."""
         rel = self._tip_from_object
         quat = Rotation.from_matrix(rel[:3, :3]).as_quat().tolist()  # x, y, z, w
         self.constraint = pb.createConstraint(
             self.psm.body,
             self._anchor_link,
             self.body,
-            -1,
+            self.link,
             pb.JOINT_FIXED,
             [0.0, 0.0, 0.0],
             rel[:3, 3].tolist(),
@@ -156,12 +171,20 @@ class Grasp:
             parentFrameOrientation=quat,
             physicsClientId=self.client,
         )
-        for finger in self._fingers:
-            pb.setCollisionFilterPair(
-                self.psm.body, self.body, finger, -1, 0, physicsClientId=self.client
-            )
         pb.changeConstraint(self.constraint, maxForce=self.grip, physicsClientId=self.client)
-        self.events.append(GraspEvent(step, "made"))
+
+    def reseat(self, tip_from_object: np.ndarray) -> None:
+        """Move the held object (a body without links) to `tip_from_object` (4x4, in the tool
+        tip's frame) and hold it there: a knock inside the jaws; the grasp stays made."""
+        assert self.constraint is not None and self.link == -1
+        pb.removeConstraint(self.constraint, physicsClientId=self.client)
+        world = link_pose(self.client, self.psm.body, self._anchor_link) @ tip_from_object
+        quat = Rotation.from_matrix(world[:3, :3]).as_quat().tolist()
+        pb.resetBasePositionAndOrientation(
+            self.body, world[:3, 3].tolist(), quat, physicsClientId=self.client
+        )
+        self._tip_from_object = np.array(tip_from_object, dtype=float)
+        self._attach()
 
     def _slip(self) -> float:
         tip = link_pose(self.client, self.psm.body, self._anchor_link)
@@ -175,6 +198,11 @@ class Grasp:
         self._armed = False
         for finger in self._fingers:
             pb.setCollisionFilterPair(
-                self.psm.body, self.body, finger, -1, 1, physicsClientId=self.client
+                self.psm.body,
+                self.body,
+                finger,
+                self.link,
+                int(self.fingers_collide),
+                physicsClientId=self.client,
             )
         self.events.append(GraspEvent(step, kind))

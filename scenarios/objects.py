@@ -1,7 +1,9 @@
-"""Task objects built from primitives: curved needle, ring, post, tissue pad, board, blood pool.
+"""Task objects built from primitives: curved needle, ring, post, tissue pad, board, blood pool,
+tissue flap and its target mark, vessel phantom and shunt.
 
 Sizes are those of dVRK training tasks: a half-circle needle of 8 mm radius (1.2 mm wire), a ring
-of 7 mm radius (3 mm tube) and a post of 2.5 mm radius. Every function takes the PyBullet client
+of 7 mm radius (3 mm tube), a post of 2.5 mm radius, a tissue flap of 32 x 24 mm, a vessel of
+2.2 mm inner radius and a shunt of 1.5 mm radius. Every function takes the PyBullet client
 explicitly and returns the body id.
 """
 
@@ -35,6 +37,11 @@ POST_RGBA = (0.15, 0.25, 0.75, 1.0)
 PAD_RGBA = (0.93, 0.62, 0.62, 1.0)
 BOARD_RGBA = (0.86, 0.80, 0.66, 1.0)
 BLOOD_RGBA = (0.55, 0.02, 0.03, 1.0)
+FLAP_RGBA = (0.86, 0.52, 0.50, 1.0)
+MARK_RGBA = (0.1, 0.7, 0.3, 1.0)
+VESSEL_RGBA = (0.78, 0.35, 0.38, 1.0)
+CRADLE_RGBA = (0.7, 0.72, 0.76, 1.0)
+SHUNT_RGBA = (0.92, 0.92, 0.95, 1.0)
 
 
 @dataclass(frozen=True)
@@ -113,16 +120,22 @@ def make_ring(client: int, position: np.ndarray, yaw: float) -> int:
 
 
 def make_box(
-    client: int, half_extents: tuple[float, float, float], position: np.ndarray, rgba: tuple
+    client: int,
+    half_extents: tuple[float, float, float],
+    position: np.ndarray,
+    rgba: tuple,
+    yaw: float = 0.0,
 ) -> int:
-    """A static box (mass 0) centred at `position`."""
+    """A static box (mass 0) centred at `position`, turned by `yaw` about the vertical."""
     collision = pb.createCollisionShape(
         pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=client
     )
     visual = pb.createVisualShape(
         pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=list(rgba), physicsClientId=client
     )
-    body = pb.createMultiBody(0.0, collision, visual, list(position), physicsClientId=client)
+    body = pb.createMultiBody(
+        0.0, collision, visual, list(position), yaw_quaternion(client, yaw), physicsClientId=client
+    )
     pb.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=client)
     return body
 
@@ -153,3 +166,182 @@ def make_blood_pool(client: int, centre: np.ndarray, radius: float) -> int:
         physicsClientId=client,
     )
     return pb.createMultiBody(0.0, -1, visual, list(centre), physicsClientId=client)
+
+
+def yaw_quaternion(client: int, yaw: float) -> list[float]:
+    return list(pb.getQuaternionFromEuler([0.0, 0.0, yaw], physicsClientId=client))
+
+
+FLAP_SEGMENTS = 4
+FLAP_SEGMENT = 0.008
+"""Length (m) of each rigid segment of the flap, from hinge to hinge."""
+FLAP_WIDTH = 0.024
+FLAP_THICKNESS = 0.001
+FLAP_SEGMENT_MASS = 0.0015
+TAB_HALF_EXTENTS = (0.0006, 0.005, 0.0008)
+"""The graspable ridge along the flap's free edge (thin across, along the edge, raised)."""
+
+
+def make_flap(client: int, hinge: np.ndarray, yaw: float) -> int:
+    """A tissue flap lying flat: a static strip along the fixed edge (the base, centred on the
+    hinge line at `hinge`, running along the body's y axis), `FLAP_SEGMENTS` segments joined by
+    revolute hinges about y and extending along +x, and the tab, a ridge fixed on top of the
+    free edge (the last link). A segment's frame is at its hinge, its centre of mass at its middle;
+    the tab's frame is its centre of mass, on the free edge at the flap's mid-plane."""
+    half = [FLAP_SEGMENT / 2, FLAP_WIDTH / 2, FLAP_THICKNESS / 2]
+    offset = [FLAP_SEGMENT / 2, 0.0, 0.0]
+    segment_shape = pb.createCollisionShape(
+        pb.GEOM_BOX, halfExtents=half, collisionFramePosition=offset, physicsClientId=client
+    )
+    segment_visual = pb.createVisualShape(
+        pb.GEOM_BOX,
+        halfExtents=half,
+        visualFramePosition=offset,
+        rgbaColor=list(FLAP_RGBA),
+        physicsClientId=client,
+    )
+    ridge = [-TAB_HALF_EXTENTS[0] - 0.0004, 0.0, FLAP_THICKNESS / 2 + TAB_HALF_EXTENTS[2]]
+    tab_shape = pb.createCollisionShape(
+        pb.GEOM_BOX,
+        halfExtents=TAB_HALF_EXTENTS,
+        collisionFramePosition=ridge,
+        physicsClientId=client,
+    )
+    tab_visual = pb.createVisualShape(
+        pb.GEOM_BOX,
+        halfExtents=TAB_HALF_EXTENTS,
+        visualFramePosition=ridge,
+        rgbaColor=list(FLAP_RGBA),
+        physicsClientId=client,
+    )
+    strip = [0.001, FLAP_WIDTH / 2, FLAP_THICKNESS / 2]
+    base_shape = pb.createCollisionShape(
+        pb.GEOM_BOX,
+        halfExtents=strip,
+        collisionFramePosition=[-0.001, 0, 0],
+        physicsClientId=client,
+    )
+    base_visual = pb.createVisualShape(
+        pb.GEOM_BOX,
+        halfExtents=strip,
+        visualFramePosition=[-0.001, 0, 0],
+        rgbaColor=list(FLAP_RGBA),
+        physicsClientId=client,
+    )
+    n = FLAP_SEGMENTS + 1
+    body = pb.createMultiBody(
+        0.0,
+        base_shape,
+        base_visual,
+        list(hinge),
+        yaw_quaternion(client, yaw),
+        linkMasses=[FLAP_SEGMENT_MASS] * FLAP_SEGMENTS + [FLAP_SEGMENT_MASS / 4],
+        linkCollisionShapeIndices=[segment_shape] * FLAP_SEGMENTS + [tab_shape],
+        linkVisualShapeIndices=[segment_visual] * FLAP_SEGMENTS + [tab_visual],
+        linkPositions=[[0.0, 0.0, 0.0]] + [[FLAP_SEGMENT, 0.0, 0.0]] * FLAP_SEGMENTS,
+        linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+        linkInertialFramePositions=[offset] * FLAP_SEGMENTS + [[0.0, 0.0, 0.0]],
+        linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+        linkParentIndices=list(range(n)),
+        linkJointTypes=[pb.JOINT_REVOLUTE] * FLAP_SEGMENTS + [pb.JOINT_FIXED],
+        linkJointAxis=[[0.0, 1.0, 0.0]] * n,
+        physicsClientId=client,
+    )
+    for link in range(-1, n):
+        pb.changeDynamics(body, link, lateralFriction=0.8, physicsClientId=client)
+    return body
+
+
+def make_mark(client: int, centre: np.ndarray, radius: float) -> int:
+    """A flat coloured disc (visual only, no collision) of `radius` lying at `centre`."""
+    visual = pb.createVisualShape(
+        pb.GEOM_CYLINDER,
+        radius=radius,
+        length=0.0002,
+        rgbaColor=list(MARK_RGBA),
+        physicsClientId=client,
+    )
+    return pb.createMultiBody(0.0, -1, visual, list(centre), physicsClientId=client)
+
+
+VESSEL_INNER_RADIUS = 0.0022
+VESSEL_WALL = 0.002
+VESSEL_LENGTH = 0.022
+VESSEL_SEGMENTS = 12
+SHUNT_RADIUS = 0.0015
+SHUNT_LENGTH = 0.016
+SHUNT_MASS = 0.002
+
+
+def make_vessel(client: int, opening: np.ndarray, yaw: float) -> int:
+    """A static hollow vessel lying along the body's +x axis from its opening at `opening` (the
+    centre of the open end, on the axis): `VESSEL_SEGMENTS` wall boxes around the axis, whose
+    inner faces are `VESSEL_INNER_RADIUS` from it, so a shunt off the axis meets the rim."""
+    angles = 2 * np.pi * (np.arange(VESSEL_SEGMENTS) + 0.5) / VESSEL_SEGMENTS
+    middle = VESSEL_INNER_RADIUS + VESSEL_WALL / 2
+    half = [
+        VESSEL_LENGTH / 2,
+        VESSEL_WALL / 2,
+        (VESSEL_INNER_RADIUS + VESSEL_WALL) * np.tan(np.pi / VESSEL_SEGMENTS),
+    ]
+    positions = [[VESSEL_LENGTH / 2, middle * np.cos(a), middle * np.sin(a)] for a in angles]
+    orientations = [
+        pb.getQuaternionFromEuler([a, 0.0, 0.0], physicsClientId=client) for a in angles
+    ]
+    n = VESSEL_SEGMENTS
+    collision = pb.createCollisionShapeArray(
+        shapeTypes=[pb.GEOM_BOX] * n,
+        halfExtents=[half] * n,
+        collisionFramePositions=positions,
+        collisionFrameOrientations=orientations,
+        physicsClientId=client,
+    )
+    visual = pb.createVisualShapeArray(
+        shapeTypes=[pb.GEOM_BOX] * n,
+        halfExtents=[half] * n,
+        rgbaColors=[list(VESSEL_RGBA)] * n,
+        visualFramePositions=positions,
+        visualFrameOrientations=orientations,
+        physicsClientId=client,
+    )
+    return pb.createMultiBody(
+        0.0, collision, visual, list(opening), yaw_quaternion(client, yaw), physicsClientId=client
+    )
+
+
+def make_shunt(client: int, centre: np.ndarray, yaw: float) -> int:
+    """A shunt: a rigid cylinder lying with its axis along the body's x axis (front end at +x),
+    body origin at its centre."""
+    along_x = pb.getQuaternionFromEuler([0.0, np.pi / 2, 0.0], physicsClientId=client)
+    collision = pb.createCollisionShape(
+        pb.GEOM_CYLINDER,
+        radius=SHUNT_RADIUS,
+        height=SHUNT_LENGTH,
+        collisionFrameOrientation=along_x,
+        physicsClientId=client,
+    )
+    visual = pb.createVisualShape(
+        pb.GEOM_CYLINDER,
+        radius=SHUNT_RADIUS,
+        length=SHUNT_LENGTH,
+        visualFrameOrientation=along_x,
+        rgbaColor=list(SHUNT_RGBA),
+        physicsClientId=client,
+    )
+    body = pb.createMultiBody(
+        SHUNT_MASS,
+        collision,
+        visual,
+        list(centre),
+        yaw_quaternion(client, yaw),
+        physicsClientId=client,
+    )
+    pb.changeDynamics(
+        body,
+        -1,
+        lateralFriction=1.0,
+        rollingFriction=0.002,
+        spinningFriction=0.002,
+        physicsClientId=client,
+    )
+    return body

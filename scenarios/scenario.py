@@ -138,11 +138,12 @@ class Scenario:
     def observe(self) -> dict[str, np.ndarray]:
         """Both camera images `(224, 224, 3)` uint8 and the state `(7,)`."""
         assert self.world is not None
-        return {
+        observation = {
             OBS_IMAGE_FIXED: self.world.render("fixed"),
             OBS_IMAGE_WRIST: self.world.render("wrist"),
             OBS_STATE: self.state(),
         }
+        return observation if self.failure is None else self.failure.observe(observation)
 
     def expert_action(self) -> np.ndarray:
         """The scripted expert's next 7-D joint target."""
@@ -192,7 +193,14 @@ class Scenario:
             self.world.command_hooks.remove(command)
 
     def evaluate(self) -> dict[str, bool]:
-        return self.task.evaluate()
+        """The task's flags; after a sensing failure (`FailureMode.sensing`) has fired, `success`
+        is false whatever the task did (its own outcome kept as `task_done`) and
+        `sensing_failure` is set."""
+        flags = self.task.evaluate()
+        if self.failure is not None and self.failure.sensing and self.failure.active:
+            flags = {**flags, "task_done": flags["success"], "sensing_failure": True}
+            flags["success"], flags["failed"] = False, True
+        return flags
 
     def close(self) -> None:
         if self.world is not None:

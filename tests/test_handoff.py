@@ -38,12 +38,15 @@ def pause_and_hand_off(scenario: Scenario) -> list[float]:
     return speeds
 
 
-def test_only_blood_and_the_start_beyond_reach_are_not_recoverable() -> None:
+def test_what_an_operator_cannot_recover_is_declared() -> None:
     lost = sorted(name for name in FAILURES.names() if not FAILURES.get(name).recoverable)
     assert lost == [
-        "needle_pickup/blood_occlusion",
-        "needle_pickup/ood_initial_condition",
+        "needle_pickup/blood_occlusion",  # the coated object cannot be held
+        "needle_pickup/ood_initial_condition",  # beyond reach
         "ring_over_post/blood_occlusion",
+        "shunt_insertion/camera_freeze",  # the operator's view is frozen too
+        "tissue_retraction/fixed_tissue_target",  # the tissue does not move
+        "tissue_retraction/needle_intrusion",  # the needle pins the flap
     ]
 
 

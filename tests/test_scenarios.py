@@ -20,7 +20,13 @@ def test_names_resolve_qualified_unique_and_nominal() -> None:
     assert str(resolve("needle_slippage")) == "needle_pickup/needle_slippage"
     assert resolve("needle_pickup").failure is None
     assert resolve("needle_pickup/nominal").failure is None
-    assert len(FAILURES.names()) == 12 and TASKS.names() == ["needle_pickup", "ring_over_post"]
+    assert len(FAILURES.names()) == 20
+    assert TASKS.names() == [
+        "needle_pickup",
+        "ring_over_post",
+        "shunt_insertion",
+        "tissue_retraction",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -30,7 +36,7 @@ def test_names_resolve_qualified_unique_and_nominal() -> None:
         ("nominal", "needle_pickup/nominal or ring_over_post/nominal"),
         ("tissue_tear", "valid: needle_pickup/nominal"),
         ("ring_over_post/needle_drop", "valid: nominal, blood_occlusion"),
-        ("suturing/nominal", "valid: needle_pickup, ring_over_post"),
+        ("suturing/nominal", "valid: needle_pickup, ring_over_post, shunt_insertion"),
     ],
 )
 def test_unknown_or_ambiguous_names_are_clear_errors(name: str, message: str) -> None:

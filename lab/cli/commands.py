@@ -32,6 +32,10 @@ def listing(args: argparse.Namespace) -> int:
     for task in TASKS.names():
         lost = [m for m in failure_names(task) if not FAILURES.get(f"{task}/{m}").recoverable]
         print(f"  {task}, not recoverable by hand-off: {', '.join(lost) or 'none'}")
+        blind = [m for m in failure_names(task) if FAILURES.get(f"{task}/{m}").sensing]
+        if blind:
+            names = ", ".join(blind)
+            print(f"  {task}, sensing (failed from the onset, whatever the task did): {names}")
     print(f"interventions: {', '.join(INTERVENTIONS)}")
     print(f"hand-off operators: {', '.join(sorted(OPERATORS))}")
     print(f"plug-ins: {', '.join(load_plugins()) or 'none'} (entry points {GROUP!r})")

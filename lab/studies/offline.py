@@ -24,6 +24,7 @@ from lab.studies.setup import StudySetup
 from lab.tables import write_tables
 from monitor.evaluation import auroc, rate_upper_bound
 from monitor.scoring import SCORERS
+from scenarios.base import FAILURES
 from scenarios.scenario import failure_names
 from twin.constants import CONTROL_PERIOD
 from twin.encoder import Encoder
@@ -144,8 +145,14 @@ def write_table(
         return f"{np.median(known) * CONTROL_PERIOD:.1f} s ({len(known)})" if known else "-"
 
     failed = [r for rollouts, _ in failures.values() for r in rollouts]
+
+    def sensing(mode: str) -> str:
+        name = f"{task}/{mode}"
+        blind = name in FAILURES and FAILURES.get(name).sensing
+        return "; sensing: failed from its onset, whatever the task did" if blind else ""
+
     rows = [
-        [f"{mode} ({len(rollouts)} failed of {attempted} run)"]
+        [f"{mode} ({len(rollouts)} failed of {attempted} run{sensing(mode)})"]
         + [f"{detected(rollouts, p)}/{len(rollouts)}" for p in pairs]
         for mode, (rollouts, attempted) in failures.items()
     ]
