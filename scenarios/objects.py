@@ -178,6 +178,10 @@ FLAP_SEGMENT = 0.008
 FLAP_WIDTH = 0.024
 FLAP_THICKNESS = 0.001
 FLAP_SEGMENT_MASS = 0.0015
+FLAP_LINK_INERTIA = 1e-6
+"""kg m^2 of each of the flap's links about every axis: raised from the ~1e-8 of a thin 1.5 g
+segment, at which its contacts with the pad are unstable (a flap let fall onto the pad from
+0.6 rad ended with a segment folded back 180 degrees)."""
 TAB_HALF_EXTENTS = (0.0006, 0.005, 0.0008)
 """The graspable ridge along the flap's free edge (thin across, along the edge, raised)."""
 
@@ -247,8 +251,15 @@ def make_flap(client: int, hinge: np.ndarray, yaw: float) -> int:
         linkJointAxis=[[0.0, 1.0, 0.0]] * n,
         physicsClientId=client,
     )
-    for link in range(-1, n):
-        pb.changeDynamics(body, link, lateralFriction=0.8, physicsClientId=client)
+    pb.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=client)
+    for link in range(n):
+        pb.changeDynamics(
+            body,
+            link,
+            lateralFriction=0.8,
+            localInertiaDiagonal=[FLAP_LINK_INERTIA] * 3,
+            physicsClientId=client,
+        )
     return body
 
 

@@ -29,9 +29,10 @@ FLAP_YAW = float(np.arctan2(FIXED_EYE[1], FIXED_EYE[0]))
 towards it (and the tool, behind the target, does not hide it)."""
 HINGE_STIFFNESS = 6e-4
 """N m/rad of each hinge's spring towards the flat flap."""
-HINGE_DAMPING = 3e-6
-"""N m s/rad of each hinge's damper (about half of critical; applied explicitly at 240 Hz, so
-well under the 2 I / dt at which it would go unstable for a segment's inertia I)."""
+HINGE_DAMPING = 2.5e-5
+"""N m s/rad of each hinge's damper: about half of critical for the links' inertia
+(`FLAP_LINK_INERTIA`), and applied explicitly at 240 Hz well under the 2 I / dt at which it would
+go unstable."""
 MARK_RADIUS = 0.003
 GRASP_DEPTH = 0.0045
 """How far below the jaw pivot the tab's top sits in a nominal grasp."""
@@ -58,7 +59,7 @@ class TissueRetraction(Task):
     in sight of the fixed camera (ray tests from its eye).
 
     The pad and the flap are soft: the jaw fingers may sink into them (their collisions with the
-    pad and with the flap's segments are off; the tab collides until grasped).
+    pad and with every part of the flap are off; a grasp holds the tab).
     """
 
     name = "tissue_retraction"
@@ -82,9 +83,10 @@ class TissueRetraction(Task):
         self.flap = make_flap(c, self.hinge, self.yaw)
         tab = FLAP_SEGMENTS
         self.attach_object(self.flap, self.pad, link=tab)
+        self.grasp.fingers_collide = False
         psm = self.world.psm
         for finger in ("jaw_left_link", "jaw_right_link"):
-            for link in range(FLAP_SEGMENTS):
+            for link in range(FLAP_SEGMENTS + 1):
                 pb.setCollisionFilterPair(
                     psm.body, self.flap, psm.link_index[finger], link, 0, physicsClientId=c
                 )
