@@ -99,6 +99,28 @@ def test_an_interrupted_recording_keeps_the_finished_episodes(tmp_path: Path) ->
     assert json.loads((root / SIDECAR).read_text())["seeds"] == [0]
 
 
+def test_an_interrupt_inside_lerobots_save_keeps_the_finished_episodes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root = tmp_path / "interrupted_in_save"
+    save = LeRobotDataset.save_episode
+    calls = {"n": 0}
+
+    def interrupted_save(self: LeRobotDataset, *args: object, **kwargs: object) -> None:
+        calls["n"] += 1
+        if calls["n"] == 2:  # lerobot has begun taking the buffer apart when the signal comes
+            self.writer.episode_buffer.pop("size")
+            raise KeyboardInterrupt
+        save(self, *args, **kwargs)
+
+    monkeypatch.setattr(LeRobotDataset, "save_episode", interrupted_save)
+    with pytest.raises(KeyboardInterrupt):
+        record("needle_pickup", root, 3, seed=0)
+    monkeypatch.undo()
+    assert load(root).num_episodes == 1
+    assert json.loads((root / SIDECAR).read_text())["seeds"] == [0]
+
+
 def test_demo_cli_refuses_bad_names_in_one_line(tmp_path: Path) -> None:
     for args, message in [
         (["--task", "suturing"], "valid: needle_pickup, ring_over_post"),

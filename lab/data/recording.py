@@ -187,7 +187,12 @@ class Recorder:
         write_json(self.root / SIDECAR, self.meta)
 
     def close(self) -> None:
-        if self.dataset.has_pending_frames():
+        """Drop the episode in progress (never committed) and close the dataset."""
+        try:
+            pending = self.dataset.has_pending_frames()
+        except KeyError:  # interrupted inside lerobot's save_episode, which takes the buffer apart
+            pending = True
+        if pending:
             self.dataset.clear_episode_buffer()
         self.dataset.finalize()
 
