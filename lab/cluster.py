@@ -49,7 +49,9 @@ def cluster_cpus() -> int:
 
 
 class _Actor:
-    """One worker: the state `build(*args)` in `lab.pool`, as in a local worker process."""
+    """One worker: the state `build(*args)` in `lab.pool`, as in a local worker process. A state
+    that cannot be built (a damaged file, say) is raised by every call, as its own exception
+    (Ray's task error is an instance of its class), not as a dead actor's."""
 
     def __init__(
         self, build: Callable[..., Any], args: tuple[Any, ...], threads: int, cwd: str
@@ -57,9 +59,15 @@ class _Actor:
         from lab.pool import start_worker
 
         os.chdir(cwd)  # the relative paths of data/, artifacts/ and runs/ mean what they mean here
-        start_worker(build, args, threads)
+        self._failed: Exception | None = None
+        try:
+            start_worker(build, args, threads)
+        except Exception as error:  # noqa: BLE001  (raised again by every call)
+            self._failed = error
 
     def run(self, call: Callable[[Any], Any], item: Any) -> Any:
+        if self._failed is not None:
+            raise self._failed
         return call(item)
 
 

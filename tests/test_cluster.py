@@ -69,6 +69,14 @@ def test_an_actor_that_dies_has_its_items_rerun(tmp_path: Path, local_ray: None)
     assert marker.exists() and [item for item, _ in results] == [0, 1, 2, 3]
 
 
+def test_a_state_that_cannot_be_built_is_its_own_error(local_ray: None) -> None:
+    def build() -> str:
+        raise ValueError("monitor.json is truncated; delete it to train again")
+
+    with RayPool(1, build, (), 1) as pool, pytest.raises(ValueError, match="truncated"):
+        pool.submit(str, 0).result(timeout=120)
+
+
 def test_a_cluster_that_is_not_ray_is_refused_in_one_line() -> None:
     assert parse_cluster("ray") == "" and parse_cluster("ray:10.0.0.1:6379") == "10.0.0.1:6379"
     with pytest.raises(ValueError, match="unknown cluster 'slurm'; valid: ray, ray:ADDRESS"):
