@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from importlib.metadata import entry_points
 
-from lab.stored import one_line
+from twin.errors import one_line
 
 GROUP = "dvrk_twin.plugins"
 _loaded: list[str] | None = None

@@ -9,15 +9,11 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
+from twin.errors import one_line
+
 
 class StoredFileError(ValueError):
     """A stored file that is corrupt, truncated or not the kind of file it should be."""
-
-
-def one_line(error: BaseException) -> str:
-    """`error`'s kind and the first line of its message."""
-    text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[0][:160]}" if text else type(error).__name__
 
 
 @contextlib.contextmanager

@@ -26,6 +26,7 @@ RETRAIN = "delete it to train it again (`twin train monitor`; `twin run` builds 
 
 
 def _first_line(error: BaseException) -> str:
+    """As `twin.errors.one_line`, which the monitor may not import (it knows no simulator)."""
     lines = str(error).strip().splitlines()
     return f"{type(error).__name__}: {lines[0][:160]}" if lines else type(error).__name__
 

@@ -28,6 +28,7 @@ from torch import nn
 
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import check_identity
+from twin.errors import one_line
 
 Processor = Callable[[Any], Any]
 """One of lerobot's processor pipelines: the preprocessor takes a batch dict and returns the
@@ -182,11 +183,6 @@ class CheckpointError(ValueError):
 RETRAIN = "delete it to train it again (`twin train policy`; `twin run` builds what is missing)"
 
 
-def _first_line(error: BaseException) -> str:
-    lines = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {lines[0][:160]}" if lines else type(error).__name__
-
-
 @dataclass
 class LoadedPolicy:
     """A trained policy with lerobot's processors and what it was trained on."""
@@ -321,7 +317,7 @@ def ensemble_members(directory: Path) -> list[Path]:
     try:
         names = json.loads(meta_path.read_text())["members"]
     except (ValueError, KeyError, TypeError) as error:
-        raise CheckpointError(f"{meta_path} is corrupt ({_first_line(error)}); {RETRAIN}") from None
+        raise CheckpointError(f"{meta_path} is corrupt ({one_line(error)}); {RETRAIN}") from None
     return [Path(directory) / str(name) for name in names]
 
 
@@ -365,7 +361,7 @@ def load_policy(
     try:
         meta = json.loads(meta_path.read_text())
     except ValueError as error:  # not JSON, or not text at all
-        raise CheckpointError(f"{meta_path} is corrupt ({_first_line(error)}); {RETRAIN}") from None
+        raise CheckpointError(f"{meta_path} is corrupt ({one_line(error)}); {RETRAIN}") from None
     check_identity(meta.get("encoder", "?"), encoder_identity, f"policy checkpoint {directory}")
     try:
         with _temporary_files_removed():
@@ -387,7 +383,7 @@ def load_policy(
         )
     except Exception as error:  # noqa: BLE001  (lerobot/safetensors raise many kinds)
         raise CheckpointError(
-            f"cannot load policy checkpoint {directory} ({_first_line(error)}); {RETRAIN}"
+            f"cannot load policy checkpoint {directory} ({one_line(error)}); {RETRAIN}"
         ) from None
     policy.eval()
     return LoadedPolicy(policy, preprocessor, postprocessor, meta)
