@@ -2,7 +2,7 @@
 tissue flap and its target mark, vessel phantom and shunt.
 
 Sizes are those of dVRK training tasks: a half-circle needle of 8 mm radius (1.2 mm wire), a ring
-of 7 mm radius (3 mm tube), a post of 2.5 mm radius, a tissue flap of 32 x 24 mm, a vessel of
+of 7 mm radius (3 mm tube), a post of 2.5 mm radius, a tissue flap of 32 x 24 x 2 mm, a vessel of
 2.2 mm inner radius and a shunt of 1.5 mm radius. Every function takes the PyBullet client
 explicitly and returns the body id.
 """
@@ -37,7 +37,7 @@ POST_RGBA = (0.15, 0.25, 0.75, 1.0)
 PAD_RGBA = (0.93, 0.62, 0.62, 1.0)
 BOARD_RGBA = (0.86, 0.80, 0.66, 1.0)
 BLOOD_RGBA = (0.55, 0.02, 0.03, 1.0)
-FLAP_RGBA = (0.86, 0.52, 0.50, 1.0)
+FLAP_RGBA = (0.72, 0.32, 0.34, 1.0)
 MARK_RGBA = (0.1, 0.7, 0.3, 1.0)
 VESSEL_RGBA = (0.78, 0.35, 0.38, 1.0)
 CRADLE_RGBA = (0.7, 0.72, 0.76, 1.0)
@@ -176,7 +176,8 @@ FLAP_SEGMENTS = 4
 FLAP_SEGMENT = 0.008
 """Length (m) of each rigid segment of the flap, from hinge to hinge."""
 FLAP_WIDTH = 0.024
-FLAP_THICKNESS = 0.001
+FLAP_THICKNESS = 0.002
+"""m: at 1 mm TinyRenderer drew the mark under the flap through it (its depth resolution)."""
 FLAP_SEGMENT_MASS = 0.0015
 FLAP_LINK_INERTIA = 1e-6
 """kg m^2 of each of the flap's links about every axis: raised from the ~1e-8 of a thin 1.5 g

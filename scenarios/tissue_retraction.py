@@ -48,7 +48,7 @@ LIFTED = 0.01
 class TissueRetraction(Task):
     """Retract a tissue flap to uncover a target underneath.
 
-    Task description: a tissue flap (32 x 24 mm, four rigid segments joined by sprung hinges)
+    Task description: a tissue flap (32 x 24 x 2 mm, four rigid segments on sprung hinges)
     lies on a pad, fixed along one edge; a green mark on the pad lies under it. The PSM grasps
     the ridge along the flap's free edge, lifts it, folds the flap back over its fixed edge and
     holds it there, uncovering the mark.

@@ -44,6 +44,28 @@ def test_the_retracted_flap_uncovers_the_target_and_springs_back_when_let_go() -
     scenario.close()
 
 
+def mark_pixels(scenario: Scenario) -> int:
+    """How many pixels of the fixed view the target mark changes (rendered with and without)."""
+    task = scenario.task
+    assert isinstance(task, TissueRetraction)
+    c = task.world.client
+    position, orientation = pb.getBasePositionAndOrientation(task.mark, physicsClientId=c)
+    seen = scenario.world.render("fixed")
+    pb.resetBasePositionAndOrientation(task.mark, [0.0, 0.0, -1.0], orientation, physicsClientId=c)
+    hidden = scenario.world.render("fixed")
+    pb.resetBasePositionAndOrientation(task.mark, position, orientation, physicsClientId=c)
+    return int(np.any(seen != hidden, axis=2).sum())
+
+
+def test_the_camera_sees_the_mark_only_once_the_flap_is_drawn_back() -> None:
+    scenario = Scenario("tissue_retraction")
+    scenario.reset(3)
+    assert mark_pixels(scenario) == 0
+    run_expert(scenario)
+    assert mark_pixels(scenario) > 20
+    scenario.close()
+
+
 @pytest.mark.parametrize("name", ["fixed_tissue_target", "needle_intrusion"])
 def test_a_locked_flap_does_not_move_and_the_grasp_slips(name: str) -> None:
     scenario = Scenario(f"tissue_retraction/{name}")
