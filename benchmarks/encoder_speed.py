@@ -1,5 +1,6 @@
-"""The encoder's backends side by side in one run: seconds to encode one control step's two views,
-and the features' fidelity against eager fp32 (per-patch cosine on demonstration frames).
+"""The encoder's backends side by side in one run: seconds to encode one control step's two views
+and one feature-cache batch (16 frames of both views), and the features' fidelity against eager
+fp32 (per-patch cosine on demonstration frames).
 
     .venv/bin/python benchmarks/encoder_speed.py --encoder dinov2_vits14 [--threads 1]
 
@@ -38,6 +39,9 @@ from lab.data.datasets import open_dataset
 from lab.data.recording import record
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder, native_bf16, quantize_int8
+
+CACHE_BATCH = 32
+"""Views in one batch of the feature cache: 16 frames of both views (`lab.data.features`)."""
 
 Backend = Callable[[torch.Tensor], torch.Tensor]
 """Normalised views `(B, 3, 224, 224)` float32 -> the ViT's patch tokens `(B, T, C)`."""
@@ -152,9 +156,10 @@ def main() -> None:
     for module in contributing.modules():
         if isinstance(module, LayerScale):
             module.gamma.data.fill_(1.0)
-    print("| backend | s per step (2 views) | speed-up | cos mean, as built | cos min | "
-          "cos mean, LayerScale 1.0 | cos min |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
+    print("| backend | s per step (2 views) | speed-up | s per cache batch (16 x 2 views) "
+          "| speed-up | cos mean, as built | cos min | cos mean, LayerScale 1.0 "
+          "| cos min |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "built").mkdir()
         (Path(tmp) / "lifted").mkdir()
@@ -168,16 +173,20 @@ def main() -> None:
                 built["eager fp32"](views),
                 lifted["eager fp32"](views),
             ]
-        base = None
+        base = batch_base = None
         for name, backend in built.items():
             step = seconds(backend, views[:2], args.repeats)
-            base = base or step
+            batch = seconds(backend, views[:CACHE_BATCH], max(3, args.repeats // 4))
+            base, batch_base = base or step, batch_base or batch
             fidelity = [
                 cosines(b, ref, views)
                 for b, ref in zip((backend, lifted[name]), references, strict=True)
             ]
             cells = " | ".join(f"{c.mean():.6f} | {c.min():.6f}" for c in fidelity)
-            print(f"| {name} | {step:.3f} | {base / step:.2f}x | {cells} |")
+            print(
+                f"| {name} | {step:.3f} | {base / step:.2f}x | {batch:.3f} | "
+                f"{batch_base / batch:.2f}x | {cells} |"
+            )
 
 
 if __name__ == "__main__":

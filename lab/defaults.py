@@ -10,9 +10,6 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from policy.train import TrainConfig
 
-DEFAULT_ENCODER = "dinov2_vits14"
-"""The visual encoder of the policy and the monitor when `--encoder` is unset."""
-
 DEMONSTRATIONS = 200
 """Expert demonstrations per task. With 50 the policy could not localise the object from its views
 (it copied its own motion instead): 7 mm median grasp-point error predicted from the first frame,

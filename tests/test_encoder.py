@@ -186,3 +186,19 @@ def test_the_int8_encoder_is_its_own_identity_and_batch_independent() -> None:
     torch.testing.assert_close(together, alone, rtol=0, atol=0)  # a frame's features, any batch
     cosine = torch.nn.functional.cosine_similarity(together, fp32(images.to(torch.uint8)), dim=-1)
     assert together.shape == (3, 16, 16, 384) and cosine.min() > 0.99
+
+
+def test_the_default_encoder_is_int8_on_a_cpu_without_native_bf16(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import twin.encoder as module
+
+    monkeypatch.setattr(module, "native_bf16", lambda: False)
+    assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14_int8"
+    assert module.default_encoder(torch.device("cuda:0")) == "dinov2_vits14"  # int8 is CPU only
+    monkeypatch.setattr(module, "native_bf16", lambda: True)
+    assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14"  # bf16 is faster there
+    from lab.run.config import RunConfig
+
+    assert RunConfig("needle_pickup").encoder == "dinov2_vits14"
+    assert RunConfig("needle_pickup", encoder="dinov2_tiny").encoder == "dinov2_tiny"

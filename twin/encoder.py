@@ -79,6 +79,15 @@ def native_bf16() -> bool:
     return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
 
 
+def default_encoder(device: torch.device) -> str:
+    """The encoder used where none is named: `dinov2_vits14_int8` on a CPU without native bf16
+    (1.3-1.4x faster there, mean per-patch cosine > 0.999 to fp32: docs/results/speed.md),
+    `dinov2_vits14` on CUDA and on a CPU with native bf16 (where it runs in bf16)."""
+    if device.type == "cpu" and not native_bf16():
+        return "dinov2_vits14_int8"
+    return "dinov2_vits14"
+
+
 def default_dtype() -> torch.dtype:
     """The encoder's weights by default: bf16 on a CPU with native bf16, fp32 elsewhere."""
     return torch.bfloat16 if native_bf16() else torch.float32
@@ -238,19 +247,21 @@ class Encoder(torch.nn.Module):
     `Encoder.from_spec(e.spec)` builds the same encoder again (in another process). `dtype` is
     its weights' (None: `default_dtype()`, bf16 where the CPU has it natively; fp32 on CUDA).
     `device` is where it computes (`twin.device.resolve_device`; None: `--device`'s default);
-    the policy and the monitor compute where their encoder does.
+    the policy and the monitor compute where their encoder does. `name` None: the device's
+    `default_encoder`.
     """
 
     def __init__(
         self,
-        name: str = "dinov2_vits14",
+        name: str | None = None,
         weights: str | Path | None = None,
         dtype: torch.dtype | None = None,
         device: str | torch.device | None = None,
     ) -> None:
         super().__init__()
-        spec = ENCODERS.get(name)
         self.device = resolve_device(device)
+        name = name or default_encoder(self.device)
+        spec = ENCODERS.get(name)
         if spec.int8 and self.device.type != "cpu":
             raise ValueError(f"the encoder {name} runs on the CPU only (torch's x86 int8)")
         with torch.random.fork_rng():

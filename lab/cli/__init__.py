@@ -55,6 +55,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help()
         return 2
+    if hasattr(args, "encoder") and args.encoder is None:  # unset: this machine's default
+        import torch
+
+        from twin.encoder import default_encoder
+
+        args.encoder = default_encoder(torch.device(args.device))
     for check in getattr(args, "checks", ()):  # options checked together, before any work
         if (message := check(args)) is not None:
             args.usage_error(message)

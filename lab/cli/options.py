@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
-from lab.defaults import ALPHA, DEFAULT_ENCODER, DEMONSTRATIONS
+from lab.defaults import ALPHA, DEMONSTRATIONS
 
 
 class Formatter(argparse.RawDescriptionHelpFormatter):
@@ -286,11 +286,11 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--encoder",
         choices=ENCODER_CHOICES,
-        default=DEFAULT_ENCODER,
         metavar="NAME",
         help="visual encoder of the policy and the monitor, a registered name: "
-        "dinov2_vits14, dinov2_vits14_smooth (a smooth stand-in without pretrained weights), "
-        "dinov2_tiny (tests)",
+        "dinov2_vits14, dinov2_vits14_int8 (its Linear layers in int8, CPU only), "
+        "dinov2_vits14_smooth (a smooth stand-in without pretrained weights), dinov2_tiny "
+        "(tests); unset: dinov2_vits14_int8 on a CPU without native bf16, else dinov2_vits14",
     )
     parser.add_argument(
         "--encoder-weights",

@@ -6,13 +6,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS, PAPER_LATENCY, RETRACT_DISTANCE
 from lab.episode import DRIVERS, Driver, make_driver
 from monitor.calibration import JOINT_VIEW
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, SolverConfig
 from twin.constants import CONTROL_PERIOD
-from twin.encoder import Encoder
+from twin.encoder import Encoder, default_encoder
 
 VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
 """The alarm views: one camera (the paper's wrist view by default), or both together
@@ -39,12 +41,15 @@ class RunConfig:
     latency_budget: float | None = CONTROL_PERIOD
     """Seconds the monitor's verdict may take before the watchdog raises the alarm (None: no
     latency check)."""
-    encoder: str = "dinov2_vits14"
+    encoder: str = ""
+    """The encoder's registered name (empty: the device's `twin.encoder.default_encoder`)."""
     encoder_weights: str | None = None
     device: str = "cpu"
     """Where the encoder, the policy and the monitor compute (`twin.device`: `cpu`, `cuda:0`)."""
 
     def __post_init__(self) -> None:
+        if not self.encoder:
+            object.__setattr__(self, "encoder", default_encoder(torch.device(self.device)))
         if self.view not in VIEW_CHOICES:
             raise ValueError(f"unknown view {self.view!r}; valid: {', '.join(VIEW_CHOICES)}")
         if self.scorer not in SCORERS:

@@ -12,7 +12,6 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lab.data.recording import check_arm_command
-from lab.defaults import DEFAULT_ENCODER
 from lab.episode import Driver, make_driver
 from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import on_device, require_built, rollout_key, study_dir
@@ -24,7 +23,7 @@ from monitor.artifacts import load_models
 from monitor.scoring import MonitorModels
 from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
-from twin.encoder import Encoder
+from twin.encoder import Encoder, default_encoder
 
 RETRAIN_MONITOR = (
     "delete it to train it again (`twin train monitor`; `twin run` builds what is missing)"
@@ -72,7 +71,9 @@ class StudySetup:
         """The setup with `policy` (`act` or `expert`) driving; folders default to the task's."""
         loaded = None
         flags = f"--task {task}"
-        flags += "" if encoder.name == DEFAULT_ENCODER else f" --encoder {encoder.name}"
+        flags += (
+            "" if encoder.name == default_encoder(encoder.device) else f" --encoder {encoder.name}"
+        )
         if policy == "act":
             policy_dir = policy_dir or default_policy_dir(task, encoder.identity)
             require_built(policy_dir, "DINOv2-ACT policy", f"twin train policy {flags}")
