@@ -2,9 +2,11 @@
 the scripted expert drives until `--delay` steps after the failure's onset (an alarm that came
 then), the arm pauses, and the operator (`lab.operators`) drives to the hand-off's step limit.
 
-    .venv/bin/python benchmarks/handoff_recovery.py [--seeds 10] [--delay 3]
+    .venv/bin/python benchmarks/handoff_recovery.py [--seeds 10] [--delay 3] [--first-seed 0]
+        [--task TASK ...]
 
-Per failure mode of every task (seeds 0, 1, ...; seeds whose failure never fires are left out):
+Per failure mode of every task (or of `--task`; seeds from `--first-seed` on; seeds whose failure
+never fires are left out):
 the tasks completed, whether the mode is declared recoverable, and the seeds that failed.
 Prints a markdown table.
 """
@@ -58,16 +60,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10, help="seeds per failure mode")
     parser.add_argument("--delay", type=int, default=3, help="steps from the onset to the pause")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first seed of every row")
+    parser.add_argument(
+        "--task", action="append", choices=TASKS.names(), help="only these tasks (repeatable)"
+    )
     args = parser.parse_args()
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     print(describe())
     print("\n| failure mode | recoverable | completed after the hand-off | failed seeds |")
     print("|---|---|---|---|")
-    for task in TASKS.names():
+    for task in args.task or TASKS.names():
         totals = {True: [0, 0], False: [0, 0]}
         for mode in failure_names(task):
             name = f"{task}/{mode}"
             scenario = Scenario(name)
-            outcomes = {s: recovered(scenario, s, args.delay) for s in range(args.seeds)}
+            outcomes = {s: recovered(scenario, s, args.delay) for s in seeds}
             scenario.close()
             fired = {s: ok for s, ok in outcomes.items() if ok is not None}
             failed = [s for s, ok in fired.items() if not ok]
