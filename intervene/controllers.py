@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,10 @@ class Intervention(Protocol):
         ...
 
 
+NUDGE = 1e-12
+"""m or rad a position goal moves towards the start when ruckig cannot plan it exactly."""
+
+
 class _Ruckig:
     """One ruckig generator over `n` joints within `limits`, advanced every `dt`."""
 
@@ -90,7 +94,14 @@ class _Ruckig:
         self.done = False
 
     def step(self) -> JointSample:
-        result = self.otg.update(self.inp, self.out)
+        try:
+            result = self.otg.update(self.inp, self.out)
+        except RuckigError:
+            # ruckig 0.19 fails on some exact boundaries between its profiles (a 25 mm retract
+            # from rest on the insertion joint): the same goal a picometre nearer plans.
+            goal, here = np.array(self.inp.target_position), np.array(self.inp.current_position)
+            self.inp.target_position = (goal + NUDGE * np.sign(here - goal)).tolist()
+            result = self.otg.update(self.inp, self.out)
         if result not in (Result.Working, Result.Finished):
             raise RuntimeError(f"ruckig could not plan the intervention: {result}")
         self.done = result == Result.Finished

@@ -104,6 +104,15 @@ def test_retract_withdraws_along_the_shaft_only(p, v, a, distance) -> None:  # t
     np.testing.assert_allclose(samples[-1].velocity, 0.0, atol=1e-9)
 
 
+def test_retract_plans_where_ruckig_alone_fails() -> None:
+    """25 mm from rest on the insertion joint sits on a boundary of ruckig 0.19's profiles (it
+    raises there; hypothesis found it): the goal is nudged a picometre and planned."""
+    rest = JointSample(np.array([0.0, 0.0, 0.12, 0.0, 0.0, 0.0]), np.zeros(6), np.zeros(6))
+    samples = run(Retract(LIMITS, DT, distance=0.025), rest)
+    assert_within_limits(samples)
+    assert samples[-1].position[2] == pytest.approx(0.095, abs=1e-9)
+
+
 def test_retract_never_passes_the_insertion_limit() -> None:
     state = JointSample(np.array([0.0, 0.0, 0.005, 0.0, 0.0, 0.0]), np.zeros(6), np.zeros(6))
     samples = run(Retract(LIMITS, DT, distance=0.02), state)
