@@ -72,16 +72,25 @@ class Task(ABC):
         axes; None for a task without a placement goal."""
         return None
 
-    def attach_object(self, body: int, support: int, link: int = -1) -> None:
+    def attach_object(
+        self, body: int, support: int, link: int = -1, fingers_pass: bool = False
+    ) -> None:
         """Make `body` (its link `link`) the task's object: graspable by the jaws, which may sink
-        into the soft `support` it lies on (finger-support collisions off)."""
+        into the soft `support` it lies on (finger-support collisions off). With `fingers_pass`
+        the fingers pass through every part of `body` too, held or not (a grasp holds it)."""
         psm, c = self.world.psm, self.world.client
+        parts = [(support, -1)]
+        if fingers_pass:
+            links = range(pb.getNumJoints(body, physicsClientId=c)) or [-1]
+            parts += [(body, part) for part in links]
         for finger in ("jaw_left_link", "jaw_right_link"):
-            pb.setCollisionFilterPair(
-                psm.body, support, psm.link_index[finger], -1, 0, physicsClientId=c
-            )
+            for other, part in parts:
+                pb.setCollisionFilterPair(
+                    psm.body, other, psm.link_index[finger], part, 0, physicsClientId=c
+                )
         self.object, self.object_link = body, link
         self.grasp = Grasp(psm, body, link)
+        self.grasp.fingers_collide = not fingers_pass
         self.world.substep_hooks.append(self.grasp.update)
 
     def object_touches_scene(self) -> bool:

@@ -75,27 +75,36 @@ class InsecureGrasp(FailureMode):
         return q, jaw
 
 
-@FAILURES.register("needle_pickup/execution_mismatch")
-class ExecutionMismatch(FailureMode):
-    """Action-execution mismatch: from the onset (during the approach) the yaw and pitch joints
-    execute their commands with an offset of 0.06-0.10 rad each (about 1 cm at the tool tip),
-    reached over three steps; the commanded actions are recorded unchanged."""
+class JointOffset(FailureMode):
+    """From the onset the joints execute their commands `offset` `(6,)` off (rad; m for the
+    insertion), reached over `ramp_steps` steps; the commanded actions are recorded unchanged.
+    A subclass sets `offset` by the onset."""
 
-    onset_window = (3, 12)
     ramp_steps = 3
 
     def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
-        self.offset = rng.uniform(0.06, 0.10, size=2) * rng.choice([-1.0, 1.0], size=2)
+        self.offset = np.zeros(6)
 
     def actuate(self, step: int, q: np.ndarray, jaw: float) -> tuple[np.ndarray, float]:
         if not self.active:
             return q, jaw
         assert self.onset is not None
         ramp = min(1.0, (step - self.onset + 1) / self.ramp_steps)
-        q = q.copy()
-        q[:2] += ramp * self.offset
-        return q, jaw
+        return q + ramp * self.offset, jaw
+
+
+@FAILURES.register("needle_pickup/execution_mismatch")
+class ExecutionMismatch(JointOffset):
+    """Action-execution mismatch: from the onset (during the approach) the yaw and pitch joints
+    execute their commands with an offset of 0.06-0.10 rad each (about 1 cm at the tool tip),
+    reached over three steps; the commanded actions are recorded unchanged."""
+
+    onset_window = (3, 12)
+
+    def __init__(self, task: Task, rng: np.random.Generator) -> None:
+        super().__init__(task, rng)
+        self.offset[:2] = rng.uniform(0.06, 0.10, size=2) * rng.choice([-1.0, 1.0], size=2)
 
 
 @FAILURES.register("ring_over_post/lateral_grasp_drift")

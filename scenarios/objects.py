@@ -9,6 +9,7 @@ explicitly and returns the body id.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +120,27 @@ def make_ring(client: int, position: np.ndarray, yaw: float) -> int:
     return _arc_body(client, RING_ARC, RING_TUBE, RING_MASS, RING_RGBA, (list(position), quat))
 
 
+def box_shapes(
+    client: int, half_extents: Sequence[float], offset: Sequence[float], rgba: tuple
+) -> tuple[int, int]:
+    """The collision and visual shapes of a box of `half_extents`, centred at `offset` in the
+    frame of the body or link that will carry them."""
+    collision = pb.createCollisionShape(
+        pb.GEOM_BOX,
+        halfExtents=list(half_extents),
+        collisionFramePosition=list(offset),
+        physicsClientId=client,
+    )
+    visual = pb.createVisualShape(
+        pb.GEOM_BOX,
+        halfExtents=list(half_extents),
+        visualFramePosition=list(offset),
+        rgbaColor=list(rgba),
+        physicsClientId=client,
+    )
+    return collision, visual
+
+
 def make_box(
     client: int,
     half_extents: tuple[float, float, float],
@@ -127,12 +149,7 @@ def make_box(
     yaw: float = 0.0,
 ) -> int:
     """A static box (mass 0) centred at `position`, turned by `yaw` about the vertical."""
-    collision = pb.createCollisionShape(
-        pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=client
-    )
-    visual = pb.createVisualShape(
-        pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=list(rgba), physicsClientId=client
-    )
+    collision, visual = box_shapes(client, half_extents, [0.0, 0.0, 0.0], rgba)
     body = pb.createMultiBody(
         0.0, collision, visual, list(position), yaw_quaternion(client, yaw), physicsClientId=client
     )
@@ -185,6 +202,8 @@ segment, at which its contacts with the pad are unstable (a flap let fall onto t
 0.6 rad ended with a segment folded back 180 degrees)."""
 TAB_HALF_EXTENTS = (0.0006, 0.005, 0.0008)
 """The graspable ridge along the flap's free edge (thin across, along the edge, raised)."""
+TAB_CENTRE = (-TAB_HALF_EXTENTS[0] - 0.0004, 0.0, FLAP_THICKNESS / 2 + TAB_HALF_EXTENTS[2])
+"""The ridge's centre in the tab's frame: just inside the free edge, on top of the flap."""
 
 
 def make_flap(client: int, hinge: np.ndarray, yaw: float) -> int:
@@ -193,46 +212,12 @@ def make_flap(client: int, hinge: np.ndarray, yaw: float) -> int:
     revolute hinges about y and extending along +x, and the tab, a ridge fixed on top of the
     free edge (the last link). A segment's frame is at its hinge, its centre of mass at its middle;
     the tab's frame is its centre of mass, on the free edge at the flap's mid-plane."""
-    half = [FLAP_SEGMENT / 2, FLAP_WIDTH / 2, FLAP_THICKNESS / 2]
     offset = [FLAP_SEGMENT / 2, 0.0, 0.0]
-    segment_shape = pb.createCollisionShape(
-        pb.GEOM_BOX, halfExtents=half, collisionFramePosition=offset, physicsClientId=client
-    )
-    segment_visual = pb.createVisualShape(
-        pb.GEOM_BOX,
-        halfExtents=half,
-        visualFramePosition=offset,
-        rgbaColor=list(FLAP_RGBA),
-        physicsClientId=client,
-    )
-    ridge = [-TAB_HALF_EXTENTS[0] - 0.0004, 0.0, FLAP_THICKNESS / 2 + TAB_HALF_EXTENTS[2]]
-    tab_shape = pb.createCollisionShape(
-        pb.GEOM_BOX,
-        halfExtents=TAB_HALF_EXTENTS,
-        collisionFramePosition=ridge,
-        physicsClientId=client,
-    )
-    tab_visual = pb.createVisualShape(
-        pb.GEOM_BOX,
-        halfExtents=TAB_HALF_EXTENTS,
-        visualFramePosition=ridge,
-        rgbaColor=list(FLAP_RGBA),
-        physicsClientId=client,
-    )
+    segment = [FLAP_SEGMENT / 2, FLAP_WIDTH / 2, FLAP_THICKNESS / 2]
+    segment_shape, segment_visual = box_shapes(client, segment, offset, FLAP_RGBA)
+    tab_shape, tab_visual = box_shapes(client, TAB_HALF_EXTENTS, TAB_CENTRE, FLAP_RGBA)
     strip = [0.001, FLAP_WIDTH / 2, FLAP_THICKNESS / 2]
-    base_shape = pb.createCollisionShape(
-        pb.GEOM_BOX,
-        halfExtents=strip,
-        collisionFramePosition=[-0.001, 0, 0],
-        physicsClientId=client,
-    )
-    base_visual = pb.createVisualShape(
-        pb.GEOM_BOX,
-        halfExtents=strip,
-        visualFramePosition=[-0.001, 0, 0],
-        rgbaColor=list(FLAP_RGBA),
-        physicsClientId=client,
-    )
+    base_shape, base_visual = box_shapes(client, strip, [-0.001, 0.0, 0.0], FLAP_RGBA)
     n = FLAP_SEGMENTS + 1
     body = pb.createMultiBody(
         0.0,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenarios.base import FAILURES, FailureMode, Task
+from scenarios.failures import JointOffset
 from scenarios.shunt_insertion import ShuntInsertion
 
 
@@ -15,14 +16,13 @@ def shunt_task(task: Task) -> ShuntInsertion:
 
 
 @FAILURES.register("shunt_insertion/insertion_misalignment")
-class InsertionMisalignment(FailureMode):
+class InsertionMisalignment(JointOffset):
     """Insertion misalignment: as the shunt nears the opening (its front end within 8 mm), the
     instrument's roll joint executes its commands 0.3-0.5 rad off and the yaw and pitch joints
     0.03-0.045 rad off across the vessel (4-6 mm at the tip), reached over three steps: the
     shunt, turned and displaced, meets the rim."""
 
     onset_window = (30, 30)
-    ramp_steps = 3
 
     def __init__(self, task: Task, rng: np.random.Generator) -> None:
         super().__init__(task, rng)
@@ -36,17 +36,8 @@ class InsertionMisalignment(FailureMode):
     def fire(self, step: int) -> None:
         # Positive yaw moves the tip along +x of the RCM frame, positive pitch along -y.
         axis = shunt_task(self.task).axis()
-        self.across = self.lateral * np.array([-axis[1], -axis[0]])
-
-    def actuate(self, step: int, q: np.ndarray, jaw: float) -> tuple[np.ndarray, float]:
-        if not self.active:
-            return q, jaw
-        assert self.onset is not None
-        ramp = min(1.0, (step - self.onset + 1) / self.ramp_steps)
-        q = q.copy()
-        q[:2] += ramp * self.across
-        q[3] += ramp * self.roll
-        return q, jaw
+        self.offset[:2] = self.lateral * np.array([-axis[1], -axis[0]])
+        self.offset[3] = self.roll
 
 
 @FAILURES.register("shunt_insertion/shunt_disturbance")

@@ -22,7 +22,6 @@ from scenarios.objects import (
     make_vessel,
 )
 from twin.arm import link_pose
-from twin.bullet import pb
 
 PAD_CENTRE = np.array([0.0, 0.005])
 PAD_TOP = 2 * PAD_HALF_EXTENTS[2]
@@ -95,13 +94,7 @@ class ShuntInsertion(Task):
         centre = opening_xy - front * axis[:2] + float(rng.uniform(-0.004, 0.004)) * side
         yaw = self.vessel_yaw + float(rng.uniform(-0.52, 0.52))
         shunt = make_shunt(c, np.array([*centre, PAD_TOP + SHUNT_RADIUS]), yaw)
-        self.attach_object(shunt, self.pad)
-        self.grasp.fingers_collide = False
-        psm = self.world.psm
-        for finger in ("jaw_left_link", "jaw_right_link"):
-            pb.setCollisionFilterPair(
-                psm.body, shunt, psm.link_index[finger], -1, 0, physicsClientId=c
-            )
+        self.attach_object(shunt, self.pad, fingers_pass=True)
 
     def axis(self) -> np.ndarray:
         """The vessel's axis `(3,)`, horizontal, from its opening inwards."""

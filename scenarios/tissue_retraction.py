@@ -12,6 +12,7 @@ from scenarios.objects import (
     FLAP_THICKNESS,
     PAD_HALF_EXTENTS,
     PAD_RGBA,
+    TAB_CENTRE,
     TAB_HALF_EXTENTS,
     make_box,
     make_flap,
@@ -81,15 +82,7 @@ class TissueRetraction(Task):
         self.mark_centre = np.array([*(centre + along * forward + across * side), PAD_TOP + 2e-4])
         self.mark = make_mark(c, self.mark_centre, MARK_RADIUS)
         self.flap = make_flap(c, self.hinge, self.yaw)
-        tab = FLAP_SEGMENTS
-        self.attach_object(self.flap, self.pad, link=tab)
-        self.grasp.fingers_collide = False
-        psm = self.world.psm
-        for finger in ("jaw_left_link", "jaw_right_link"):
-            for link in range(FLAP_SEGMENTS + 1):
-                pb.setCollisionFilterPair(
-                    psm.body, self.flap, psm.link_index[finger], link, 0, physicsClientId=c
-                )
+        self.attach_object(self.flap, self.pad, link=FLAP_SEGMENTS, fingers_pass=True)  # the tab
         self.hinges = list(range(FLAP_SEGMENTS))
         self.locked = False
         pb.setJointMotorControlArray(
@@ -148,8 +141,8 @@ class TissueRetraction(Task):
     def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
         """World position of the middle of the tab's top and the free edge's direction there."""
         tab = link_pose(self.world.client, self.flap, self.object_link)
-        ridge = [-TAB_HALF_EXTENTS[0] - 0.0004, 0.0, FLAP_THICKNESS / 2 + 2 * TAB_HALF_EXTENTS[2]]
-        return tab[:3, :3] @ np.asarray(ridge) + tab[:3, 3], tab[:3, 1].copy()
+        top = np.asarray(TAB_CENTRE) + [0.0, 0.0, TAB_HALF_EXTENTS[2]]
+        return tab[:3, :3] @ top + tab[:3, 3], tab[:3, 1].copy()
 
     def expert(self, rng: np.random.Generator) -> WaypointExpert:
         psm = self.world.psm

@@ -156,9 +156,9 @@ def test_execution_mismatch_offsets_yaw_and_pitch_but_not_the_recorded_action() 
     s = start("needle_pickup/execution_mismatch")
     actions = step_until(s, lambda: s.failure_onset is not None and s.steps >= s.failure_onset + 3)
     executed = s.world.psm.setpoint_js().position
-    np.testing.assert_allclose(executed[:2], actions[-1][:2] + s.failure.offset)
+    np.testing.assert_allclose(executed[:2], actions[-1][:2] + s.failure.offset[:2])
     np.testing.assert_allclose(executed[2:], actions[-1][2:6])
-    assert np.all(np.abs(s.failure.offset) >= 0.06)
+    assert np.all(np.abs(s.failure.offset[:2]) >= 0.06)
 
 
 def test_lateral_grasp_drift_grows_across_the_jaws() -> None:
