@@ -19,8 +19,11 @@ CALIBRATION_EPISODES = 19
 """Successful rollouts a conformal threshold is calibrated on (the paper's N)."""
 ALPHA = 0.05
 """Conformal miscoverage level: the false-alarm rate a threshold promises at most."""
-SCALE_DEMOS = 20
-"""Demonstrations whose median peak score scales each view in the joint score of both views."""
+REFERENCE_EPISODES = 19
+"""Reference successes per calibration: disjoint from the calibration's, they fit how scores are
+normalised (`monitor.normalise`: the progress scale, the joint score of both views)."""
+THRESHOLD = "episode"
+"""The default threshold kind (`monitor.normalise.THRESHOLD_KINDS`): docs/results/monitor.md."""
 
 EVAL_SEEDS = 100_000
 """Evaluation seeds start here, far from the demonstration seeds (which start at 0)."""
@@ -30,6 +33,8 @@ NOMINAL_SEEDS = 300_000
 FAILURE_SEEDS = 400_000
 """Failure-mode rollouts of the offline study: mode k from
 `FAILURE_SEEDS + MODE_SEED_STRIDE * k`."""
+REFERENCE_SEEDS = 600_000
+"""Reference successes of a calibration (`REFERENCE_EPISODES`)."""
 ONLINE_SEEDS = 500_000
 """Online study episodes: nominal from here, mode k from `ONLINE_SEEDS + MODE_SEED_STRIDE * k`
 (k counted from 1, nominal being 0)."""

@@ -19,7 +19,9 @@ POLICY_TRAINING_MINUTES = 30
 SIDE_BY_SIDE_MINUTES = 40
 """One policy training beside the monitor's, each on one core."""
 MONITOR_TRAINING_MINUTES = 30
-CALIBRATION_MINUTES = (15, 20)
+CALIBRATION_MINUTES = (30, 40)
+"""19 calibration and 19 reference rollouts (15-20 min for each set, measured before the
+reference set)."""
 
 
 def rough_minutes(low: float, high: float | None = None) -> str:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -37,18 +37,4 @@ def conformal_threshold(peak_scores: Sequence[float] | np.ndarray, alpha: float)
 
 
 JOINT_VIEW = "both"
-"""Both views as one score (`joint_scores`), calibrated like a view of its own."""
-
-
-def joint_scores(
-    scores: Mapping[str, np.ndarray | float], scales: Mapping[str, float]
-) -> np.ndarray:
-    """Per step the largest over views of `scores[view] / scales[view]` (arrays `(T,)` or
-    scalars; NaN where a view has no score yet).
-
-    With scales fixed before calibration (fitted on the demonstrations, not on the calibration
-    rollouts) this is one more score per step, so its conformal threshold keeps a new success's
-    false-alarm rate within alpha for the two views together, where an alarm from either view's
-    own threshold only keeps it within 2 alpha."""
-    ratios = np.stack([np.asarray(scores[v], dtype=float) / scales[v] for v in scales])
-    return np.where(np.any(np.isnan(ratios), axis=0), np.nan, np.max(ratios, axis=0))
+"""Both views as one score (`monitor.normalise.Normalisation`), calibrated as a view of its own."""

@@ -11,17 +11,23 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from monitor.calibration import JOINT_VIEW, joint_scores
+from monitor.calibration import JOINT_VIEW
+from monitor.normalise import Normalisation
+from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import MonitorModels, Scorer, SolverConfig, Window, make_scorer
 
 
 @dataclass
 class MonitorStep:
     """What the monitor says after step `step`: `scores[scorer][view]` (None until a full window
-    exists) and `alarms[scorer][view]` (score above its threshold)."""
+    exists; raw for a camera view, the joint score for `"both"`), `limits[scorer][view]` (the
+    threshold at this step in the same units: it follows `progress` under a progress threshold)
+    and `alarms[scorer][view]` (score above its limit)."""
 
     step: int
+    progress: float | None = None
     scores: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    limits: dict[str, dict[str, float]] = field(default_factory=dict)
     alarms: dict[str, dict[str, bool]] = field(default_factory=dict)
 
 
@@ -31,9 +37,10 @@ class OnlineMonitor:
     `update(latents, action)` takes the latents `{view: (H, W, Z)}` of the observation at step t
     and the action commanded at step t; the window scored at step t is (history ending at t - K,
     actions t-K .. t-1, endpoint z_t), so the first score comes at step L + K - 1.
-    `thresholds[scorer][view]` turns scores into alarms (no threshold, no alarm). With
-    `scales[scorer]` (`{view: scale}`, `lab.studies.calibration.score_scales`) the step also gets
-    the scorer's joint score under the view `"both"` (`monitor.calibration.joint_scores`).
+    `thresholds[scorer][view]` turns scores into alarms (no threshold, no alarm), in the units
+    of `normalisations[scorer]` (`monitor.normalise`: fitted on reference successes) when it is
+    given, which also adds the joint score under the view `"both"`; a progress normalisation
+    needs `progress` (`monitor.progress.ProgressModel`), which estimates each step's progress.
     """
 
     def __init__(
@@ -42,14 +49,18 @@ class OnlineMonitor:
         scorers: list[str],
         thresholds: dict[str, dict[str, float]] | None = None,
         solver: SolverConfig | None = None,
-        scales: dict[str, dict[str, float]] | None = None,
+        normalisations: dict[str, Normalisation] | None = None,
+        progress: ProgressModel | None = None,
     ) -> None:
         self.models = models.eval()
         self.scorers: dict[str, Scorer] = {
             name: make_scorer(name, models, solver) for name in scorers
         }
         self.thresholds = thresholds or {}
-        self.scales = scales or {}
+        self.normalisations = normalisations or {}
+        self.progress = progress
+        if progress is None and any(n.kind == "progress" for n in self.normalisations.values()):
+            raise ValueError("a progress threshold needs a progress model")
         self.window = models.history + models.horizon
         self.reset()
 
@@ -66,18 +77,30 @@ class OnlineMonitor:
             self._latents[view].append(torch.as_tensor(latents[view]).float())
         self._actions.append(np.asarray(action, dtype=np.float32))
         result = MonitorStep(self.step)
+        if self.progress is not None:
+            latest = {v: q[-1].numpy()[None] for v, q in self._latents.items()}
+            features = progress_features(latest, np.asarray(action, dtype=np.float32)[None])
+            result.progress = float(self.progress.predict(features)[0])
         ready = self.step >= self.window - 1
         for name, scorer in self.scorers.items():
             scores: dict[str, float | None] = dict.fromkeys(self.models.views)
+            limits = dict(self.thresholds.get(name, {}))
+            norm = self.normalisations.get(name)
             if ready:
-                views = {v: float(scorer.score(v, self._window(v))[0]) for v in self.models.views}
-                scores.update(views)
-            if name in self.scales:
-                scale = self.scales[name]
-                scores[JOINT_VIEW] = float(joint_scores(views, scale)) if ready else None
-            result.scores[name], result.alarms[name] = scores, {}
+                scores.update({v: float(scorer.score(v, self._window(v))[0]) for v in scores})
+            if norm is not None:
+                progress = np.array([np.nan if result.progress is None else result.progress])
+                if ready:
+                    raw = {v: np.array([scores[v]]) for v in self.models.views}
+                    scores[JOINT_VIEW] = float(norm.apply(raw, progress)[JOINT_VIEW][0])
+                else:
+                    scores[JOINT_VIEW] = None
+                for view in self.models.views:
+                    if view in limits:
+                        limits[view] = float(norm.raw_limit(view, limits[view], progress)[0])
+            result.scores[name], result.limits[name], result.alarms[name] = scores, limits, {}
             for view, value in scores.items():
-                limit = self.thresholds.get(name, {}).get(view)
+                limit = limits.get(view)
                 result.alarms[name][view] = (
                     value is not None and limit is not None and value > limit
                 )

@@ -71,11 +71,14 @@ def tiny_monitored(tmp_path_factory: pytest.TempPathFactory, one_demo: Path, tin
 def expert_setup(  # type: ignore[no-untyped-def]
     tmp_path: Path, tiny_monitored: Path, tiny_encoder, monkeypatch: pytest.MonkeyPatch
 ):
-    """The expert's `StudySetup` in a copy of the monitored folder, the working directory."""
+    """The expert's `StudySetup` in a copy of the monitored folder, the working directory, with
+    one reference rollout (as the fixture's calibration)."""
     import shutil
 
     from lab.studies.setup import StudySetup
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)
-    return StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+    setup = StudySetup.build("needle_pickup", tiny_encoder, "expert", None, None)
+    setup.reference = 1
+    return setup

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import platform
 import re
 import subprocess
@@ -97,12 +98,24 @@ def _compare(actual: object, golden: object, strict: bool, where: str) -> None:
         assert actual == golden, (where, actual, golden)
 
 
+RECORD_GOLDEN = "DVRK_TWIN_RECORD_GOLDEN"
+"""Set to 1, the tests copy the files they make into `golden/` instead of comparing them."""
+
+
 def assert_golden(path: Path, name: str) -> None:
     """The file at `path` holds what the golden file `name` holds (`golden/README.md`): exactly on
     the recording CPU; elsewhere numbers within a relative 1e-4 and weight digests left out. JSON
     files are compared as data (`metrics.json` without its timing), CSV files cell by cell."""
     strict = same_machine()
     golden_path = GOLDEN / name
+    if os.environ.get(RECORD_GOLDEN) == "1":  # recording them again, on purpose (README)
+        if name.endswith(".json"):
+            recorded = json.loads(path.read_text())
+            recorded.pop("monitor_compute_ms", None)
+            golden_path.write_text(json.dumps(recorded, indent=2) + "\n")
+        else:
+            golden_path.write_bytes(path.read_bytes())
+        return
     if name.endswith(".csv"):
         rows = [[_cell(c) for c in row] for row in csv.reader(path.open())]
         expected = [[_cell(c) for c in row] for row in csv.reader(golden_path.open())]

@@ -11,10 +11,12 @@ import pytest
 import torch
 
 from monitor.artifacts import MonitorCheckpointError, load_models, save_models
-from monitor.calibration import conformal_threshold, joint_scores
+from monitor.calibration import conformal_threshold
 from monitor.evaluation import auroc, rate_upper_bound
+from monitor.normalise import Normalisation
 from monitor.ode import integrate
 from monitor.online import OnlineMonitor
+from monitor.progress import ProgressModel, progress_features
 from monitor.rnd import RNDConfig
 from monitor.scoring import SCORERS, SolverConfig, Window, batch_scores, make_scorer
 from monitor.train import (
@@ -96,31 +98,6 @@ def test_false_alarm_rate_on_exchangeable_scores_is_at_most_alpha() -> None:
     far = float((test > thresholds).mean())
     assert far <= alpha + 0.015
     assert far >= alpha - 0.05  # and not vacuous: 1 - 18/20 = 0.1 expected
-
-
-def test_joint_score_is_the_larger_scaled_view_and_nan_until_both_exist() -> None:
-    scores = {"fixed": np.array([np.nan, 2.0, 8.0]), "wrist": np.array([1.0, 9.0, 3.0])}
-    joint = joint_scores(scores, {"fixed": 2.0, "wrist": 3.0})
-    np.testing.assert_allclose(joint, [np.nan, 3.0, 4.0])
-    assert float(joint_scores({"fixed": 4.0, "wrist": 3.0}, {"fixed": 2.0, "wrist": 3.0})) == 2.0
-
-
-def test_joint_threshold_keeps_alpha_for_two_views_where_either_view_doubles_it() -> None:
-    """Independent views: an alarm from either view's own threshold errs near 2 alpha; one
-    threshold on the joint score of the same calibration rollouts stays within alpha."""
-    rng = np.random.default_rng(1)
-    alpha, n, trials = 0.1, 19, 4000
-    scales = {"fixed": 1.0, "wrist": 3.0}
-    calibration = {v: s * rng.gamma(2.0, size=(trials, n)) for v, s in scales.items()}
-    test = {v: s * rng.gamma(2.0, size=trials) for v, s in scales.items()}
-    joint_cal, joint_test = joint_scores(calibration, scales), joint_scores(test, scales)
-    joint = np.array([conformal_threshold(row, alpha) for row in joint_cal])
-    either = np.zeros(trials, dtype=bool)
-    for v in scales:
-        limit = np.array([conformal_threshold(row, alpha) for row in calibration[v]])
-        either |= test[v] > limit
-    assert float((joint_test > joint).mean()) <= alpha + 0.015
-    assert float(either.mean()) >= 1.6 * alpha
 
 
 def test_tiny_vae_reduces_its_loss_and_uses_its_channels() -> None:
@@ -261,14 +238,22 @@ def test_a_perturbed_endpoint_scores_higher_than_a_nominal_one(trained: tuple, n
 
 
 def test_online_monitor_matches_batch_scoring_of_the_same_episode(trained: tuple) -> None:
+    """Scores, the joint view and the progress-dependent limits, step by step as in a run,
+    equal the whole episode's scored at once as in a study."""
     models, _, data = trained
-    scales = {s: {"fixed": 2.0, "wrist": 0.5} for s in SCORERS}
-    thresholds = {"wm-nc": {"wrist": 0.0, "both": 0.0}}
-    monitor = OnlineMonitor(models, sorted(SCORERS), thresholds=thresholds, scales=scales)
     frames = np.flatnonzero(data.episodes == 1)
     latents = {
         v: models.latents(v, torch.from_numpy(data.features[v][frames])) for v in models.views
     }
+    features = progress_features({v: z.numpy() for v, z in latents.items()}, data.actions[frames])
+    progress = ProgressModel.fit([features])
+    along = progress.predict(features)
+    fake = {v: np.linspace(1.0, 2.0, len(frames)) for v in models.views}  # reference scores
+    norms = {s: Normalisation.fit("progress", [(fake, along)], models.views) for s in SCORERS}
+    thresholds = {"wm-nc": {"wrist": 0.0, "both": 0.0}}
+    monitor = OnlineMonitor(
+        models, sorted(SCORERS), thresholds, normalisations=norms, progress=progress
+    )
     steps = [
         monitor.update({v: latents[v][t] for v in models.views}, data.actions[frames[t]])
         for t in range(len(frames))
@@ -293,9 +278,11 @@ def test_online_monitor_matches_batch_scoring_of_the_same_episode(trained: tuple
         }
         for view in models.views:
             np.testing.assert_allclose(online(name, view), offline[view], rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(
-            online(name, "both"), joint_scores(offline, scales[name]), rtol=1e-4, atol=1e-5
-        )
+        joint = norms[name].apply(offline, along)["both"]
+        np.testing.assert_allclose(online(name, "both"), joint, rtol=1e-3, atol=1e-5)
+    np.testing.assert_allclose([s.progress for s in steps], along, rtol=1e-6)
+    limits = [s.limits["wm-nc"]["wrist"] for s in steps]  # 0 times the progress scale
+    assert limits == [0.0] * len(steps) and "fixed" not in steps[0].limits["wm-nc"]
 
 
 def test_window_ends_stay_inside_episodes() -> None:

@@ -32,14 +32,18 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     assert stages == {"vae/fixed", "vae/wrist", "world model", "logpzo", "rnd"}
     assert_golden(monitor / "thresholds_expert.json", "thresholds_expert.json")
     calibration = json.loads((monitor / "thresholds_expert.json").read_text())
-    thresholds, scales = calibration["thresholds"], calibration["scales"]
-    assert set(thresholds) == set(scales) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
-    assert all(set(t) == {"fixed", "wrist", "both"} for t in thresholds.values())
-    assert all(set(s) == {"fixed", "wrist"} and min(s.values()) > 0 for s in scales.values())
-    kept = json.loads((monitor / "score_scales.json").read_text())
-    assert kept["scales"] == scales and kept["episodes_scored"] == 1
+    thresholds, norms = calibration["thresholds"], calibration["normalisations"]
+    assert set(thresholds) == set(norms) == {"episode", "progress"}
+    for kind in ("episode", "progress"):
+        assert set(thresholds[kind]) == set(norms[kind]) == {"wm-nc", "wm-pe", "logpzo", "rnd"}
+        assert all(set(t) == {"fixed", "wrist", "both"} for t in thresholds[kind].values())
+        assert all(set(n["joint"]) == {"fixed", "wrist"} for n in norms[kind].values())
+    assert all(len(n["scales"]["wrist"]) == 10 for n in norms["progress"].values())
+    assert calibration["reference"] == {"episodes": 1, "first_seed": 600_000}
+    assert (monitor / "progress.npz").exists()
     rollouts = sorted((tmp_path / "runs" / "study").rglob("*.npz"))
-    assert len(rollouts) == 1  # the calibration rollout
+    assert [p.parent.name for p in rollouts] == ["needle_pickup__nominal"] * 2
+    assert sorted(p.name for p in rollouts) == ["200000.npz", "600000.npz"]  # and the reference
     stamp = rollouts[0].stat().st_mtime_ns
 
     common = ["--task", "needle_pickup", "--encoder", "dinov2_tiny"]
@@ -138,11 +142,11 @@ def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_
     with replace(setup, root=tmp_path / "workers2", workers=2) as two:
         # One rollout is asked for; the second process has started seed 6 by then: it is kept.
         (first,), succeeded = two.collect("needle_drop", 5, 1, False, 2)
-    saved = sorted((tmp_path / "workers2").rglob("*.npz"))
+    saved = sorted((tmp_path / "workers2").rglob("*needle_drop/*.npz"))
     assert succeeded == [] and [path.name for path in saved] == ["5.npz", "6.npz"]
     assert not list((tmp_path / "workers2").rglob("*.partial"))
     kept_ahead = Rollout.load(saved[1])
-    kept_ahead.add_joint(two.scales)  # as collect does with the rollouts it returns
+    kept_ahead.normalise(two.progress, two.normalisations())  # as collect does
     for a, b in zip(here, [first, kept_ahead], strict=True):
         assert (a.seed, a.success, a.failure_onset) == (b.seed, b.success, b.failure_onset)
         np.testing.assert_array_equal(a.actions, b.actions)
@@ -172,28 +176,32 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     assert "does not say which rollouts" in str(stale_thresholds(path, None, monitor))
     weights.write_bytes(weights.read_bytes()[:-1])
     older = json.loads(path.read_text()) | {"rollouts": calibrated}
-    del older["scales"]  # a file written before the joint view had a threshold
+    del older["normalisations"]  # a file written before the progress thresholds
     path.write_text(json.dumps(older))
-    assert "no threshold for both views" in str(stale_thresholds(path, None, monitor))
+    assert "no episode and progress thresholds" in str(stale_thresholds(path, None, monitor))
 
 
-def test_joint_scales_are_kept_with_their_monitor(expert_setup) -> None:  # type: ignore[no-untyped-def]
-    from lab.studies.calibration import score_scales
-    from monitor.calibration import joint_scores
+def test_the_progress_model_is_kept_with_its_monitor(expert_setup) -> None:  # type: ignore[no-untyped-def]
+    from dataclasses import replace
+
+    from lab.studies.calibration import PROGRESS_FILE, progress_model
+    from monitor.progress import ProgressModel
 
     setup = expert_setup
-    path = setup.monitor_dir / "score_scales.json"
-    computed = json.loads(path.read_text())  # written by the calibration
-    marked = computed | {"scales": {"wm-nc": {"fixed": 1.0, "wrist": 2.0}}}
-    path.write_text(json.dumps(marked))
-    assert score_scales(setup) == marked["scales"]  # the same monitor's: read back, not redone
-    path.write_text(json.dumps(computed | {"monitor": "0" * 12}))  # another monitor's
-    assert score_scales(setup) == computed["scales"]  # scored again
-    (rollout,), _ = setup.collect("nominal", 200_000, 1, True, 1)  # the calibration's, stored
-    views = {v: rollout.scores["rnd"][v] for v in ("fixed", "wrist")}
-    np.testing.assert_array_equal(
-        rollout.scores["rnd"]["both"], joint_scores(views, computed["scales"]["rnd"])
-    )
+    path = setup.monitor_dir / PROGRESS_FILE
+    fitted, meta = ProgressModel.load(path)  # written by the calibration
+    assert len(fitted.progress) == 60 and fitted.progress.min() == 0 and fitted.progress.max() == 1
+    marked = replace(fitted, progress=fitted.progress * 0.5)
+    marked.save(path, **meta)
+    np.testing.assert_array_equal(progress_model(setup).progress, marked.progress)  # read back
+    marked.save(path, monitor="0" * 12)  # another monitor's
+    np.testing.assert_array_equal(progress_model(setup).progress, fitted.progress)  # fitted again
+    (rollout,), _ = setup.collect("nominal", 0, 1, True, 1)  # the demonstration's seed
+    assert rollout.progress is not None
+    assert np.corrcoef(rollout.progress, np.arange(len(rollout.progress)))[0, 1] > 0.9
+    norm = setup.normalisations()["progress"]["rnd"]
+    expected = norm.apply(rollout.scores["rnd"], rollout.progress)["both"]
+    np.testing.assert_array_equal(rollout.view_scores("rnd", "both", "progress"), expected)
 
 
 def test_time_to_detection_counts_from_the_onset() -> None:

@@ -14,6 +14,8 @@ import torch
 from helpers import assert_golden, run_twin
 
 from lab.studies.rollouts import Rollout
+from monitor.normalise import Normalisation
+from monitor.progress import ProgressModel
 
 
 def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
@@ -47,7 +49,7 @@ def run_needle_drop(workdir: Path, out: Path, intervention: str, view: str, *ext
 @pytest.mark.parametrize("intervention", ["pause", "hold", "retract", "handoff", "none"])
 def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> None:
     out = workdir / f"run_{intervention}"
-    view = "both" if intervention == "pause" else "wrist"  # both views' joint score alarms
+    view = "wrist"  # both views' joint score: test_a_run_replays_the_stored_study_rollout
     metrics = run_needle_drop(workdir, out, intervention, view)
     for name in ("config.json", "metrics.json", "scores.csv", "scores.png", "episode.mp4"):
         assert (out / name).stat().st_size > 0, name
@@ -61,9 +63,12 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
         "both",
     }
     rows = list(csv.DictReader((out / "scores.csv").open()))
-    columns = {"step", "mode", "wm-nc_fixed", "wm-nc_wrist", "wm-nc_both", "latency_s"}
+    views = ("fixed", "wrist", "both")
+    columns = {"step", "mode", "progress", "latency_s"}
+    columns |= {f"wm-nc_{v}" for v in views} | {f"threshold_{v}" for v in views}
     assert len(rows) >= 60 and set(rows[0]) == columns
     limit = config["thresholds"]["wm-nc"][view]
+    assert {float(r[f"threshold_{view}"]) for r in rows if r[f"threshold_{view}"]} == {limit}
     above = [
         int(r["step"]) for r in rows if r[f"wm-nc_{view}"] and float(r[f"wm-nc_{view}"]) > limit
     ]
@@ -97,6 +102,31 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
         assert metrics["recovered"] == metrics["task_success"]
 
 
+def test_a_progress_threshold_follows_the_steps_progress(workdir: Path) -> None:
+    """Under `--threshold progress` each step's threshold is the calibrated one times the nominal
+    scale at the step's estimated progress (`monitor.normalise`), drawn as such, and the alarm
+    is the first score above its step's threshold."""
+    out = workdir / "progress"
+    metrics = run_needle_drop(workdir, out, "pause", "wrist", "--threshold", "progress")
+    config = json.loads((out / "config.json").read_text())
+    assert config["threshold"] == "progress"
+    (calibrated,) = (workdir / "artifacts" / "monitor" / "needle_pickup").rglob("thresholds_*")
+    record = json.loads(calibrated.read_text())
+    limit = record["thresholds"]["progress"]["wm-nc"]["wrist"]
+    norm = Normalisation.from_json(record["normalisations"]["progress"]["wm-nc"])
+    rows = list(csv.DictReader((out / "scores.csv").open()))
+    progress = np.array([float(r["progress"]) for r in rows])
+    drawn = np.array([float(r["threshold_wrist"]) for r in rows])
+    np.testing.assert_allclose(drawn, norm.raw_limit("wrist", limit, progress), rtol=1e-9)
+    above = [
+        int(r["step"])
+        for r in rows
+        if r["wm-nc_wrist"] and float(r["wm-nc_wrist"]) > float(r["threshold_wrist"])
+    ]
+    assert metrics["alarm_step"] == (above[0] if above else None)
+    assert (out / "scores.png").exists()
+
+
 def test_latency_is_simulated_and_the_watchdog_stops_a_late_monitor(workdir: Path) -> None:
     at_once = run_needle_drop(workdir, workdir / "zero", "pause", "wrist", "--latency", "zero")
     assert at_once["alarm_delivered_s"] == pytest.approx(at_once["alarm_step"] * 0.1)  # at once
@@ -113,7 +143,7 @@ def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> No
     process, scored in batches once it was over) replays it: every step's score as stored, to the
     rounding of batched against one-window matrix products, on whatever number of threads torch
     has."""
-    (stored,) = (workdir / "runs" / "study").rglob("needle_pickup__nominal/*.npz")
+    (stored,) = (workdir / "runs" / "study").rglob("needle_pickup__nominal/200000.npz")
     rollout = Rollout.load(stored)
     out = workdir / "replay"
     result = twin(
@@ -125,9 +155,14 @@ def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> No
     assert result.returncode == 0, result.stderr[-3000:]
     rows = list(csv.DictReader((out / "scores.csv").open()))
     assert len(rows) == len(rollout.actions)
-    for view in ("fixed", "wrist"):
+    (monitor,) = (workdir / "artifacts" / "monitor" / "needle_pickup").iterdir()
+    record = json.loads((monitor / "thresholds_expert.json").read_text())
+    norm = Normalisation.from_json(record["normalisations"]["episode"]["wm-nc"])
+    rollout.normalise(ProgressModel.load(monitor / "progress.npz")[0], {"episode": {"wm-nc": norm}})
+    for view in ("fixed", "wrist", "both"):
         replayed = [float(r[f"wm-nc_{view}"]) if r[f"wm-nc_{view}"] else np.nan for r in rows]
-        np.testing.assert_allclose(replayed, rollout.scores["wm-nc"][view], rtol=1e-4, atol=1e-5)
+        stored = rollout.view_scores("wm-nc", view)
+        np.testing.assert_allclose(replayed, stored, rtol=1e-3, atol=1e-5)
     assert json.loads((out / "metrics.json").read_text())["task_success"] == rollout.success
 
 

@@ -166,6 +166,8 @@ def _study_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
     setup = StudySetup.build(args.task, _encoder(args), args.policy, args.policy_dir, args.monitor)
     setup.workers = args.workers or setup.workers
+    calibration = args.episodes if args.command == "calibrate" else args.calibration
+    setup.reference = args.reference or calibration
     return setup
 
 
@@ -173,7 +175,7 @@ def calibrate(args: argparse.Namespace) -> int:
     from lab.studies.calibration import calibrate_run
 
     with _study_setup(args) as setup:
-        out = calibrate_run(setup, args.episodes, args.alpha)
+        out = calibrate_run(setup, args.episodes, args.alpha, setup.reference)
     print(f"thresholds for {args.task} written to {out}")
     return 0
 
@@ -201,7 +203,11 @@ def study_offline(args: argparse.Namespace) -> int:
             )
             print((root / f"ablation_{args.ablate}.md").read_text())
     print((root / "table.md").read_text())
-    print(f"table.md, time_to_detection.md (and .csv) and wrist_traces.png in {root}")
+    print((root / "thresholds.md").read_text())
+    print(
+        "table.md, table_progress.md, time_to_detection*.md, thresholds.md (and .csv) and "
+        f"wrist_traces.png in {root}"
+    )
     return 0
 
 
@@ -211,6 +217,7 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
     return RunConfig(
         policy=args.policy,
         view=args.view,
+        threshold=args.threshold,
         encoder=args.encoder,
         encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
         device=args.device,

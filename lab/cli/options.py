@@ -11,7 +11,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
-from lab.defaults import ALPHA, DEMONSTRATIONS
+from lab.defaults import ALPHA, DEMONSTRATIONS, THRESHOLD
+from monitor.normalise import THRESHOLD_KINDS
 
 
 class Formatter(argparse.RawDescriptionHelpFormatter):
@@ -404,5 +405,23 @@ def add_study_options(parser: argparse.ArgumentParser) -> None:
         default=ALPHA,
         help="conformal miscoverage level: the false-alarm rate a threshold promises at most",
     )
+    parser.add_argument(
+        "--reference",
+        type=positive_int,
+        metavar="N",
+        help="reference successes (seeds of their own) that the score normalisations of both "
+        "threshold kinds and of the joint view are fitted on (unset: as many as the "
+        "calibration successes)",
+    )
     add_workers_option(parser, "rollout")
     add_encoder_options(parser)
+
+
+def add_threshold_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threshold",
+        choices=THRESHOLD_KINDS,
+        default=THRESHOLD,
+        help="episode: one threshold per view on the score (the paper's); progress: on the "
+        "score divided by its nominal scale at the step's estimated progress in the task",
+    )

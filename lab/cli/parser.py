@@ -19,6 +19,7 @@ from lab.cli.options import (
     add_modes_option,
     add_policy_option,
     add_study_options,
+    add_threshold_option,
     add_training_options,
     add_workers_option,
     alpha_allowed,
@@ -86,6 +87,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="the view whose score raises the alarm (both: the two views' joint score under one "
         "threshold)",
     )
+    add_threshold_option(run)
     run.add_argument(
         "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
     )
@@ -355,6 +357,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     online.add_argument(
         "--view", choices=VIEW_CHOICES, default="wrist", help="the view whose score alarms"
     )
+    add_threshold_option(online)
     online.add_argument(
         "--latency",
         type=latency,

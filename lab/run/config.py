@@ -8,9 +8,16 @@ from pathlib import Path
 
 import torch
 
-from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS, PAPER_LATENCY, RETRACT_DISTANCE
+from lab.defaults import (
+    CALIBRATION_EPISODES,
+    DEMONSTRATIONS,
+    PAPER_LATENCY,
+    RETRACT_DISTANCE,
+    THRESHOLD,
+)
 from lab.episode import DRIVERS, Driver, make_driver
 from monitor.calibration import JOINT_VIEW
+from monitor.normalise import THRESHOLD_KINDS
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, SolverConfig
 from twin.constants import CONTROL_PERIOD
@@ -18,7 +25,7 @@ from twin.encoder import Encoder, default_encoder
 
 VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
 """The alarm views: one camera (the paper's wrist view by default), or both together
-(`monitor.calibration.joint_scores`)."""
+(`monitor.normalise`)."""
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,9 @@ class RunConfig:
     """Who drives: `act` (the DINOv2-ACT policy) or `expert` (the scripted expert)."""
     view: str = "wrist"
     scorer: str = "wm-nc"
+    threshold: str = THRESHOLD
+    """The threshold kind (`monitor.normalise.THRESHOLD_KINDS`): `episode` (the paper's) or
+    `progress` (the score divided by its nominal scale at the step's progress)."""
     operator: str = "scripted_expert"
     retract_distance: float = RETRACT_DISTANCE
     latency: float | str = PAPER_LATENCY
@@ -52,6 +62,9 @@ class RunConfig:
             object.__setattr__(self, "encoder", default_encoder(torch.device(self.device)))
         if self.view not in VIEW_CHOICES:
             raise ValueError(f"unknown view {self.view!r}; valid: {', '.join(VIEW_CHOICES)}")
+        if self.threshold not in THRESHOLD_KINDS:
+            valid = ", ".join(THRESHOLD_KINDS)
+            raise ValueError(f"unknown threshold {self.threshold!r}; valid: {valid}")
         if self.scorer not in SCORERS:
             raise ValueError(f"unknown scorer {self.scorer!r}; valid: {', '.join(SCORERS)}")
         measured = self.latency == "measured"
@@ -63,8 +76,8 @@ class RunConfig:
 
 @dataclass
 class RunParts:
-    """The loaded encoder, driver, monitor (the run's scorer, with the joint view's scales) and
-    thresholds `{scorer: {view: threshold}}`, and where they came from."""
+    """The loaded encoder, driver, monitor (the run's scorer, normalised for the run's threshold
+    kind) and thresholds `{scorer: {view: threshold}}` of that kind, and where they came from."""
 
     encoder: Encoder
     driver: Driver
@@ -79,10 +92,11 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (`lab.train.build`)."""
     from lab.stored import read_json
-    from lab.studies.calibration import RECALIBRATE
+    from lab.studies.calibration import RECALIBRATE, load_progress
     from lab.studies.setup import check_current
     from lab.train.build import build_missing
     from monitor.artifacts import load_models
+    from monitor.normalise import Normalisation
     from policy.dino_act import load_policies
     from scenarios import resolve
 
@@ -93,10 +107,17 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     policy = load_policies([built.policy_dir], encoder.identity, encoder.device) if acting else None
     models = load_models(built.monitor_dir, encoder.identity, encoder.device)
     check_current(policy, built.policy_dir if policy else None, built.monitor_dir)
-    calibration = read_json(built.thresholds, RECALIBRATE, ("thresholds", "scales"))
-    scales = calibration["scales"][config.scorer]
+    calibration = read_json(built.thresholds, RECALIBRATE, ("thresholds", "normalisations"))
+    norm = Normalisation.from_json(calibration["normalisations"][config.threshold][config.scorer])
+    progress, _ = load_progress(built.monitor_dir)
+    thresholds = calibration["thresholds"][config.threshold]
     monitor = OnlineMonitor(
-        models, [config.scorer], solver=SolverConfig(), scales={config.scorer: scales}
+        models,
+        [config.scorer],
+        {config.scorer: thresholds[config.scorer]},
+        solver=SolverConfig(),
+        normalisations={config.scorer: norm},
+        progress=progress,
     )
     artifacts = {
         "policy": str(built.policy_dir) if policy else "scripted expert",
@@ -107,7 +128,7 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
         encoder,
         make_driver(config.policy, policy),
         monitor,
-        calibration["thresholds"],
+        thresholds,
         artifacts,
         built.policy_dir if policy else None,
     )

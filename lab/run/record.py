@@ -204,8 +204,12 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
             for r in record.rows
         ]
         ax.plot(times, values, "k-", lw=1.2, label=f"{config.scorer} score")
-        if view in limits:
-            ax.axhline(limits[view], color="gray", ls="-.", label="threshold")
+        if view in limits:  # per step: a progress threshold follows the step's progress
+            line = [
+                np.nan if r[f"threshold_{view}"] is None else r[f"threshold_{view}"]
+                for r in record.rows
+            ]
+            ax.plot(times, line, color="gray", ls="-.", label=f"{config.threshold} threshold")
         _events(ax, metrics, delivered, rest_s)
         ax.set_title("both views (joint)" if view == JOINT_VIEW else f"{view} view")
         ax.set_xlabel("time (s)")

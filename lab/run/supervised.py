@@ -118,9 +118,10 @@ class SupervisedDriver(Driver):
     """Drives with the parts' driver while the supervisor lets it, the monitor scoring every
     step; the intervention, the hold and the operator after an alarm is delivered."""
 
-    def __init__(self, config: RunConfig, parts: RunParts, view_limits: dict[str, float]) -> None:
-        self.config, self.parts, self.view_limits = config, parts, view_limits
-        self.shown = (*CAMERA_NAMES, JOINT_VIEW) if parts.monitor.scales else CAMERA_NAMES
+    def __init__(self, config: RunConfig, parts: RunParts) -> None:
+        self.config, self.parts = config, parts
+        joint = bool(parts.monitor.normalisations)
+        self.shown = (*CAMERA_NAMES, JOINT_VIEW) if joint else CAMERA_NAMES
 
     def reset(self, scenario: Scenario) -> None:
         assert scenario.world is not None
@@ -137,6 +138,9 @@ class SupervisedDriver(Driver):
         self.steps = scenario.task.max_steps
         self.action = self._setpoint()
         self.score: dict[str, float | None] | None = None
+        self.limits: dict[str, float] = {}
+        """This step's thresholds per view, in the scores' units (they follow progress)."""
+        self.progress: float | None = None
         self.latency: float | None = None
 
     def limit(self, scenario: Scenario) -> int:
@@ -217,6 +221,8 @@ class SupervisedDriver(Driver):
                 "step": frame.step,
                 "mode": self.supervisor.mode.value,
                 **{f"{self.config.scorer}_{v}": score[v] for v in self.shown},
+                **{f"threshold_{v}": self.limits.get(v) for v in self.shown},
+                "progress": self.progress,
                 "latency_s": self.latency,
             }
         )
@@ -225,7 +231,7 @@ class SupervisedDriver(Driver):
                 frame.observation,
                 self.config.scorer,
                 score,
-                self.view_limits,
+                self.limits,
                 self.supervisor,
                 self.shown,
                 None if self.record.delivery is None else self.record.delivery / PHYSICS_HZ,
@@ -238,7 +244,7 @@ class SupervisedDriver(Driver):
     def _monitor_step(self, frame: Frame) -> dict[str, float | None]:
         """Score this step's latents with `self.action`; queue an alarm (the monitor's above the
         threshold, or the watchdog's on a failure or a late verdict) for its delivery."""
-        monitor, config, limits = self.parts.monitor, self.config, self.view_limits
+        monitor, config = self.parts.monitor, self.config
         begin = time.perf_counter()
         tokens = frame.tokens
         assert tokens is not None
@@ -261,9 +267,11 @@ class SupervisedDriver(Driver):
                 Verdict(frame.step, start + physics_steps(self.latency), failure[0])
             )
         if result is None:
+            self.limits, self.progress = {}, None
             return dict.fromkeys(self.shown)
         score = result.scores[config.scorer]
-        value, limit = score[config.view], limits[config.view]
+        self.limits, self.progress = result.limits[config.scorer], result.progress
+        value, limit = score[config.view], self.limits[config.view]
         if value is not None and value > limit and not failure:
             reason = f"{config.scorer} {config.view} score {value:.3g} > {limit:.3g}"
             self.pending.append(Verdict(frame.step, start + physics_steps(self.latency), reason))
@@ -291,7 +299,7 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     if config.view not in limits:
         raise ValueError(f"no {config.scorer} threshold for the view {config.view!r}: recalibrate")
     scenario = Scenario(config.scenario)
-    driver = SupervisedDriver(config, parts, limits)
+    driver = SupervisedDriver(config, parts)
     try:
         outcome = rollout(scenario, config.seed, driver, encoder=parts.encoder)
         metrics = metrics_of(config, parts, scenario, driver, outcome.flags)

@@ -1,5 +1,7 @@
-"""`twin calibrate`: conformal thresholds from successful rollouts, and the per-view scales of the
-joint score of both views, kept beside the monitor.
+"""`twin calibrate`: conformal thresholds from successful rollouts, per threshold kind (`episode`,
+`progress`), with how scores are normalised for each (fitted on reference successes, disjoint from
+the calibration's: `monitor.normalise`), kept beside the monitor; and the progress model
+(`monitor.progress`, fitted on the monitor's demonstrations), kept in the monitor's folder.
 
 `thresholds_<policy>.json` records the key of the rollouts it was calibrated on, so thresholds of
 weights that were retrained since are recognised as stale (`stale_thresholds`).
@@ -12,34 +14,43 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from lab.data.datasets import demo_actions, open_dataset
 from lab.data.features import encode_dataset
-from lab.defaults import ALPHA, CALIBRATION_SEEDS, SCALE_DEMOS, SUCCESS_ATTEMPTS
+from lab.defaults import (
+    ALPHA,
+    CALIBRATION_SEEDS,
+    REFERENCE_EPISODES,
+    REFERENCE_SEEDS,
+    SUCCESS_ATTEMPTS,
+)
 from lab.paths import file_digest, rollout_key, thresholds_path
-from lab.stored import read_json, write_json
-from lab.studies.rollouts import Rollout, rollout_scores
+from lab.stored import read_json, reading, write_json
+from lab.studies.rollouts import Rollout
 from lab.studies.setup import StudySetup
 from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
 from monitor.calibration import JOINT_VIEW, conformal_threshold
+from monitor.normalise import THRESHOLD_KINDS, Normalisation
+from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import SCORERS
 from twin.constants import CAMERA_NAMES
 
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
 """The views a threshold is calibrated for: each camera and both together."""
-SCALE_STATISTIC = "median episode peak"
+PROGRESS_FILE = "progress.npz"
 
 
 RECALIBRATE = "delete it to calibrate again (`twin calibrate`; `twin run` does it on first use)"
 
 
-def thresholds_from(calibration: list[Rollout], alpha: float) -> dict[str, dict[str, float]]:
-    """`{scorer: {view: threshold}}` for every view of `MONITOR_VIEWS` (the rollouts need their
-    joint scores: `Rollout.add_joint`)."""
+def thresholds_from(
+    calibration: list[Rollout], alpha: float, kind: str = "episode"
+) -> dict[str, dict[str, float]]:
+    """`{scorer: {view: threshold}}` of a threshold `kind` for every view of `MONITOR_VIEWS` (the
+    rollouts need their normalised scores: `Rollout.normalise`)."""
     return {
         s: {
-            v: conformal_threshold([r.peak(s, v) for r in calibration], alpha)
+            v: conformal_threshold([r.peak(s, v, kind) for r in calibration], alpha)
             for v in MONITOR_VIEWS
         }
         for s in SCORERS
@@ -64,50 +75,48 @@ def monitor_demo_latents(
     return latents, torch.from_numpy(actions[frames]), episodes[frames]
 
 
-def score_scales(setup: StudySetup, demos: int = SCALE_DEMOS) -> dict[str, dict[str, float]]:
-    """`{scorer: {view: scale}}` for the joint score: the median over the first `demos`
-    demonstrations the monitor was trained on of each one's peak score, per scorer and camera
-    view (peaks, as the threshold is calibrated on peaks: scaled so, the two views' tails meet;
-    the median window score instead let WM-PE's fixed view, light-bodied and heavy-tailed, decide
-    alone). Fitted on the demonstrations, not on calibration rollouts, so the joint threshold's
-    guarantee holds. Kept in the monitor's folder as `score_scales.json` with the monitor
-    weights' digest; computed again when the weights or the statistic differ."""
-    path = setup.monitor_dir / "score_scales.json"
+def progress_model(setup: StudySetup) -> ProgressModel:
+    """The progress model of the setup's monitor, fitted on the demonstrations it was trained on
+    (their latents through its frozen VAEs and their actions); kept in the monitor's folder as
+    `progress.npz` with the monitor weights' digest, fitted again when the weights differ."""
+    path = setup.monitor_dir / PROGRESS_FILE
     digest = file_digest(setup.monitor_dir / MONITOR_WEIGHTS)
     if path.exists():
-        stored = read_json(path, "delete it to compute the scales again")
-        wanted = {"monitor": digest, "first_demonstrations": demos, "statistic": SCALE_STATISTIC}
-        if all(stored.get(k) == x for k, x in wanted.items()):
-            return stored["scales"]
-    latents, actions, episodes = monitor_demo_latents(setup, demos)
-    chosen = np.unique(episodes)
-    traces: dict[str, dict[str, list[np.ndarray]]] = {
-        s: {v: [] for v in CAMERA_NAMES} for s in SCORERS
-    }
-    bar = tqdm(chosen, desc="scoring demonstrations for the joint view's scales", unit="episode")
-    for episode in bar:
-        frames = torch.from_numpy(np.flatnonzero(episodes == episode))
-        episode_latents = {v: latents[v][frames].numpy() for v in CAMERA_NAMES}
-        scores = rollout_scores(setup.models, episode_latents, actions[frames].numpy())
-        for s in SCORERS:
-            for v in CAMERA_NAMES:
-                traces[s][v].append(scores[s][v])
-    scales = {
-        s: {
-            v: float(np.median([np.nanmax(t) for t in traces[s][v] if np.isfinite(t).any()]))
-            for v in CAMERA_NAMES
+        model, meta = load_progress(setup.monitor_dir)
+        if meta.get("monitor") == digest:
+            return model
+    latents, actions, episodes = monitor_demo_latents(setup)
+    features = progress_features({v: z.numpy() for v, z in latents.items()}, actions.numpy())
+    model = ProgressModel.fit([features[episodes == e] for e in np.unique(episodes)])
+    model.save(path, monitor=digest)
+    return model
+
+
+def load_progress(monitor_dir: Path) -> tuple[ProgressModel, dict[str, str]]:
+    """The progress model kept in `monitor_dir` and its meta, refused in one line if damaged."""
+    path = monitor_dir / PROGRESS_FILE
+    with reading(path, "delete it to fit the progress model again (`twin calibrate`)"):
+        return ProgressModel.load(path)
+
+
+def fit_normalisations(reference: list[Rollout]) -> dict[str, dict[str, Normalisation]]:
+    """`{kind: {scorer: Normalisation}}` from reference successes (their `progress` set:
+    `Rollout.normalise`)."""
+    return {
+        kind: {
+            s: Normalisation.fit(kind, [(r.scores[s], r.progress) for r in reference], CAMERA_NAMES)
+            for s in SCORERS
         }
-        for s in SCORERS
+        for kind in THRESHOLD_KINDS
     }
-    record = {
-        "monitor": digest,
-        "first_demonstrations": demos,
-        "statistic": SCALE_STATISTIC,
-        "episodes_scored": len(chosen),
-        "scales": scales,
-    }
-    write_json(path, record)
-    return scales
+
+
+def normalisations_json(norms: dict[str, dict[str, Normalisation]]) -> dict:  # type: ignore[type-arg]
+    return {k: {s: n.to_json() for s, n in by.items()} for k, by in norms.items()}
+
+
+def normalisations_from_json(record: dict) -> dict[str, dict[str, Normalisation]]:  # type: ignore[type-arg]
+    return {k: {s: Normalisation.from_json(n) for s, n in by.items()} for k, by in record.items()}
 
 
 def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> str | None:
@@ -123,13 +132,19 @@ def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> 
     current = rollout_key(policy_dir, monitor_dir)
     if calibrated != current:
         return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
-    if "scales" not in stored:
-        return f"{path} has no threshold for both views together (calibrated before they had one)"
+    if not (monitor_dir / PROGRESS_FILE).exists():
+        return f"{monitor_dir} has no progress model ({PROGRESS_FILE})"
+    if set(stored.get("normalisations", {})) != set(THRESHOLD_KINDS):
+        return f"{path} has no {' and '.join(THRESHOLD_KINDS)} thresholds (calibrated before them)"
     return None
 
 
-def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Path:
-    """Thresholds from `episodes` successful rollouts, stored beside the monitor."""
+def calibrate_run(
+    setup: StudySetup, episodes: int, alpha: float = ALPHA, reference: int = REFERENCE_EPISODES
+) -> Path:
+    """Thresholds of every kind from `episodes` successful rollouts, normalised as fitted on
+    `reference` other successes (`StudySetup.normalisations`), stored beside the monitor."""
+    setup.reference = reference
     calibration, failed = setup.collect(
         "nominal", CALIBRATION_SEEDS, episodes, True, SUCCESS_ATTEMPTS * episodes
     )
@@ -142,10 +157,11 @@ def calibrate_run(setup: StudySetup, episodes: int, alpha: float = ALPHA) -> Pat
     record = {
         "alpha": alpha,
         "episodes": episodes,
+        "reference": {"episodes": reference, "first_seed": REFERENCE_SEEDS},
         "encoder": setup.encoder.identity,
         "rollouts": rollout_key(setup.policy_dir, setup.monitor_dir),
-        "thresholds": thresholds_from(calibration, alpha),
-        "scales": setup.scales,
+        "thresholds": {k: thresholds_from(calibration, alpha, k) for k in THRESHOLD_KINDS},
+        "normalisations": normalisations_json(setup.normalisations()),
     }
     write_json(out, record)
     return out

@@ -19,10 +19,12 @@ from lab.defaults import (
     SUCCESS_ATTEMPTS,
 )
 from lab.studies.calibration import MONITOR_VIEWS, thresholds_from
+from lab.studies.comparison import write_comparison
 from lab.studies.rollouts import Rollout
 from lab.studies.setup import StudySetup
 from lab.tables import write_tables
 from monitor.evaluation import auroc, rate_upper_bound
+from monitor.normalise import THRESHOLD_KINDS
 from monitor.scoring import SCORERS
 from scenarios.base import FAILURES
 from scenarios.scenario import failure_names
@@ -112,9 +114,12 @@ def study_offline_run(
     modes, in its subfolder `modes_<a+b>`: the rollouts are shared); returns that folder."""
     study = StudyRollouts.gather(setup, per_mode, nominal, calibration, modes)
     root = results_folder(setup, modes)
-    thresholds = thresholds_from(study.calibration, alpha)
-    write_table(root, setup.task, setup.encoder, alpha, thresholds, study)
-    plot_traces(root / "wrist_traces.png", study.calibration, study.failures, thresholds)
+    for kind in THRESHOLD_KINDS:
+        thresholds = thresholds_from(study.calibration, alpha, kind)
+        write_table(root, setup.task, setup.encoder, alpha, thresholds, study, kind)
+        if kind == "episode":
+            plot_traces(root / "wrist_traces.png", study.calibration, study.failures, thresholds)
+    write_comparison(root / "thresholds", setup.task, setup.encoder, alpha, study)
     return root
 
 
@@ -125,9 +130,11 @@ def write_table(
     alpha: float,
     thresholds: dict[str, dict[str, float]],
     study: StudyRollouts,
+    kind: str = "episode",
 ) -> None:
     """`table.md/.csv` (detected/total per failure mode and the summary rows, per scorer and
-    view) and `time_to_detection.md/.csv` (median seconds from onset to alarm per mode).
+    view) and `time_to_detection.md/.csv` (median seconds from onset to alarm per mode), for the
+    `kind` of threshold (`progress`: `table_progress.md`, ...).
 
     A rollout counts as detected when its score exceeds the threshold at least once (the paper's
     rule, also before the onset); the time to detection counts only alarms at or after it. The
@@ -137,10 +144,10 @@ def write_table(
     header = ["failure mode"] + [f"{s} {v}" for s, v in pairs]
 
     def detected(rollouts: list[Rollout], pair: tuple[str, str]) -> int:
-        return sum(r.peak(*pair) > thresholds[pair[0]][pair[1]] for r in rollouts)
+        return sum(r.peak(*pair, kind) > thresholds[pair[0]][pair[1]] for r in rollouts)
 
     def median_ttd(rollouts: list[Rollout], pair: tuple[str, str]) -> str:
-        steps = [r.steps_to_alarm(*pair, thresholds[pair[0]][pair[1]]) for r in rollouts]
+        steps = [r.steps_to_alarm(*pair, thresholds[pair[0]][pair[1]], kind) for r in rollouts]
         known = [k for k in steps if k is not None]
         return f"{np.median(known) * CONTROL_PERIOD:.1f} s ({len(known)})" if known else "-"
 
@@ -177,7 +184,7 @@ def write_table(
     rows.append(
         ["AUROC, failed vs held-out peaks"]
         + [
-            f"{auroc([r.peak(*p) for r in held], [r.peak(*p) for r in failed]):.3f}"
+            f"{auroc([r.peak(*p, kind) for r in held], [r.peak(*p, kind) for r in failed]):.3f}"
             if held and failed
             else "-"
             for p in pairs
@@ -188,27 +195,28 @@ def write_table(
         if encoder.pretrained
         else " (no pretrained DINOv2 weights: seeded random initialisation)"
     )
+    suffix = "" if kind == "episode" else f"_{kind}"
     title = [
-        f"# Offline failure detection: {task}",
+        f"# Offline failure detection: {task}, {kind} threshold",
         "",
         identity,
         f"Calibration: {len(cal)} successful rollouts (of {study.calibration_tried} run), "
         f"alpha = {alpha}; held-out successes: {len(held)} (of {study.held_out_tried} run).",
     ]
-    write_tables(root / "table", title, header, rows)
+    write_tables(root / f"table{suffix}", title, header, rows)
     ttd_rows = [
         [mode] + [median_ttd(rollouts, p) for p in pairs]
         for mode, (rollouts, _) in failures.items()
     ]
     ttd_title = [
-        f"# Time to detection: {task}",
+        f"# Time to detection: {task}, {kind} threshold",
         "",
         identity,
         "Median seconds from the failure's onset to the first score above the threshold at or "
         "after it (in brackets: how many rollouts have both); rollouts that failed before the "
         "failure was injected have no onset and are left out.",
     ]
-    write_tables(root / "time_to_detection", ttd_title, header, ttd_rows)
+    write_tables(root / f"time_to_detection{suffix}", ttd_title, header, ttd_rows)
 
 
 def plot_traces(path: Path, cal: list[Rollout], failures: dict, thresholds: dict) -> None:  # type: ignore[no-untyped-def]

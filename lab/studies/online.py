@@ -74,7 +74,8 @@ def online_study(
         rollout_key(parts.policy_dir, Path(parts.artifacts["monitor"])), parts.encoder.device
     )
     latency = base.latency if isinstance(base.latency, str) else f"{base.latency * 1e3:.4g}ms"
-    alarm = f"{base.scorer}_{base.view}_latency-{latency}"  # another alarm: other episodes
+    kind = "" if base.threshold == "episode" else f"_{base.threshold}"
+    alarm = f"{base.scorer}_{base.view}{kind}_latency-{latency}"  # another alarm: other episodes
     root = online_study_dir(task, parts.encoder.identity, key, alarm)
     every = ["nominal", *failure_names(task)]
     selected = ["nominal", *(modes or every[1:])]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +16,8 @@ import torch
 
 from lab.episode import Driver, Frame, Hook, rollout
 from lab.stored import reading
-from monitor.calibration import JOINT_VIEW, joint_scores
+from monitor.normalise import Normalisation
+from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, make_scorer
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES
@@ -26,8 +27,10 @@ from twin.encoder import Encoder
 @dataclass
 class Rollout:
     """One rollout as the study keeps it: `latents[view]` `(T, 16, 16, 8)`, `actions` `(T, 7)`,
-    `scores[scorer][view]` `(T,)` (NaN before the first full window); `failure_onset` -1 for
-    none."""
+    `scores[scorer][view]` `(T,)` raw per camera view (NaN before the first full window);
+    `failure_onset` -1 for none. `normalise` adds (never saved) each step's `progress` and the
+    scores thresholds are calibrated on, per threshold kind: `normalised[kind][scorer][view]`,
+    the view `"both"` included."""
 
     scenario: str
     seed: int
@@ -36,6 +39,8 @@ class Rollout:
     latents: dict[str, np.ndarray]
     actions: np.ndarray
     scores: dict[str, dict[str, np.ndarray]]
+    progress: np.ndarray | None = None
+    normalised: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -84,23 +89,38 @@ class Rollout:
                 scores,
             )
 
-    def add_joint(self, scales: dict[str, dict[str, float]]) -> None:
-        """Add each scorer's joint score (`monitor.calibration.joint_scores`) as the view
-        `"both"`, derived from the stored camera views' scores (never saved)."""
-        for scorer, scale in scales.items():
-            if scorer in self.scores:
-                views = {v: self.scores[scorer][v] for v in CAMERA_NAMES}
-                self.scores[scorer][JOINT_VIEW] = joint_scores(views, scale)
+    def normalise(
+        self, progress: ProgressModel, normalisations: dict[str, dict[str, Normalisation]]
+    ) -> None:
+        """Each step's progress and `normalised[kind][scorer]` for `normalisations[kind]
+        [scorer]` (`monitor.normalise`)."""
+        self.progress = progress.predict(progress_features(self.latents, self.actions))
+        self.normalised = {
+            kind: {s: n.apply(self.scores[s], self.progress) for s, n in by_scorer.items()}
+            for kind, by_scorer in normalisations.items()
+        }
 
-    def peak(self, scorer: str, view: str) -> float:
-        return float(np.nanmax(self.scores[scorer][view]))
+    def view_scores(self, scorer: str, view: str, kind: str = "episode") -> np.ndarray:
+        """`(T,)` the scores a `kind` threshold of `scorer` and `view` is calibrated on: raw
+        for a camera view under `episode`, else from `normalise`."""
+        if kind == "episode" and view in self.scores[scorer]:
+            return self.scores[scorer][view]
+        if kind not in self.normalised:
+            raise ValueError(f"rollout {self.scenario} {self.seed} is not normalised for {kind}")
+        return self.normalised[kind][scorer][view]
 
-    def steps_to_alarm(self, scorer: str, view: str, threshold: float) -> int | None:
+    def peak(self, scorer: str, view: str, kind: str = "episode") -> float:
+        return float(np.nanmax(self.view_scores(scorer, view, kind)))
+
+    def steps_to_alarm(
+        self, scorer: str, view: str, threshold: float, kind: str = "episode"
+    ) -> int | None:
         """Control steps from the failure's onset to the first score above `threshold` at or
         after it; None without an onset (-1) or without such a score."""
         if self.failure_onset < 0:
             return None
-        above = np.flatnonzero(np.nan_to_num(self.scores[scorer][view], nan=-np.inf) > threshold)
+        scores = np.nan_to_num(self.view_scores(scorer, view, kind), nan=-np.inf)
+        above = np.flatnonzero(scores > threshold)
         after = above[above >= self.failure_onset]
         return int(after[0]) - self.failure_onset if len(after) else None
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lab.data.recording import check_arm_command
+from lab.defaults import REFERENCE_EPISODES, REFERENCE_SEEDS, SUCCESS_ATTEMPTS
 from lab.episode import Driver, make_driver
 from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import on_device, require_built, rollout_key, study_dir
@@ -20,6 +21,8 @@ from lab.pool import default_workers, in_order, rollout_pool
 from lab.stored import read_json
 from lab.studies.rollouts import Rollout, study_rollout
 from monitor.artifacts import load_models
+from monitor.normalise import Normalisation
+from monitor.progress import ProgressModel
 from monitor.scoring import MonitorModels
 from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
@@ -47,18 +50,45 @@ class StudySetup:
     """The policy folder (None with the expert)."""
     root: Path
     workers: int = field(default_factory=default_workers)
+    reference: int = REFERENCE_EPISODES
+    """Reference successes the normalisations are fitted on (`normalisations`)."""
     _pool: Executor | None = field(default=None, repr=False)
-    _scales: dict[str, dict[str, float]] | None = field(default=None, repr=False)
+    _progress: ProgressModel | None = field(default=None, repr=False)
+    _normalisations: dict[str, dict[str, Normalisation]] | None = field(default=None, repr=False)
 
     @property
-    def scales(self) -> dict[str, dict[str, float]]:
-        """The joint score's per-view scales of this setup's monitor
-        (`lab.studies.calibration.score_scales`)."""
-        from lab.studies.calibration import score_scales
+    def progress(self) -> ProgressModel:
+        """The monitor's progress model (`lab.studies.calibration.progress_model`)."""
+        from lab.studies.calibration import progress_model
 
-        if self._scales is None:
-            self._scales = score_scales(self)
-        return self._scales
+        if self._progress is None:
+            self._progress = progress_model(self)
+        return self._progress
+
+    def normalisations(self) -> dict[str, dict[str, Normalisation]]:
+        """`{kind: {scorer: Normalisation}}` fitted on `reference` successes from
+        `REFERENCE_SEEDS` (`lab.studies.calibration.fit_normalisations`), rolled out (and stored)
+        on first need."""
+        from lab.studies.calibration import fit_normalisations
+
+        if self._normalisations is None:
+            reference, failed = self.collect(
+                "nominal",
+                REFERENCE_SEEDS,
+                self.reference,
+                True,
+                SUCCESS_ATTEMPTS * self.reference,
+                normalise=False,
+            )
+            if len(reference) < self.reference:
+                raise RuntimeError(
+                    f"only {len(reference)} of {len(reference) + len(failed)} reference rollouts "
+                    f"succeeded; need {self.reference}"
+                )
+            for rollout in reference:
+                rollout.normalise(self.progress, {})  # its progress only
+            self._normalisations = fit_normalisations(reference)
+        return self._normalisations
 
     @staticmethod
     def build(
@@ -95,15 +125,16 @@ class StudySetup:
         count: int,
         want_success: bool,
         attempts: int,
+        normalise: bool = True,
     ) -> tuple[list[Rollout], list[Rollout]]:
         """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
         `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
-        rollouts of the other outcome, with their joint scores (`Rollout.add_joint`). Missing
+        rollouts of the other outcome, with their normalised scores (`Rollout.normalise`). Missing
         rollouts run in `self.workers` processes (kept until `close()`), each on one thread, so
         that they do not depend on how many run at once; those computed ahead of the need are
         saved too, for a later, larger run."""
         name = f"{self.task}/{scenario}"
-        scales = self.scales
+        norms = self.normalisations() if normalise else None
         folder = self.root / "rollouts" / name.replace("/", "__")
         seeds = range(first_seed, first_seed + attempts)
         missing = ((name, seed) for seed in seeds if not (folder / f"{seed}.npz").exists())
@@ -130,7 +161,8 @@ class StudySetup:
                         rollout = next(fresh)
                         assert rollout.seed == seed, (rollout.seed, seed)
                         rollout.save(path)
-                    rollout.add_joint(scales)
+                    if norms is not None:
+                        rollout.normalise(self.progress, norms)
                     if rollout.success == want_success:
                         kept.append(rollout)
                         bar.update(1)

@@ -204,10 +204,11 @@ def build_missing(
     if stale:
         print(
             f"calibrating the thresholds ({stale}) on {calibration} successful {policy} rollouts "
-            f"of {task} ({rough_minutes(*CALIBRATION_MINUTES)}; saved rollouts of the same "
+            f"of {task} and {calibration} reference ones ({rough_minutes(*CALIBRATION_MINUTES)}; "
+            "saved rollouts of the same "
             "weights are reused) ...",
             flush=True,
         )
         with StudySetup.build(task, encoder, policy) as setup:
-            calibrate_run(setup, calibration)
+            calibrate_run(setup, calibration, reference=calibration)
     return artifacts
