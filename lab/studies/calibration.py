@@ -58,21 +58,19 @@ def thresholds_from(
 
 
 def monitor_demo_latents(
-    setup: StudySetup, first: int | None = None
+    setup: StudySetup,
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
-    """The demonstrations the setup's monitor was trained on (all, or the `first` episodes),
-    through its frozen VAEs: latents `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of
-    every frame `(N,)`."""
+    """The demonstrations the setup's monitor was trained on, through its frozen VAEs: latents
+    `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of every frame `(N,)`."""
     from monitor.train import demo_latents
 
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
     dataset = open_dataset(Path(meta["demonstrations"]))
     cache = encode_dataset(dataset, setup.encoder)
     actions, episodes = demo_actions(dataset)
-    frames = np.isin(episodes, np.unique(episodes)[:first]) if first else slice(None)
-    features = {v: np.asarray(x[frames]) for v, x in cache.views.items()}
+    features = {v: np.asarray(x) for v, x in cache.views.items()}
     latents = demo_latents(setup.models.vaes, features)
-    return latents, torch.from_numpy(actions[frames]), episodes[frames]
+    return latents, torch.from_numpy(actions), episodes
 
 
 def progress_model(setup: StudySetup) -> ProgressModel:
@@ -113,10 +111,6 @@ def fit_normalisations(reference: list[Rollout]) -> dict[str, dict[str, Normalis
 
 def normalisations_json(norms: dict[str, dict[str, Normalisation]]) -> dict:  # type: ignore[type-arg]
     return {k: {s: n.to_json() for s, n in by.items()} for k, by in norms.items()}
-
-
-def normalisations_from_json(record: dict) -> dict[str, dict[str, Normalisation]]:  # type: ignore[type-arg]
-    return {k: {s: Normalisation.from_json(n) for s, n in by.items()} for k, by in record.items()}
 
 
 def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> str | None:
