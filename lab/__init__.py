@@ -12,6 +12,8 @@
     evaluate.py    `twin eval policy`
     studies/       study rollouts, calibration, the offline and online studies, ablations
     run/           `twin run`: the supervised episode and its run record
+    hardware/      `twin serve` (the twin as a dVRK over CRTK topics) and `twin watch` (the
+                   monitor and supervisor beside any CRTK arm)
     operators.py   the scripted-expert hand-off operator
     sim.py         `twin sim`
     tables.py      result tables as markdown and CSV

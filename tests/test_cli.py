@@ -139,7 +139,7 @@ def test_every_option_says_what_it_means_and_every_command_has_an_example() -> N
     from lab.cli.parser import build_parser
 
     commands = dict(_commands(build_parser()))
-    assert ("run",) in commands and ("study", "offline") in commands and len(commands) == 10
+    assert ("run",) in commands and ("study", "offline") in commands and len(commands) == 12
     for path, parser in commands.items():
         assert parser.epilog and "example:\n  twin " + " ".join(path) in parser.epilog, path
         for action in parser._actions:

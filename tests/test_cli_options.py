@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from lab.cli import main
+from lab.cli import hardware, main
 from lab.cli import options as types
 from lab.cli.parser import build_parser
 
@@ -32,6 +32,8 @@ BY_TYPE: dict[Callable[[str], object], tuple[str, str]] = {
     types.mode_list: (",", "expected comma-separated failure modes, got ','"),
     types.device_option: ("tpu", "unknown device 'tpu'; valid: auto, cpu, cuda, cuda:N"),
     types.cluster_option: ("slurm", "unknown cluster 'slurm'; valid: ray, ray:ADDRESS"),
+    hardware.arm_name: ("PSM-1", "expected a ROS name (a letter, then letters, digits or _)"),
+    hardware.topic_name: ("camera left", "expected a topic name like /camera/left/image_raw"),
 }
 """The bad value and the message for every option of a type."""
 

@@ -6,7 +6,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -226,8 +228,6 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
     from lab.paths import run_dir
     from lab.run.config import build_parts
     from lab.run.record import summary
@@ -249,7 +249,13 @@ def run(args: argparse.Namespace) -> int:
         parts = build_parts(config)
         out = args.out or run_dir(config.scenario, config.intervene)
         metrics = run_episode(config, parts, out)
-    if args.json:
+    return report(args.json, metrics, summary, out)
+
+
+def report(as_json: bool, metrics: dict, summary: Callable[[dict], str], out: Path) -> int:
+    """A run's metrics on stdout: as JSON, or its summary and folder (`twin run`, `twin
+    watch`)."""
+    if as_json:
         print(json.dumps(metrics, indent=2))
     else:
         print(summary(metrics))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import twin
 from lab.cli import commands
+from lab.cli.hardware import add_hardware
 from lab.cli.options import (
     INTERVENTION_CHOICES,
     OPERATOR_CHOICES,
@@ -402,4 +403,5 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_studies(sub)
+    add_hardware(sub, _command)
     return parser

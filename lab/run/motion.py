@@ -15,7 +15,8 @@ from twin.constants import PHYSICS_HZ, SUBSTEPS
 REST_SPEED = np.array([1e-3, 1e-3, 1e-4, 1e-3, 1e-3, 1e-3])
 """A joint is at rest below this measured speed (rad/s; insertion m/s)."""
 REST_STEPS = SUBSTEPS
-"""The arm is at rest once every joint has been for this many consecutive physics steps."""
+"""The arm is at rest once every joint has been for this many consecutive physics steps (one
+control period; a log at another rate counts the same time, `rest_samples`)."""
 TOLERANCE = 1e-6
 """Relative slack of a limit check (floating-point rounding)."""
 INSERTION = 2
@@ -25,8 +26,10 @@ INSERTION = 2
 class MotionLog:
     """Every physics step since the episode's start: the tool tip's world position `(N, 3)`, the
     measured joint positions and velocities and the setpoint's, each `(N, 6)`. `record(psm)`
-    after every physics step (a world substep hook)."""
+    after every physics step (a world substep hook); `rate` (Hz) of another log: a client's
+    that samples an arm over the bridge at its state rate (`lab.hardware.watch`)."""
 
+    rate: float = PHYSICS_HZ
     tip: list[np.ndarray] = field(default_factory=list)
     position: list[np.ndarray] = field(default_factory=list)
     velocity: list[np.ndarray] = field(default_factory=list)
@@ -52,28 +55,36 @@ class MotionLog:
         }
 
 
-def derivative(x: np.ndarray, order: int = 1) -> np.ndarray:
-    """The `order`-th finite difference of samples `(N, ...)` at 240 Hz, per second."""
+def derivative(x: np.ndarray, order: int = 1, rate: float = PHYSICS_HZ) -> np.ndarray:
+    """The `order`-th finite difference of samples `(N, ...)` at `rate` Hz, per second."""
     for _ in range(order):
-        x = np.diff(x, axis=0) * PHYSICS_HZ
+        x = np.diff(x, axis=0) * rate
     return x
 
 
-def rest_index(velocity: np.ndarray) -> int | None:
-    """The first sample of `velocity` `(N, 6)` from which every joint stays below `REST_SPEED`
-    for `REST_STEPS` samples; None if the arm never rests that long."""
+def rest_samples(rate: float) -> int:
+    """`REST_STEPS` physics steps' time in samples at `rate` Hz."""
+    return max(1, round(REST_STEPS * rate / PHYSICS_HZ))
+
+
+def rest_index(velocity: np.ndarray, rate: float = PHYSICS_HZ) -> int | None:
+    """The first sample of `velocity` `(N, 6)` at `rate` Hz from which every joint stays below
+    `REST_SPEED` for `REST_STEPS` physics steps' time; None if the arm never rests that long."""
     still = np.all(np.abs(velocity) < REST_SPEED, axis=1)
-    run = 0
+    need, run = rest_samples(rate), 0
     for i, at_rest in enumerate(still):
         run = run + 1 if at_rest else 0
-        if run == REST_STEPS:
-            return i - REST_STEPS + 1
+        if run == need:
+            return i - need + 1
     return None
 
 
 def at_rest(log: MotionLog) -> bool:
-    """Whether every joint has been below `REST_SPEED` for the last `REST_STEPS` physics steps."""
-    return len(log) >= REST_STEPS and rest_index(np.array(log.velocity[-REST_STEPS:])) == 0
+    """Whether every joint has been below `REST_SPEED` for the last `REST_STEPS` physics steps'
+    time."""
+    need = rest_samples(log.rate)
+    recent = np.array(log.velocity[-need:])
+    return len(log) >= need and rest_index(recent, log.rate) == 0
 
 
 def _peak(values: np.ndarray, limits: np.ndarray) -> float:
@@ -83,31 +94,31 @@ def _peak(values: np.ndarray, limits: np.ndarray) -> float:
 def stop_metrics(
     log: MotionLog, delivery: int, limits: JointLimits, end: int | None = None
 ) -> dict:
-    """What the log says of the stop that began at physics step `delivery` (the alarm's
-    delivery), read from the sample before it so that the switch itself is seen: `rest_s` (from
-    there; None if the arm never rested), `distance_mm` (the
+    """What the log says of the stop that began at sample `delivery` (the alarm's delivery; a
+    physics step in the twin's own log), read from the sample before it so that the switch
+    itself is seen: `rest_s` (from there; None if the arm never rested), `distance_mm` (the
     tool tip's path until rest, or until the log ends), peak tip deceleration and jerk, peaks of
     the commanded and of the measured joint motion as fractions of the limits, the largest
     tracking error (rotary joints in rad, insertion in mm), and whether the limits held. With
     `end` (the physics step an operator took over) the stop is read up to there."""
-    samples = log.arrays(max(delivery - 1, 0), end)
-    rest = rest_index(samples["velocity"])
+    samples, rate = log.arrays(max(delivery - 1, 0), end), log.rate
+    rest = rest_index(samples["velocity"], rate)
     end = len(samples["tip"]) if rest is None else rest + 1
     tip = samples["tip"][:end]
     path = float(np.linalg.norm(np.diff(tip, axis=0), axis=1).sum()) if end > 1 else 0.0
-    tip_acceleration = np.linalg.norm(derivative(tip, 2), axis=1)
-    tip_jerk = np.linalg.norm(derivative(tip, 3), axis=1)
+    tip_acceleration = np.linalg.norm(derivative(tip, 2, rate), axis=1)
+    tip_jerk = np.linalg.norm(derivative(tip, 3, rate), axis=1)
     commanded = samples["setpoint_velocity"][:end]
     measured = samples["velocity"][:end]
     peaks = {
         "velocity": _peak(commanded, limits.velocity),
-        "acceleration": _peak(derivative(commanded), limits.acceleration),
-        "jerk": _peak(derivative(commanded, 2), limits.jerk),
+        "acceleration": _peak(derivative(commanded, 1, rate), limits.acceleration),
+        "jerk": _peak(derivative(commanded, 2, rate), limits.jerk),
     }
     measured_peaks = {
         "velocity": _peak(measured, limits.velocity),
-        "acceleration": _peak(derivative(measured), limits.acceleration),
-        "jerk": _peak(derivative(measured, 2), limits.jerk),
+        "acceleration": _peak(derivative(measured, 1, rate), limits.acceleration),
+        "jerk": _peak(derivative(measured, 2, rate), limits.jerk),
     }
     error = np.abs(samples["setpoint"][:end] - samples["position"][:end])
     rotary = [j for j in range(error.shape[1]) if j != INSERTION] if len(error) else []
@@ -117,7 +128,7 @@ def stop_metrics(
         and np.all(setpoint <= limits.upper + TOLERANCE)
     )
     return {
-        "rest_s": None if rest is None else round(rest / PHYSICS_HZ, 4),
+        "rest_s": None if rest is None else round(rest / rate, 4),
         "distance_mm": round(path * 1e3, 3),
         "peak_tip_deceleration_m_s2": round(float(tip_acceleration.max(initial=0.0)), 4),
         "peak_tip_jerk_m_s3": round(float(tip_jerk.max(initial=0.0)), 2),

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from intervene.supervisor import Mode
+from intervene.supervisor import Mode, Supervisor
 from lab.run.motion import derivative, stop_metrics
 from lab.stored import write_json
 from monitor.calibration import JOINT_VIEW
@@ -69,7 +69,6 @@ def metrics_of(
         stop["jerk_limited"] = kind.jerk_limited
         if not kind.jerk_limited:
             stop["note"] = MOTOR_NOTE
-    compute = record.compute
     return {
         "scenario": str(scenario.name),
         "seed": config.seed,
@@ -94,6 +93,15 @@ def metrics_of(
         "goals_clipped_to_joint_limits": scenario.world.psm.clipped_goals,
         "task_success": bool(flags["success"]),
         "recovered": bool(flags["success"]) if kind.hand_off and alarm is not None else None,
+        **supervision(supervisor, record.compute),
+        "flags": flags,
+    }
+
+
+def supervision(supervisor: Supervisor, compute: list[float]) -> dict:
+    """The metrics of what the supervisor did and of the monitor's compute times (s): the final
+    mode, the transitions, the median and 95th percentile in ms (`twin run`, `twin watch`)."""
+    return {
         "final_mode": supervisor.mode.value,
         "transitions": [
             {"step": t.step, "from": t.source.value, "to": t.target.value, "reason": t.reason}
@@ -103,7 +111,6 @@ def metrics_of(
             "median": round(float(np.median(compute)) * 1e3, 1) if compute else None,
             "p95": round(float(np.percentile(compute, 95)) * 1e3, 1) if compute else None,
         },
-        "flags": flags,
     }
 
 
@@ -216,9 +223,9 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
     axes[0].legend(fontsize=7)
     if delivered is not None:
         ax = axes[-1]
-        tip = np.array(record.log.tip)
-        speed = np.linalg.norm(derivative(tip), axis=1) * 1e3
-        t = np.arange(1, len(tip)) / PHYSICS_HZ
+        tip, rate = np.array(record.log.tip), record.log.rate
+        speed = np.linalg.norm(derivative(tip, 1, rate), axis=1) * 1e3
+        t = np.arange(1, len(tip)) / rate
         window = (t > delivered - 0.5) & (t < (rest_s or t[-1]) + 0.5)
         ax.plot(t[window], speed[window], "b-", lw=1.0)
         _events(ax, metrics, delivered, rest_s)
@@ -230,8 +237,9 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
     latency = (
         config.latency if isinstance(config.latency, str) else f"{config.latency * 1e3:.1f} ms"
     )
+    seed = "" if config.seed is None else f" seed {config.seed}"  # a watched arm has none
     fig.suptitle(
-        f"{metrics['scenario']} seed {config.seed}, {config.intervene}, monitor latency "
+        f"{metrics['scenario']}{seed}, {config.intervene}, monitor latency "
         f"{latency}; {parts.encoder.identity}",
         fontsize=8,
     )

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from intervene.arm import Arm
 from intervene.controllers import Intervention, JointLimits, JointSample
 from intervene.handoff import Operator, make_operator
 from intervene.interventions import MotionSettings
@@ -59,7 +60,7 @@ class InterventionTick:
     setpoint), starting from the setpoint's position and velocity (the interpolator's, at rest
     in acceleration); `done` once its motion is over."""
 
-    def __init__(self, psm, intervention: Intervention) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, psm: Arm, intervention: Intervention) -> None:
         self.psm, self.intervention = psm, intervention
         self.sample: JointSample | None = None
         self.done = False
@@ -244,16 +245,10 @@ class SupervisedDriver(Driver):
     def _monitor_step(self, frame: Frame) -> dict[str, float | None]:
         """Score this step's latents with `self.action`; queue an alarm (the monitor's above the
         threshold, or the watchdog's on a failure or a late verdict) for its delivery."""
-        monitor, config = self.parts.monitor, self.config
-        begin = time.perf_counter()
-        tokens = frame.tokens
-        assert tokens is not None
-        latents = {
-            v: monitor.models.latents(v, tokens[i : i + 1])[0] for i, v in enumerate(CAMERA_NAMES)
-        }
-        failure: list[str] = []
-        result = self._monitor_update(latents, failure)
-        compute = time.perf_counter() - begin + frame.seconds.get("encode", 0.0)
+        config = self.config
+        assert frame.tokens is not None
+        scored = score_step(self.parts, config, self.shown, frame.tokens, self.action)
+        compute = scored.compute + frame.seconds.get("encode", 0.0)
         self.record.compute.append(compute)
         self.latency = compute if config.latency == "measured" else float(config.latency)
         budget = config.latency_budget
@@ -262,34 +257,51 @@ class SupervisedDriver(Driver):
             late, allowed = self.latency * 1e3, budget * 1e3
             reason = f"{WATCHDOG}monitor verdict after {late:.0f} ms > {allowed:.0f} ms"
             self.pending.append(Verdict(frame.step, start + physics_steps(budget), reason))
-        elif failure:
-            self.pending.append(
-                Verdict(frame.step, start + physics_steps(self.latency), failure[0])
-            )
-        if result is None:
-            self.limits, self.progress = {}, None
-            return dict.fromkeys(self.shown)
-        score = result.scores[config.scorer]
-        self.limits, self.progress = result.limits[config.scorer], result.progress
-        value, limit = score[config.view], self.limits[config.view]
-        if value is not None and value > limit and not failure:
-            reason = f"{config.scorer} {config.view} score {value:.3g} > {limit:.3g}"
-            self.pending.append(Verdict(frame.step, start + physics_steps(self.latency), reason))
-        return score
+        elif scored.reason is not None:
+            delivery = start + physics_steps(self.latency)
+            self.pending.append(Verdict(frame.step, delivery, scored.reason))
+        self.limits, self.progress = scored.limits, scored.progress
+        return scored.score
 
-    def _monitor_update(self, latents, failure: list[str]):  # type: ignore[no-untyped-def]
-        """The monitor's step, or None with the watchdog's reason in `failure` when it raised or
-        returned a non-finite score."""
-        try:
-            result = self.parts.monitor.update(latents, self.action)
-        except Exception as error:  # noqa: BLE001  (any failure of the monitor stops the arm)
-            failure.append(f"{WATCHDOG}monitor raised {type(error).__name__}: {error}")
-            return None
-        values = [v for by_view in result.scores.values() for v in by_view.values()]
-        if any(v is not None and not math.isfinite(v) for v in values):
-            failure.append(f"{WATCHDOG}monitor returned a non-finite value")
-            return None
-        return result
+
+@dataclass(frozen=True)
+class Scored:
+    """One step's verdict: the score per shown view (None before the monitor has its history),
+    the thresholds in the scores' units, the progress, the compute time (s, latents and score),
+    and the alarm's reason (the monitor's above its threshold, or the watchdog's when it raised
+    or returned a non-finite score) or None."""
+
+    score: dict[str, float | None]
+    limits: dict[str, float]
+    progress: float | None
+    compute: float
+    reason: str | None
+
+
+def score_step(parts: RunParts, config, shown, tokens, action: np.ndarray) -> Scored:  # type: ignore[no-untyped-def]
+    """Latents of both views' `tokens` `(2, 16, 16, C)`, the monitor's update with the step's
+    7-D `action`, and the verdict of `config.scorer` on `config.view` (`twin run`, `twin
+    watch`)."""
+    monitor = parts.monitor
+    begin = time.perf_counter()
+    latents = {
+        v: monitor.models.latents(v, tokens[i : i + 1])[0] for i, v in enumerate(CAMERA_NAMES)
+    }
+    try:
+        result = monitor.update(latents, action)
+    except Exception as error:  # noqa: BLE001  (any failure of the monitor stops the arm)
+        failed = f"{WATCHDOG}monitor raised {type(error).__name__}: {error}"
+        return Scored(dict.fromkeys(shown), {}, None, time.perf_counter() - begin, failed)
+    compute = time.perf_counter() - begin
+    values = [v for by_view in result.scores.values() for v in by_view.values()]
+    if any(v is not None and not math.isfinite(v) for v in values):
+        failed = f"{WATCHDOG}monitor returned a non-finite value"
+        return Scored(dict.fromkeys(shown), {}, None, compute, failed)
+    score, limits = result.scores[config.scorer], result.limits[config.scorer]
+    value, limit = score[config.view], limits[config.view]
+    above = value is not None and value > limit
+    reason = f"{config.scorer} {config.view} score {value:.3g} > {limit:.3g}" if above else None
+    return Scored(score, limits, result.progress, compute, reason)
 
 
 def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:

@@ -1,0 +1,251 @@
+"""`twin serve` and `twin watch`: the twin served as a dVRK PSM over CRTK topics, and the monitor
+with the supervisor beside any CRTK arm (`lab.hardware`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+
+from bridge.topics import CAMERA_TOPICS
+from bridge.transport import TRANSPORTS
+from lab.cli.options import (
+    INTERVENTION_CHOICES,
+    SCORER_CHOICES,
+    VIEW_CHOICES,
+    add_encoder_options,
+    add_policy_option,
+    add_threshold_option,
+    latency,
+    non_negative_float,
+    non_negative_int,
+    output_folder,
+    scenario_name,
+    task_name,
+)
+from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
+from lab.hardware.serve import CLOCKS
+from twin.constants import CONTROL_PERIOD
+
+Command = Callable[..., argparse.ArgumentParser]
+
+
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def arm_name(text: str) -> str:
+    """A ROS namespace of one name (`PSM1`)."""
+    if not _NAME.fullmatch(text.strip("/")):
+        raise argparse.ArgumentTypeError(
+            f"expected a ROS name (a letter, then letters, digits or _), got {text!r}"
+        )
+    return text.strip("/")
+
+
+def topic_name(text: str) -> str:
+    """An absolute ROS topic name (`/camera/left/image_raw`)."""
+    if not text.startswith("/") or not all(_NAME.fullmatch(p) for p in text[1:].split("/")):
+        raise argparse.ArgumentTypeError(
+            f"expected a topic name like /camera/left/image_raw, got {text!r}"
+        )
+    return text
+
+
+def _add_link(parser: argparse.ArgumentParser, clock_help: str) -> None:
+    parser.add_argument(
+        "--transport",
+        choices=TRANSPORTS,
+        default="ros2",
+        help="ros2 (the extra: pip install -e '.[ros2]'), or loopback: in this process",
+    )
+    parser.add_argument(
+        "--arm",
+        type=arm_name,
+        default="PSM1",
+        metavar="NAME",
+        help="the arm's namespace (default: PSM1)",
+    )
+    parser.add_argument("--clock", choices=CLOCKS, default="real", help=clock_help)
+
+
+def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # type: ignore[type-arg]
+    serve = command(
+        sub,
+        "serve",
+        "serve the twin as a dVRK PSM over CRTK topics (both camera views included)",
+        "twin serve --scenario ring_drop --policy expert",
+        serve_twin,
+    )
+    serve.add_argument(
+        "--scenario", type=scenario_name, required=True, help="task/failure to serve"
+    )
+    serve.add_argument("--seed", type=non_negative_int, default=0, help="the episode's seed")
+    add_policy_option(serve, "the served twin")
+    _add_link(
+        serve,
+        "real: simulated time follows the wall clock; lockstep: one 10 ms state period per "
+        "client message on <arm>/twin/step",
+    )
+    add_encoder_options(serve)
+    watch = command(
+        sub,
+        "watch",
+        "the monitor and the supervisor beside a CRTK arm: the served twin or a real dVRK",
+        "twin watch --task ring_over_post --intervene pause",
+        watch_arm,
+    )
+    watch.add_argument(
+        "--task", type=task_name, required=True, help="whose monitor and thresholds watch"
+    )
+    add_policy_option(watch, "the arm (whose calibrated thresholds apply)")
+    watch.add_argument(
+        "--intervene",
+        choices=INTERVENTION_CHOICES,
+        default="pause",
+        help="what the arm does on the alarm",
+    )
+    watch.add_argument(
+        "--view",
+        choices=VIEW_CHOICES,
+        default="wrist",
+        help="the view whose score raises the alarm (both: the joint score)",
+    )
+    watch.add_argument(
+        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
+    )
+    add_threshold_option(watch)
+    for view in ("fixed", "wrist"):
+        watch.add_argument(
+            f"--{view}-topic",
+            type=topic_name,
+            default=CAMERA_TOPICS[view],
+            metavar="TOPIC",
+            help=f"the {view} view's sensor_msgs/Image topic (default: {CAMERA_TOPICS[view]})",
+        )
+    _add_link(
+        watch,
+        "real: the verdict's latency is measured; lockstep: the served twin waits for this "
+        "watch, the verdict lands --latency simulated seconds after its frame",
+    )
+    watch.add_argument(
+        "--serve",
+        type=scenario_name,
+        metavar="SCENARIO",
+        help="serve this scenario in this process first (with --transport loopback; --seed "
+        "and the served --policy as given)",
+    )
+    watch.add_argument("--seed", type=non_negative_int, default=0, help="the served seed")
+    watch.add_argument(
+        "--latency",
+        type=latency,
+        default=PAPER_LATENCY,
+        metavar="S|zero",
+        help="lockstep: simulated seconds from a frame to its verdict (default: the paper's)",
+    )
+    watch.add_argument(
+        "--latency-budget",
+        type=non_negative_float,
+        default=CONTROL_PERIOD,
+        metavar="S",
+        help="seconds the monitor's verdict may take before the watchdog stops the arm",
+    )
+    watch.add_argument(
+        "--retract-distance",
+        type=non_negative_float,
+        default=RETRACT_DISTANCE,
+        metavar="M",
+        help="how far --intervene retract withdraws the instrument along its shaft (m)",
+    )
+    watch.add_argument(
+        "--duration",
+        type=non_negative_float,
+        metavar="S",
+        help="stop after S seconds of the arm's clock (unset: when it is disabled, or 1 s "
+        "after the intervention's final state)",
+    )
+    watch.add_argument("--out", type=output_folder, metavar="DIR", help="run folder")
+    watch.add_argument("--json", action="store_true", help="print metrics.json, not a summary")
+    add_encoder_options(watch)
+    watch.set_defaults(checks=(_serve_needs_loopback,))
+
+
+def _serve_needs_loopback(args: argparse.Namespace) -> str | None:
+    if args.serve is not None and args.transport != "loopback":
+        return "--serve runs the twin in this process: use it with --transport loopback"
+    if args.serve is None and args.transport == "loopback":
+        return "--transport loopback reaches only this process: add --serve SCENARIO"
+    return None
+
+
+def serve_twin(args: argparse.Namespace) -> int:
+    from bridge.transport import make_transport
+    from lab.hardware.serve import ServeConfig, serve_episode
+
+    if args.transport == "loopback":
+        args.usage_error("--transport loopback reaches only this process: use twin watch --serve")
+    config = ServeConfig(
+        args.scenario,
+        args.seed,
+        args.policy,
+        args.arm,
+        args.clock,
+        args.encoder,
+        str(args.encoder_weights) if args.encoder_weights else None,
+        args.device,
+    )
+    transport = make_transport(args.transport, "dvrk_twin_serve")
+    try:
+        print(f"serving {config.scenario} (seed {config.seed}) as /{config.namespace}", flush=True)
+        served = serve_episode(config, transport)
+    finally:
+        transport.close()
+    print(json.dumps(served, indent=2))
+    return 0
+
+
+def watch_arm(args: argparse.Namespace) -> int:
+    import contextlib
+
+    from bridge.transport import make_transport
+    from lab.cli.commands import report
+    from lab.hardware.serve import ServeConfig
+    from lab.hardware.session import summary, watch
+    from lab.hardware.watch import WatchConfig
+    from lab.paths import run_dir
+    from lab.run.config import build_parts
+
+    weights = str(args.encoder_weights) if args.encoder_weights else None
+    config = WatchConfig(
+        task=args.task,
+        policy=args.policy,
+        intervene=args.intervene,
+        view=args.view,
+        scorer=args.scorer,
+        threshold=args.threshold,
+        namespace=args.arm,
+        fixed_topic=args.fixed_topic,
+        wrist_topic=args.wrist_topic,
+        clock=args.clock,
+        latency=args.latency,
+        latency_budget=args.latency_budget,
+        retract_distance=args.retract_distance,
+        duration=args.duration,
+        encoder=args.encoder,
+        encoder_weights=weights,
+        device=args.device,
+        seed=args.seed if args.serve else None,
+    )
+    serve = None
+    if args.serve is not None:
+        serve = ServeConfig(args.serve, args.seed, args.policy, args.arm, args.clock, args.encoder)
+    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+        parts = build_parts(config.run_config())
+        out = args.out or run_dir(f"watch_{config.namespace}", config.intervene)
+        transport = make_transport(args.transport, "dvrk_twin_watch")
+        try:
+            metrics = watch(config, parts, transport, out, serve)
+        finally:
+            transport.close()
+    return report(args.json, metrics, summary, out)
