@@ -21,7 +21,7 @@ from bridge.messages import (
     PoseStamped,
     StringStamped,
 )
-from bridge.topics import BY_NAME
+from bridge.topics import BY_NAME, PSM_TOPICS
 from bridge.transport import Transport
 
 TIMEOUT = 0.1
@@ -120,6 +120,9 @@ class CrtkArm:
         self.topics.listen("local/measured_cp")
         self.topics.listen("operating_state", self._state_changed)
         self.jaw = CrtkJaw(self.topics)
+        for command in PSM_TOPICS:
+            if command.arm == "subscribe":
+                transport.advertise(command.under(self.namespace), command.kind)
         self._move: str | None = None
         """The last `move_jp`'s progress: `sent`, `busy`, `done` (None: no move)."""
 

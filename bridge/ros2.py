@@ -170,14 +170,16 @@ class Ros2Transport:
             )
         return False
 
+    def advertise(self, topic: str, kind: type) -> None:
+        if topic not in self.publishers and self._carried(topic, kind):
+            ros_type = CONVERSIONS[kind][0]
+            self.publishers[topic] = self.node.create_publisher(ros_type, topic, QUEUE)
+
     def publish(self, topic: str, message: Message) -> None:
         kind = type(message)
-        if not self._carried(topic, kind):
-            return
-        ros_type, to_ros, _ = CONVERSIONS[kind]
-        if topic not in self.publishers:
-            self.publishers[topic] = self.node.create_publisher(ros_type, topic, QUEUE)
-        self.publishers[topic].publish(to_ros(message))
+        self.advertise(topic, kind)
+        if topic in self.publishers:
+            self.publishers[topic].publish(CONVERSIONS[kind][1](message))
 
     def subscribe(self, topic: str, kind: type, callback: Callable[[Message], None]) -> None:
         if not self._carried(topic, kind):

@@ -25,6 +25,10 @@ class Transport(Protocol):
     def subscribe(self, topic: str, kind: type, callback: Callback) -> None:
         """Call `callback` with every message of type `kind` published on `topic`."""
 
+    def advertise(self, topic: str, kind: type) -> None:
+        """Say that messages of type `kind` will be published on `topic` (over ROS 2 the
+        publisher is made now, so that subscribers have matched it by the first message)."""
+
     def close(self) -> None:
         """Stop delivering; free what the backend holds."""
 
@@ -57,6 +61,10 @@ class Loopback:
         with self._lock:
             self._check(topic, kind)
             self._subscribers[topic].append(callback)
+
+    def advertise(self, topic: str, kind: type) -> None:
+        with self._lock:
+            self._check(topic, kind)
 
     def close(self) -> None:
         with self._lock:

@@ -32,6 +32,7 @@ BY_TYPE: dict[Callable[[str], object], tuple[str, str]] = {
     types.mode_list: (",", "expected comma-separated failure modes, got ','"),
     types.device_option: ("tpu", "unknown device 'tpu'; valid: auto, cpu, cuda, cuda:N"),
     types.cluster_option: ("slurm", "unknown cluster 'slurm'; valid: ray, ray:ADDRESS"),
+    hardware.positive_seconds: ("0", "expected seconds > 0, got '0'"),
     hardware.arm_name: ("PSM-1", "expected a ROS name (a letter, then letters, digits or _)"),
     hardware.topic_name: ("camera left", "expected a topic name like /camera/left/image_raw"),
 }

@@ -9,6 +9,7 @@ import re
 import sys
 from collections.abc import Callable
 
+from bridge.arm import TIMEOUT
 from bridge.topics import CAMERA_TOPICS
 from bridge.transport import TRANSPORTS
 from lab.cli.options import (
@@ -30,6 +31,14 @@ from lab.hardware.serve import CLOCKS
 from twin.constants import CONTROL_PERIOD
 
 Command = Callable[..., argparse.ArgumentParser]
+
+
+def positive_seconds(text: str) -> float:
+    """Seconds > 0."""
+    value = non_negative_float(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
+    return value
 
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
@@ -159,6 +168,14 @@ def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # 
         help="how far --intervene retract withdraws the instrument along its shaft (m)",
     )
     watch.add_argument(
+        "--state-timeout",
+        type=positive_seconds,
+        default=TIMEOUT,
+        metavar="S",
+        help="clock real: seconds an arm's state message stays fresh before the watchdog holds "
+        "the arm (default: the dVRK client's 0.1)",
+    )
+    watch.add_argument(
         "--duration",
         type=non_negative_float,
         metavar="S",
@@ -232,6 +249,7 @@ def watch_arm(args: argparse.Namespace) -> int:
         latency_budget=args.latency_budget,
         retract_distance=args.retract_distance,
         duration=args.duration,
+        state_timeout=args.state_timeout,
         encoder=args.encoder,
         encoder_weights=weights,
         device=args.device,

@@ -8,12 +8,13 @@ a Cartesian goal or a `state_command`): from then on the client drives and the d
 as a supervisor that preempts a policy on the real arm. The failure's scene effects go on.
 Every 10 ms of simulated time the arm's state is published (`measured_js` last), and each
 control step's two images at its start; `operating_state` on change, `DISABLED` once the episode
-is over. Clock `real` paces the simulated time to the wall clock; `lockstep` waits after every
-state period for the client's `twin/step` (on the loopback the client's callbacks run inside the
-publication, so the two advance in lockstep and a seed replays exactly).
+is over. Clock `real` paces the simulated time to the wall clock (time it falls behind by, a
+slow render, is not made up in a rush, which would crowd a client's stream); `lockstep` waits
+after every state period for the client's `twin/step` (on the loopback the client's callbacks
+run inside the publication, so the two advance in lockstep and a seed replays exactly).
 
-A streamed `servo_jp` with a velocity is moved along it at physics resolution for up to two
-state periods from the message's stamp (or its arrival, unstamped): a real controller's feed-forward
+A streamed `servo_jp` with a velocity is moved along it at physics resolution for up to 30 ms
+from the message's stamp (or its arrival, unstamped): a real controller's feed-forward
 between the client's 10 ms messages; then held.
 """
 
@@ -49,10 +50,10 @@ STEP_TIMEOUT = 60.0
 RESEND = 0.2
 """Seconds a lockstep twin waits for `twin/step` before it publishes its state again (a client
 that is still discovering the topics missed it)."""
-STREAM_HOLD = 2 * STATE_PERIOD
-"""Seconds a streamed `servo_jp` is moved along its velocity before the arm holds (the next
-message is due after one period, at physics resolution up to 1.25 of one)."""
-COMMANDS = tuple(t.name for t in PSM_TOPICS if t.arm == "subscribe")
+STREAM_HOLD = 0.03
+"""Seconds a streamed `servo_jp` is moved along its velocity from its stamp before the arm holds:
+the dVRK's 30 ms watchdog (a client's sample may be a period old when sent, and the next is due
+a period later, at physics resolution up to 1.25 of one)."""
 
 
 def _keep() -> None:
@@ -68,6 +69,8 @@ class Served:
     takeover_by: str | None = None
     commands: int = 0
     refused: int = 0
+    behind_s: float = 0.0
+    """Clock `real`: wall-clock seconds the twin fell behind (and did not make up)."""
 
 
 class ServedTwin(Driver):
@@ -92,9 +95,13 @@ class ServedTwin(Driver):
         self.step_timeout, self.stop = step_timeout, stop
         self.inbox: deque[tuple[str, Message]] = deque()
         self.steps = threading.Semaphore(0)
-        for name in COMMANDS:
-            t = next(t for t in PSM_TOPICS if t.name == name)
-            transport.subscribe(t.under(self.namespace), t.kind, self._receive(name))
+        for t in PSM_TOPICS:
+            if t.arm == "subscribe":
+                transport.subscribe(t.under(self.namespace), t.kind, self._receive(t.name))
+            else:
+                transport.advertise(t.under(self.namespace), t.kind)
+        for name in self.cameras.values():
+            transport.advertise(name, Image)
         transport.subscribe(STEP.under(self.namespace), STEP.kind, lambda _m: self.steps.release())
 
     def _receive(self, name: str):  # type: ignore[no-untyped-def]
@@ -248,10 +255,13 @@ class ServedTwin(Driver):
         send(self._topic("measured_js"), _joints(header, JOINT_NAMES, measured))
 
     def _pace(self) -> None:
-        if self.clock == "real":
+        if self.clock == "real":  # behind the wall clock (a slow render): no rush to catch up
             ahead = self.wall_start + self.now - time.monotonic()
             if ahead > 0:
                 time.sleep(ahead)
+            elif ahead < -STATE_PERIOD:
+                self.wall_start -= ahead
+                self.record.behind_s += -ahead
             return
         waited = 0.0
         while not self.steps.acquire(timeout=RESEND):
@@ -337,5 +347,6 @@ def serve_episode(
         "client_took_over_by": twin.record.takeover_by,
         "client_commands": twin.record.commands,
         "client_commands_refused": twin.record.refused,
+        "behind_real_time_s": round(twin.record.behind_s, 3),
         "flags": outcome.flags,
     }

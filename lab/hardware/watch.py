@@ -2,14 +2,15 @@
 supervisor with its interventions beside any CRTK arm and two image topics: the served twin
 (`twin serve`) or a real dVRK. It writes the run record of `twin run` (`lab.run.record`).
 
-A tick runs on every `measured_js` (100 Hz on the dVRK): the arm's state is logged; when both
-views have a newer image the monitor scores; a verdict is delivered; the intervention, once
-engaged, streams `servo_jp` (the motion's position and velocity for the tick, ruckig at the
-state period) or sends `hold`; the supervisor's mode goes out on `<arm>/supervisor/mode`, for the
-policy's node to stop on.
-The action of step t is read off the arm as its setpoint when frame t+1 arrives (the policy's
-goal for the period, reached by then), so step t is scored one control period later than in
-`twin run`, which knows the goal as it is sent.
+A tick runs once per state period (100 Hz on the dVRK: on every `measured_js` with clock
+`real`; in lockstep once all of a period's messages, and the images of its control step, are
+in, in whatever order the transport delivered them): the arm's state is logged; when both views
+have a newer image the monitor scores; a verdict is delivered; the intervention, once engaged,
+streams `servo_jp` (the motion's position and velocity for the tick, ruckig at the state period)
+or sends `hold`; the supervisor's mode goes out on `<arm>/supervisor/mode`, for the policy's node
+to stop on. The action of step t is read off the arm as its setpoint when frame t+1 arrives
+(the policy's goal for the period, reached by then), so step t is scored one control period
+later than in `twin run`, which knows the goal as it is sent.
 
 Clock `real`: the verdict acts when computed and its latency is measured (the watchdog alarms
 when it exceeds the budget). Clock `lockstep` (the served twin waits for `twin/step`, sent at
@@ -86,6 +87,8 @@ class WatchConfig:
     latency_budget: float | None = CONTROL_PERIOD
     retract_distance: float = RETRACT_DISTANCE
     duration: float | None = None
+    state_timeout: float = TIMEOUT
+    """Clock `real`: seconds an arm's state message stays fresh (the dVRK client's 0.1)."""
     encoder: str = ""
     encoder_weights: str | None = None
     device: str = "cpu"
@@ -137,11 +140,16 @@ class WatchState:
     previous: tuple | None = None
     motion: Intervention | None = None
     sample: JointSample | None = None
-    """The motion's state to stream at the next tick."""
+    """The motion's latest state, streamed at every tick."""
     sample_time: float = 0.0
-    """When `sample` is meant for (s of the arm's clock): the motion's own, every period."""
+    """When `sample` is meant for (s of the arm's clock): the motion steps once a tick (ticks
+    come once a period), more where the arm's clock ran on by more than a period since."""
+    streamed: bool = False
+    """Whether the motion's first state (the arm's setpoint) was sent."""
     rested: bool = False
     """Whether `sample` is the motion's last (at rest)."""
+    held: bool = False
+    """Whether the watch sent `hold` on a fault."""
     motion_ended: float | None = None
     final: float | None = None
     delivered: float | None = None
@@ -171,8 +179,10 @@ class Watcher:
         for view, name in (("fixed", config.fixed_topic), ("wrist", config.wrist_topic)):
             transport.subscribe(name, Image, self._keep_image(view))
         parts.monitor.reset()
+        transport.advertise(SUPERVISOR.under(config.namespace), String)
+        transport.advertise(STEP.under(config.namespace), Empty)
         # in lockstep the twin waits while this watch computes: wall-clock age says nothing
-        timeout = TIMEOUT if config.clock == "real" else math.inf
+        timeout = config.state_timeout if config.clock == "real" else math.inf
         # last: over ROS 2 its ticks may begin at once, on the executor's thread
         self.arm = CrtkArm(transport, config.namespace, timeout, on_message=self._on_message)
 
@@ -276,9 +286,11 @@ class Watcher:
         self.record.delivery = len(self.record.log) - 1
 
     def _fault(self, now: float, reason: str) -> None:
-        """The arm's state is stale: alarm and `hold` at once."""
+        """The arm's state is stale: alarm and `hold` at once (a motion engaged later starts
+        from rest)."""
         self._alarm(now, reason)
         self.arm.hold()
+        self.state.held = True
 
     def _frame(self, now: float, action: np.ndarray) -> None:
         """Score the previous frame with `action` (its goal, reached now) once both views have
@@ -293,8 +305,8 @@ class Watcher:
         state.image_stamp, state.last_image = stamp, now
         try:
             observation = {OBS_IMAGE_FIXED: _view(fixed), OBS_IMAGE_WRIST: _view(wrist)}
-        except ValueError as error:
-            self._fault(now, f"{WATCHDOG}{error}")
+        except ValueError as error:  # the monitor cannot watch: the intervention stops the arm
+            self._alarm(now, f"{WATCHDOG}{error}")
             return
         score: dict[str, float | None] = dict.fromkeys(self.shown)
         state.latency = None
@@ -369,20 +381,24 @@ class Watcher:
             settings = MotionSettings(self.config.retract_distance)
             state.motion = kind.motion(PSM_LIMITS, STATE_PERIOD, settings)
             zero = np.zeros_like(setpoint.velocity)
-            state.sample = JointSample(setpoint.position, setpoint.velocity, zero)
+            velocity = zero if state.held else setpoint.velocity  # held: at rest, whatever came
+            state.sample = JointSample(setpoint.position, velocity, zero)
             state.sample_time = now
         if isinstance(state.motion, Hold):
             if state.motion_ended is None:
                 self.arm.hold()  # the dVRK's own: keep the setpoint at once
             done = True
-        else:  # stream the motion's state for now; the arm moves along its velocity till the next
+        else:  # stream the motion's latest state by the arm's clock, with the time it is for
             assert state.sample is not None
+            steps = 1 + max(0, math.floor((now - state.sample_time) / STATE_PERIOD) - 1)
+            for _ in range(steps if state.streamed else 0):  # a late tick catches up
+                if not state.rested:
+                    state.sample, state.rested = state.motion.step(state.sample)
+                    state.sample_time += STATE_PERIOD
+            state.streamed = True
             stamp = (self.start or 0.0) + state.sample_time
             self.arm.servo_jp(state.sample.position, state.sample.velocity, stamp)
             done = state.rested
-            if not done:
-                state.sample, state.rested = state.motion.step(state.sample)
-                state.sample_time += STATE_PERIOD
         if not done:
             return
         state.motion_ended = now if state.motion_ended is None else state.motion_ended
