@@ -1,6 +1,7 @@
 """The dVRK 2.x PSM's CRTK topics as data: name (under the arm's namespace, e.g. `/PSM1/`),
-message type, who publishes, and the period. Read off the dVRK's ROS 2 interface (dvrk_ros,
-`dvrk_arm_from_ros`, and the CRTK Robot API); there is no `interpolate_*` on the real arm.
+message type, who publishes, and the period. Read off the dVRK 2.x API pages and change log
+(`*_cp` are `PoseStamped` since 2.2.0) and the CRTK Robot API; there is no `interpolate_*` on
+the real arm.
 
 The served twin (`twin serve`) publishes and listens to exactly these, and two camera topics;
 `STEP` is the twin's one topic of its own (lockstep: advance one state period)."""
