@@ -38,7 +38,7 @@ from bridge.messages import (
     PoseStamped,
     StringStamped,
 )
-from bridge.topics import CAMERA_TOPICS, PSM_TOPICS, STATE_PERIOD, STEP
+from bridge.topics import BY_NAME, CAMERA_TOPICS, PSM_TOPICS, STATE_PERIOD, STEP
 from bridge.transport import Transport
 from lab.episode import Driver, Frame, Handover, Tick
 from scenarios import Scenario
@@ -50,6 +50,15 @@ STEP_TIMEOUT = 60.0
 RESEND = 0.2
 """Seconds a lockstep twin waits for `twin/step` before it publishes its state again (a client
 that is still discovering the topics missed it)."""
+STATES = {
+    "enable": "ENABLED",
+    "home": "ENABLED",
+    "unhome": "ENABLED",
+    "resume": "ENABLED",
+    "disable": "DISABLED",
+    "pause": "PAUSED",
+}
+"""The served arm's operating state after each `state_command`."""
 STREAM_HOLD = 0.03
 """Seconds a streamed `servo_jp` is moved along its velocity from its stamp before the arm holds:
 the dVRK's 30 ms watchdog (a client's sample may be a period old when sent, and the next is due
@@ -108,7 +117,7 @@ class ServedTwin(Driver):
         return lambda message: self.inbox.append((name, message))
 
     def _topic(self, name: str) -> str:
-        return f"/{self.namespace}/{name}"
+        return BY_NAME[name].under(self.namespace)
 
     def reset(self, scenario: Scenario) -> None:
         assert scenario.world is not None
@@ -211,15 +220,12 @@ class ServedTwin(Driver):
             psm.jaw.move_jp(float(_one(message.position)))
 
     def _state_command(self, command: str) -> None:
-        """enable/home -> ENABLED, disable -> DISABLED, pause -> PAUSED (held), resume ->
-        ENABLED; anything else is refused."""
-        states = {"enable": "ENABLED", "home": "ENABLED", "resume": "ENABLED"}
-        states |= {"disable": "DISABLED", "unhome": "ENABLED", "pause": "PAUSED"}
-        if command not in states:
+        """The state `STATES` names (held unless ENABLED); anything else is refused."""
+        if command not in STATES:
             raise ValueError(f"unknown state command {command!r}")
-        if states[command] != "ENABLED":
+        if STATES[command] != "ENABLED":
             self.psm.hold()
-        self.state = states[command]
+        self.state = STATES[command]
 
     # -- publishing, after every physics step ------------------------------------------------
     def _publish_images(self) -> None:
@@ -238,9 +244,7 @@ class ServedTwin(Driver):
         psm, header = self.psm, Header(self.now)
         busy = psm.is_busy() or psm.jaw.is_busy()
         if force or (busy, self.state) != self.sent:
-            self.sent = (busy, self.state)
-            state = OperatingState(header, self.state, True, busy)
-            self.transport.publish(self._topic("operating_state"), state)
+            self._publish_operating(busy)
         measured, setpoint = psm.measured_js(), psm.setpoint_js()
         jaw, jaw_setpoint = psm.jaw.measured_js(), psm.jaw.setpoint_js()
         rcm, world = Header(self.now, "rcm"), Header(self.now, "world")
@@ -274,12 +278,16 @@ class ServedTwin(Driver):
             self._publish_images()  # a client that connected late gets them
             self._publish_state(force=True)
 
+    def _publish_operating(self, busy: bool) -> None:
+        self.sent = (busy, self.state)
+        state = OperatingState(Header(self.now), self.state, True, busy)
+        self.transport.publish(self._topic("operating_state"), state)
+
     def finish(self) -> None:
         """The episode is over: `DISABLED`, the arm holds."""
         self.state = "DISABLED"
         self.psm.hold()
-        state = OperatingState(Header(self.now, "world"), "DISABLED", True, False)
-        self.transport.publish(self._topic("operating_state"), state)
+        self._publish_operating(False)
 
 
 def _one(values: np.ndarray) -> float:
@@ -335,7 +343,7 @@ def serve_episode(
     scenario = Scenario(config.scenario)
     twin = ServedTwin(transport, driver, config.namespace, config.clock, stop=stop)
     try:
-        outcome = rollout(scenario, config.seed, twin, encoder=encoder, images=True)
+        outcome = rollout(scenario, config.seed, twin, encoder=encoder)
         twin.finish()
     finally:
         scenario.close()

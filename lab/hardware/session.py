@@ -13,9 +13,7 @@ from bridge.transport import Transport
 from lab.hardware.serve import ServeConfig, serve_episode
 from lab.hardware.watch import ALIVE_TIMEOUT, SILENT, WatchConfig, Watcher
 from lab.run.config import RunParts
-from lab.run.motion import stop_metrics
-from lab.run.record import supervision, write_run
-from lab.run.supervised import PSM_LIMITS
+from lab.run.record import stop_of, supervision, write_run
 from lab.stored import write_json
 from twin.constants import CONTROL_PERIOD
 
@@ -94,12 +92,6 @@ def summary(metrics: dict) -> str:
 def watch_metrics(watcher: Watcher) -> dict:
     """`metrics.json` of the watch."""
     supervisor, record, state = watcher.supervisor, watcher.record, watcher.state
-    kind = supervisor.kind
-    stop = None
-    if record.delivery is not None and kind.motion is not None:
-        end = record.settled if kind.hand_off else None
-        stop = stop_metrics(record.log, record.delivery, PSM_LIMITS, end)
-        stop["jerk_limited"] = kind.jerk_limited
     return {
         "scenario": f"watched /{watcher.config.namespace.strip('/')}",
         "intervention": watcher.config.intervene,
@@ -112,7 +104,7 @@ def watch_metrics(watcher: Watcher) -> dict:
         "alarm_reason": supervisor.alarm_reason,
         "alarm_delivered_s": None if state.delivered is None else round(state.delivered, 4),
         "monitor_latency_s": watcher.config.latency,
-        "stop": stop,
+        "stop": stop_of(supervisor.kind, record),
         **supervision(supervisor, record.compute),
         "ended": state.ended or "interrupted",
     }

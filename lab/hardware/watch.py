@@ -234,15 +234,15 @@ class Watcher:
     def _seen_again(self) -> bool:
         """Whether the twin sent the period it ticked on again (it waits for a step: the last
         one may not have reached it)."""
-        if self.start is None or not self._connected():
-            return False
+        return self.start is not None and self._connected() and self._stamps() == {self.stamp}
+
+    def _stamps(self) -> set[float]:
+        """The stamps of the latest message of every topic a tick reads."""
         latest = self.arm.topics.latest
-        stamps = {latest[n][0].header.stamp for n in READS}  # type: ignore[union-attr]
-        return stamps == {self.stamp}
+        return {latest[n][0].header.stamp for n in READS}  # type: ignore[union-attr]
 
     def _period(self, name: str, message: Message) -> float | None:
         """The stamp of a new state period to tick on, or None."""
-        latest = self.arm.topics.latest
         if not self._connected():
             return None
         if self.config.clock == "real":
@@ -250,7 +250,7 @@ class Watcher:
             if name != "measured_js":
                 return None
         else:
-            stamps = {latest[n][0].header.stamp for n in READS}  # type: ignore[union-attr]
+            stamps = self._stamps()
             if len(stamps) != 1 or not self._images_of(next(iter(stamps))):
                 return None
             (stamp,) = stamps
@@ -390,7 +390,7 @@ class Watcher:
             done = True
         else:  # stream the motion's latest state by the arm's clock, with the time it is for
             assert state.sample is not None
-            steps = 1 + max(0, math.floor((now - state.sample_time) / STATE_PERIOD) - 1)
+            steps = max(1, math.floor((now - state.sample_time) / STATE_PERIOD))
             for _ in range(steps if state.streamed else 0):  # a late tick catches up
                 if not state.rested:
                     state.sample, state.rested = state.motion.step(state.sample)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from intervene.interventions import InterventionKind
 from intervene.supervisor import Mode, Supervisor
 from lab.run.motion import derivative, stop_metrics
 from lab.stored import write_json
@@ -49,8 +50,6 @@ def metrics_of(
     flags: dict[str, bool],
 ) -> dict:
     """`metrics.json` of a finished run."""
-    from lab.run.supervised import PSM_LIMITS
-
     assert scenario.world is not None
     supervisor, record = driver.supervisor, driver.record
     kind = supervisor.kind  # what acted: the run's intervention, or the watchdog's fallback
@@ -61,14 +60,7 @@ def metrics_of(
     onset_s = None if onset is None else onset * CONTROL_PERIOD
     grasp_losses = [e.step for e in scenario.task.grasp.events if e.kind in ("released", "slipped")]
     consequence = next((s for s in grasp_losses if onset is not None and s >= onset), None)
-    stop = None
-    if record.delivery is not None and kind.motion is not None:
-        stop = stop_metrics(
-            record.log, record.delivery, PSM_LIMITS, record.settled if kind.hand_off else None
-        )
-        stop["jerk_limited"] = kind.jerk_limited
-        if not kind.jerk_limited:
-            stop["note"] = MOTOR_NOTE
+    stop = stop_of(kind, record, MOTOR_NOTE)
     return {
         "scenario": str(scenario.name),
         "seed": config.seed,
@@ -96,6 +88,22 @@ def metrics_of(
         **supervision(supervisor, record.compute),
         "flags": flags,
     }
+
+
+def stop_of(kind: InterventionKind, record: RunRecord, note: str | None = None) -> dict | None:
+    """The stop's metrics (`lab.run.motion.stop_metrics`) from the alarm's delivery, up to the
+    operator's take-over for a hand-off, and whether the motion kept the jerk limit (with `note`
+    where it did not); None without a delivered alarm or a motion (`twin run`, `twin watch`)."""
+    from lab.run.supervised import PSM_LIMITS
+
+    if record.delivery is None or kind.motion is None:
+        return None
+    end = record.settled if kind.hand_off else None
+    stop = stop_metrics(record.log, record.delivery, PSM_LIMITS, end)
+    stop["jerk_limited"] = kind.jerk_limited
+    if not kind.jerk_limited and note is not None:
+        stop["note"] = note
+    return stop
 
 
 def supervision(supervisor: Supervisor, compute: list[float]) -> dict:
