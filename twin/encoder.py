@@ -312,13 +312,14 @@ class Encoder(torch.nn.Module):
 
     @staticmethod
     def quiet(
-        name: str = "dinov2_vits14",
+        name: str | None = None,
         weights: str | Path | None = None,
         dtype: torch.dtype | None = None,
         device: str | torch.device | None = None,
     ) -> Encoder:
         """The encoder without the missing-weights warning, for a caller that names its
-        `identity` with every result it prints (benchmarks) or whose process has warned."""
+        `identity` with every result it prints (benchmarks) or whose process has warned; `name`
+        None: the device's default (`default_encoder`), as everywhere else."""
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return Encoder(name, weights=weights, dtype=dtype, device=device)

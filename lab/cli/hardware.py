@@ -27,7 +27,7 @@ from lab.cli.options import (
     task_name,
 )
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
-from lab.hardware.serve import CLOCKS
+from lab.hardware.config import CLOCKS
 from twin.constants import CONTROL_PERIOD
 
 Command = Callable[..., argparse.ArgumentParser]
@@ -198,7 +198,8 @@ def _serve_needs_loopback(args: argparse.Namespace) -> str | None:
 
 def serve_twin(args: argparse.Namespace) -> int:
     from bridge.transport import make_transport
-    from lab.hardware.serve import ServeConfig, serve_episode
+    from lab.hardware.config import ServeConfig
+    from lab.hardware.serve import serve_episode
 
     if args.transport == "loopback":
         args.usage_error("--transport loopback reaches only this process: use twin watch --serve")
@@ -227,9 +228,8 @@ def watch_arm(args: argparse.Namespace) -> int:
 
     from bridge.transport import make_transport
     from lab.cli.commands import report
-    from lab.hardware.serve import ServeConfig
+    from lab.hardware.config import ServeConfig, WatchConfig
     from lab.hardware.session import summary, watch
-    from lab.hardware.watch import WatchConfig
     from lab.paths import run_dir
     from lab.run.config import build_parts
 

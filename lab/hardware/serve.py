@@ -41,10 +41,10 @@ from bridge.messages import (
 from bridge.topics import BY_NAME, CAMERA_TOPICS, PSM_TOPICS, STATE_PERIOD, STEP
 from bridge.transport import Transport
 from lab.episode import Driver, Frame, Handover, Tick
+from lab.hardware.config import ServeConfig, check_clock
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, JAW_JOINT_NAMES, JOINT_NAMES, PHYSICS_HZ
 
-CLOCKS = ("real", "lockstep")
 STEP_TIMEOUT = 60.0
 """Seconds a lockstep twin waits for the client's next `twin/step` before it stops."""
 RESEND = 0.2
@@ -96,8 +96,7 @@ class ServedTwin(Driver):
         step_timeout: float = STEP_TIMEOUT,
         stop: Callable[[], bool] | None = None,
     ) -> None:
-        if clock not in CLOCKS:
-            raise ValueError(f"unknown clock {clock!r}; valid: {', '.join(CLOCKS)}")
+        check_clock(clock)
         self.transport, self.driver, self.clock = transport, driver, clock
         self.namespace = namespace.strip("/")
         self.cameras = cameras or CAMERA_TOPICS
@@ -298,25 +297,6 @@ def _one(values: np.ndarray) -> float:
 
 def _joints(header: Header, names: tuple[str, ...], state) -> JointState:  # type: ignore[no-untyped-def]
     return JointState(header, tuple(names), state.position, state.velocity, state.effort)
-
-
-@dataclass(frozen=True)
-class ServeConfig:
-    """What `twin serve` serves: the scenario, its seed, who drives (`act` or `expert`), the
-    arm's namespace and the clock."""
-
-    scenario: str
-    seed: int = 0
-    policy: str = "act"
-    namespace: str = "PSM1"
-    clock: str = "real"
-    encoder: str = ""
-    encoder_weights: str | None = None
-    device: str = "cpu"
-
-    def __post_init__(self) -> None:
-        if self.clock not in CLOCKS:
-            raise ValueError(f"unknown clock {self.clock!r}; valid: {', '.join(CLOCKS)}")
 
 
 def serve_episode(

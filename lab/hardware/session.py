@@ -10,8 +10,9 @@ from pathlib import Path
 
 from bridge.topics import STATE_PERIOD
 from bridge.transport import Transport
-from lab.hardware.serve import ServeConfig, serve_episode
-from lab.hardware.watch import ALIVE_TIMEOUT, SILENT, WatchConfig, Watcher
+from lab.hardware.config import ServeConfig, WatchConfig
+from lab.hardware.serve import serve_episode
+from lab.hardware.watch import ALIVE_TIMEOUT, SILENT, Watcher
 from lab.run.config import RunParts
 from lab.run.record import stop_of, supervision, write_run
 from lab.stored import write_json

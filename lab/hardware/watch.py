@@ -29,22 +29,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bridge.arm import TIMEOUT, CrtkArm, StaleState
+from bridge.arm import CrtkArm, StaleState
 from bridge.messages import Empty, Image, JointState, Message, String
-from bridge.topics import CAMERA_TOPICS, STATE_PERIOD, STEP, SUPERVISOR
+from bridge.topics import STATE_PERIOD, STEP, SUPERVISOR
 from bridge.transport import Transport
 from intervene.controllers import Hold, Intervention, JointSample
 from intervene.interventions import MotionSettings
 from intervene.supervisor import WATCHDOG, Mode, Supervisor
-from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE, THRESHOLD
-from lab.run.config import RunConfig, RunParts
-from lab.run.motion import MotionLog, at_rest
+from lab.hardware.config import WatchConfig
+from lab.run.config import RunParts
+from lab.run.motion import MotionLog, settled
 from lab.run.record import annotate
-from lab.run.supervised import PSM_LIMITS, SETTLE_LIMIT, RunRecord, score_step
+from lab.run.supervised import PSM_LIMITS, RunRecord, score_step
 from monitor.calibration import JOINT_VIEW
 from twin.constants import (
     CAMERA_NAMES,
-    CONTROL_PERIOD,
     IMAGE_SIZE,
     OBS_IMAGE_FIXED,
     OBS_IMAGE_WRIST,
@@ -52,7 +51,6 @@ from twin.constants import (
     SUBSTEPS,
 )
 
-CLOCKS = ("real", "lockstep")
 READS = ("measured_js", "setpoint_js", "measured_cp", "jaw/setpoint_js")
 """The arm's topics every tick reads."""
 AFTER = 1.0
@@ -64,60 +62,6 @@ SILENT = 5.0
 """Wall-clock seconds without `measured_js` after which the arm is gone: the watch ends."""
 IMAGE_TIMEOUT = 0.5
 """Seconds without a new pair of images before the watchdog stops the arm."""
-
-
-@dataclass(frozen=True)
-class WatchConfig:
-    """Everything that decides a watch; saved as `config.json`. `policy` names whose calibrated
-    thresholds apply (the driver on the arm); `duration` ends the watch after so many seconds of
-    the arm's clock (None: when the arm is disabled, or `AFTER` s after the final state)."""
-
-    task: str
-    policy: str = "act"
-    intervene: str = "pause"
-    view: str = "wrist"
-    scorer: str = "wm-nc"
-    threshold: str = THRESHOLD
-    namespace: str = "PSM1"
-    fixed_topic: str = CAMERA_TOPICS["fixed"]
-    wrist_topic: str = CAMERA_TOPICS["wrist"]
-    clock: str = "real"
-    latency: float | str = PAPER_LATENCY
-    """Lockstep: simulated seconds from a frame to the verdict on it; `real` measures it."""
-    latency_budget: float | None = CONTROL_PERIOD
-    retract_distance: float = RETRACT_DISTANCE
-    duration: float | None = None
-    state_timeout: float = TIMEOUT
-    """Clock `real`: seconds an arm's state message stays fresh (the dVRK client's 0.1)."""
-    encoder: str = ""
-    encoder_weights: str | None = None
-    device: str = "cpu"
-    seed: int | None = None
-    """The served twin's seed where known (the record's title)."""
-
-    def __post_init__(self) -> None:
-        if self.clock not in CLOCKS:
-            raise ValueError(f"unknown clock {self.clock!r}; valid: {', '.join(CLOCKS)}")
-        if self.clock == "real":
-            object.__setattr__(self, "latency", "measured")
-        object.__setattr__(self, "encoder", self.run_config().encoder)
-
-    def run_config(self) -> RunConfig:
-        """The `twin run` configuration whose parts (encoder, monitor, thresholds) it loads."""
-        return RunConfig(
-            scenario=self.task,
-            intervene=self.intervene,
-            policy=self.policy,
-            view=self.view,
-            scorer=self.scorer,
-            threshold=self.threshold,
-            retract_distance=self.retract_distance,
-            latency=self.latency,
-            latency_budget=self.latency_budget,
-            encoder=self.encoder,
-            encoder_weights=self.encoder_weights,
-            device=self.device,
-        )
 
 
 @dataclass
@@ -371,7 +315,7 @@ class Watcher:
 
     def _control(self, now: float, setpoint: JointState) -> None:
         """Once engaged: the intervention's next setpoint (or `hold`); its final state once the
-        motion is over and the arm at rest (or `SETTLE_LIMIT` s later)."""
+        motion is over and the arm settled (`lab.run.motion.settled`)."""
         state, supervisor = self.state, self.supervisor
         if supervisor.mode is not Mode.INTERVENING:
             return
@@ -402,7 +346,7 @@ class Watcher:
         if not done:
             return
         state.motion_ended = now if state.motion_ended is None else state.motion_ended
-        if at_rest(self.record.log) or now - state.motion_ended >= SETTLE_LIMIT:
+        if settled(self.record.log, now - state.motion_ended):
             supervisor.finished(state.frames)
             self.arm.hold()
             self.record.settled = len(self.record.log)

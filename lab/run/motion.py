@@ -19,6 +19,9 @@ REST_STEPS = SUBSTEPS
 control period; a log at another rate counts the same time, `rest_samples`)."""
 TOLERANCE = 1e-6
 """Relative slack of a limit check (floating-point rounding)."""
+SETTLE_LIMIT = 1.0
+"""Seconds the supervisor waits after an intervention's motion for the arm to come to rest before
+it enters the final state anyway (the rest then missing from `metrics.json`)."""
 INSERTION = 2
 
 
@@ -85,6 +88,13 @@ def at_rest(log: MotionLog) -> bool:
     need = rest_samples(log.rate)
     recent = np.array(log.velocity[-need:])
     return len(log) >= need and rest_index(recent, log.rate) == 0
+
+
+def settled(log: MotionLog, waited: float) -> bool:
+    """Whether an intervention whose motion ended `waited` s ago may enter its final state: the
+    arm is at rest (`at_rest`), or `SETTLE_LIMIT` s have passed, so that an operator takes over
+    a resting arm."""
+    return at_rest(log) or waited >= SETTLE_LIMIT
 
 
 def _peak(values: np.ndarray, limits: np.ndarray) -> float:

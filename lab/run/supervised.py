@@ -31,7 +31,7 @@ from intervene.supervisor import WATCHDOG, Mode, Supervisor
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
-from lab.run.motion import MotionLog, at_rest
+from lab.run.motion import MotionLog, settled
 from lab.run.record import annotate, metrics_of, write_run
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
@@ -73,11 +73,6 @@ class InterventionTick:
             )
         self.sample, self.done = self.intervention.step(self.sample)
         self.psm.servo_jp(self.sample.position, self.sample.velocity)
-
-
-SETTLE_LIMIT = 1.0
-"""Seconds the supervisor waits after an intervention's motion for the arm to come to rest before
-it enters the final state anyway (the rest then missing from `metrics.json`)."""
 
 
 def _hold() -> None:
@@ -185,12 +180,10 @@ class SupervisedDriver(Driver):
         return self.intervention
 
     def _settle(self, step: int) -> None:
-        """The intervention's motion is over: enter its final state once the arm is at rest
-        (`lab.run.motion.at_rest`), or `SETTLE_LIMIT` s after the motion ended if it never is,
-        so that an operator takes over a resting arm."""
+        """The intervention's motion is over: enter its final state once it has settled
+        (`lab.run.motion.settled`)."""
         self.motion_ended = step if self.motion_ended is None else self.motion_ended
-        waited = (step - self.motion_ended) * CONTROL_PERIOD >= SETTLE_LIMIT
-        if at_rest(self.record.log) or waited:
+        if settled(self.record.log, (step - self.motion_ended) * CONTROL_PERIOD):
             self.supervisor.finished(step)
             self.record.settled = len(self.record.log)
             self.psm.hold()

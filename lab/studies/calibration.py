@@ -22,7 +22,6 @@ from lab.defaults import (
     CALIBRATION_SEEDS,
     REFERENCE_EPISODES,
     REFERENCE_SEEDS,
-    SUCCESS_ATTEMPTS,
 )
 from lab.paths import file_digest, rollout_key, thresholds_path
 from lab.stored import read_json, reading, write_json
@@ -139,14 +138,7 @@ def calibrate_run(
     """Thresholds of every kind from `episodes` successful rollouts, normalised as fitted on
     `reference` other successes (`StudySetup.normalisations`), stored beside the monitor."""
     setup.reference = reference
-    calibration, failed = setup.collect(
-        "nominal", CALIBRATION_SEEDS, episodes, True, SUCCESS_ATTEMPTS * episodes
-    )
-    if len(calibration) < episodes:
-        raise RuntimeError(
-            f"only {len(calibration)} of {len(calibration) + len(failed)} rollouts succeeded; "
-            f"need {episodes}"
-        )
+    calibration, _ = setup.successes(CALIBRATION_SEEDS, episodes)
     out = thresholds_path(setup.monitor_dir, setup.policy)
     record = {
         "alpha": alpha,

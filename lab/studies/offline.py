@@ -63,17 +63,10 @@ class StudyRollouts:
     ) -> StudyRollouts:
         """The saved rollouts of the study (the failure modes `modes`, None: all), running those
         that are missing."""
-        cal, cal_failed = setup.collect(
-            "nominal", CALIBRATION_SEEDS, calibration, True, SUCCESS_ATTEMPTS * calibration
-        )
+        cal, cal_tried = setup.successes(CALIBRATION_SEEDS, calibration)
         held, held_failed = setup.collect(
             "nominal", NOMINAL_SEEDS, nominal, True, SUCCESS_ATTEMPTS * nominal
         )
-        cal_tried = len(cal) + len(cal_failed)
-        if len(cal) < calibration:
-            raise RuntimeError(
-                f"only {len(cal)} of {cal_tried} rollouts succeeded; need {calibration}"
-            )
         failures = {}
         for k, mode in enumerate(failure_names(setup.task)):  # k, so the seeds, fixed per mode
             if modes is not None and mode not in modes:

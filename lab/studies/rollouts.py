@@ -89,12 +89,17 @@ class Rollout:
                 scores,
             )
 
+    def track(self, progress: ProgressModel) -> None:
+        """`progress` `(T,)`: each step's progress by the monitor's model, from the rollout's
+        latents and actions."""
+        self.progress = progress.predict(progress_features(self.latents, self.actions))
+
     def normalise(
         self, progress: ProgressModel, normalisations: dict[str, dict[str, Normalisation]]
     ) -> None:
-        """Each step's progress and `normalised[kind][scorer]` for `normalisations[kind]
-        [scorer]` (`monitor.normalise`)."""
-        self.progress = progress.predict(progress_features(self.latents, self.actions))
+        """Each step's progress (`track`) and `normalised[kind][scorer]` for
+        `normalisations[kind][scorer]` (`monitor.normalise`)."""
+        self.track(progress)
         self.normalised = {
             kind: {s: n.apply(self.scores[s], self.progress) for s, n in by_scorer.items()}
             for kind, by_scorer in normalisations.items()

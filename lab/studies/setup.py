@@ -72,21 +72,7 @@ class StudySetup:
         from lab.studies.calibration import fit_normalisations
 
         if self._normalisations is None:
-            reference, failed = self.collect(
-                "nominal",
-                REFERENCE_SEEDS,
-                self.reference,
-                True,
-                SUCCESS_ATTEMPTS * self.reference,
-                normalise=False,
-            )
-            if len(reference) < self.reference:
-                raise RuntimeError(
-                    f"only {len(reference)} of {len(reference) + len(failed)} reference rollouts "
-                    f"succeeded; need {self.reference}"
-                )
-            for rollout in reference:
-                rollout.normalise(self.progress, {})  # its progress only
+            reference, _ = self.successes(REFERENCE_SEEDS, self.reference, normalise=False)
             self._normalisations = fit_normalisations(reference)
         return self._normalisations
 
@@ -161,7 +147,9 @@ class StudySetup:
                         rollout = next(fresh)
                         assert rollout.seed == seed, (rollout.seed, seed)
                         rollout.save(path)
-                    if norms is not None:
+                    if norms is None:
+                        rollout.track(self.progress)
+                    else:
                         rollout.normalise(self.progress, norms)
                     if rollout.success == want_success:
                         kept.append(rollout)
@@ -171,6 +159,22 @@ class StudySetup:
         finally:
             fresh.close()
         return kept, others
+
+    def successes(
+        self, first_seed: int, count: int, normalise: bool = True
+    ) -> tuple[list[Rollout], int]:
+        """`count` successful nominal rollouts from `first_seed` (`collect`, at most
+        `SUCCESS_ATTEMPTS` seeds each) and how many were tried; RuntimeError if fewer succeed."""
+        kept, failed = self.collect(
+            "nominal", first_seed, count, True, SUCCESS_ATTEMPTS * count, normalise
+        )
+        tried = len(kept) + len(failed)
+        if len(kept) < count:
+            raise RuntimeError(
+                f"only {len(kept)} of {tried} nominal rollouts from seed {first_seed} "
+                f"succeeded; need {count}"
+            )
+        return kept, tried
 
     def spec(self) -> StudySpec:
         return StudySpec(
