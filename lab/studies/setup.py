@@ -115,7 +115,8 @@ class StudySetup:
     ) -> tuple[list[Rollout], list[Rollout]]:
         """Rollouts of `task/scenario` with the wanted outcome until `count`, trying at most
         `attempts` seeds from `first_seed` and reusing saved ones; returns them and the tried
-        rollouts of the other outcome, with their normalised scores (`Rollout.normalise`). Missing
+        rollouts of the other outcome, with their progress and (`normalise`) normalised scores
+        (`Rollout.track`, `Rollout.normalise`). Missing
         rollouts run in `self.workers` processes (kept until `close()`), each on one thread, so
         that they do not depend on how many run at once; those computed ahead of the need are
         saved too, for a later, larger run."""
