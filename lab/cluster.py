@@ -81,10 +81,11 @@ class RayPool(Executor):
         import ray
 
         actor = ray.remote(num_cpus=threads, max_restarts=-1, max_task_retries=-1)(_Actor)
-        shared = ray.put(args)  # once, by reference, for every actor
+        self._shared: Any = ray.put(args)  # once, by reference, for every actor; held while the
+        # pool lives: a restarted actor reads it again (dropped, Ray frees it and the restart fails)
         cwd = os.getcwd()
         self._actors: list[Any] = [
-            actor.remote(build, shared, threads, cwd) for _ in range(workers)
+            actor.remote(build, self._shared, threads, cwd) for _ in range(workers)
         ]
         self._in_flight = [0] * workers
         self._pending: dict[int, Any] = {}
@@ -117,4 +118,4 @@ class RayPool(Executor):
                 ray.cancel(ref)
         for actor in self._actors:
             ray.kill(actor)
-        self._actors, self._pending = [], {}
+        self._actors, self._pending, self._shared = [], {}, None

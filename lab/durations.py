@@ -3,12 +3,19 @@
 
 from __future__ import annotations
 
+import torch
+
 from twin.encoder import native_bf16
 
 SLOWER_WITHOUT_NATIVE_BF16 = (2, 5)
 """How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
 they announce: on the 2026-12-16 VM a policy training step took 2.3x as long (fp32), a batch of
 the feature cache 4.8x."""
+
+SLOWER_ENCODING_WITHOUT_AMX = 2.1
+"""How much longer the encoder's stages take on a CPU with native bf16 but no AMX tiles
+(AVX512-BF16 alone) than announced: a batch of the feature cache took 2.57 s on the Zen 4 VM of
+2026-12-19, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced."""
 
 SECONDS_PER_FRAME = 0.075
 """Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
@@ -24,14 +31,18 @@ CALIBRATION_MINUTES = (30, 40)
 reference set)."""
 
 
-def rough_minutes(low: float, high: float | None = None) -> str:
+def rough_minutes(low: float, high: float | None = None, encoding: bool = False) -> str:
     """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
-    bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it."""
+    bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it, and for an `encoding`
+    stage by `SLOWER_ENCODING_WITHOUT_AMX` on a CPU with native bf16 but no AMX tiles."""
     high = low if high is None else high
     where = "on 2 cores"
     if not native_bf16():
         slow, slower = SLOWER_WITHOUT_NATIVE_BF16
         low, high, where = slow * low, slower * high, f"{where} without native bf16"
+    elif encoding and not getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)():
+        factor = SLOWER_ENCODING_WITHOUT_AMX
+        low, high, where = factor * low, factor * high, f"{where} without AMX"
     if round(high) < 1:
         return f"under a minute {where}"
     span = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"

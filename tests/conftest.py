@@ -5,6 +5,11 @@ with a GPU too (`$DVRK_TWIN_DEVICE`, which the CLI processes they start inherit)
 from __future__ import annotations
 
 import os
+
+# oneDNN's AVX512 kernels round the tiny models' convolutions differently from its AVX2 ones (a
+# calibrated threshold 6e-4 apart): capped at AVX2, the tests compute alike on x86 CPUs with and
+# without AVX512 (golden/README.md). Set before torch runs a kernel; the CLI processes inherit it.
+os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
 from collections.abc import Iterator
 from pathlib import Path
 

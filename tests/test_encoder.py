@@ -41,21 +41,27 @@ def test_bf16_weights_only_where_the_cpu_computes_bf16_natively(
     pretend_native_bf16(monkeypatch, native)
     assert native_bf16() is native
     expected = torch.bfloat16 if native else torch.float32
-    encoder = Encoder.quiet("dinov2_tiny")
+    encoder = Encoder.quiet("dinov2_vits14")
     assert encoder.dtype == expected
     assert {p.dtype for p in encoder.vit.parameters()} == {expected}
-    forced = Encoder.quiet("dinov2_tiny", dtype=torch.float32)
+    forced = Encoder.quiet("dinov2_vits14", dtype=torch.float32)
     assert {p.dtype for p in forced.vit.parameters()} == {torch.float32}
     assert forced.identity == encoder.identity  # the identity names the weights, not the dtype
+    tiny = Encoder.quiet("dinov2_tiny")  # the tests' encoder: fp32 on every CPU (its spec)
+    assert {p.dtype for p in tiny.vit.parameters()} == {torch.float32}
 
 
-def test_announced_durations_widen_on_a_cpu_without_native_bf16(
+def test_announced_durations_widen_on_a_cpu_without_native_bf16_or_amx(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     pretend_native_bf16(monkeypatch, True)
     assert rough_minutes(30) == "about 30 minutes on 2 cores"
     assert rough_minutes(15, 20) == "about 15-20 minutes on 2 cores"
     assert rough_minutes(0.01) == "under a minute on 2 cores"  # a cache of a few frames
+    assert rough_minutes(20, encoding=True) == "about 20 minutes on 2 cores"  # AMX tiles
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # AVX512-BF16 alone
+    assert rough_minutes(20, encoding=True) == "about 42 minutes on 2 cores without AMX"
+    assert rough_minutes(30) == "about 30 minutes on 2 cores"  # training: as fast as announced
     pretend_native_bf16(monkeypatch, False)  # as measured: 2.3x (training) to 4.8x (cache)
     assert rough_minutes(30) == "about 60-150 minutes on 2 cores without native bf16"
     assert rough_minutes(15, 20) == "about 30-100 minutes on 2 cores without native bf16"

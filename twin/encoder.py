@@ -66,6 +66,8 @@ class EncoderSpec:
     int8: bool = False
     """Linear layers in int8 with dynamic activations (`quantize_int8`), each image encoded
     alone; its features differ from fp32's, so its identity (its name) is its own."""
+    dtype: torch.dtype | None = None
+    """Its weights' dtype on every device (None: the device's, bf16 on a CPU with native bf16)."""
 
 
 ENCODERS: Registry[EncoderSpec] = Registry("encoder")
@@ -115,6 +117,8 @@ _register(
             img_size=224, patch_size=14, embed_dim=32, depth=1, num_heads=2, init_values=1e-5
         ),
         None,
+        # fp32 everywhere: the tests' figures are then the same on CPUs with and without bf16
+        dtype=torch.float32,
     )
 )
 
@@ -292,7 +296,7 @@ class Encoder(torch.nn.Module):
         self.vit.eval().requires_grad_(False)
         self.int8 = spec.int8
         fallback = default_dtype() if self.device.type == "cpu" else torch.float32
-        self.dtype = torch.float32 if spec.int8 else dtype or fallback
+        self.dtype = torch.float32 if spec.int8 else dtype or spec.dtype or fallback
         self.vit.to(self.dtype)
         if spec.int8:
             self.vit = cast(VisionTransformer, quantize_int8(self.vit))
