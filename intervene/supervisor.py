@@ -62,6 +62,40 @@ class WatchdogFault(RuntimeError):
 
 
 @dataclass
+class FrozenViews:
+    """The watchdog's check on the cameras: every view the same image, bit for bit, for `frames`
+    frames in a row while the arm moved more than `motion` since the views last changed (the
+    largest joint displacement: rad, m for the insertion). A frozen stream, not a still scene: a
+    still arm's unchanged images never alarm."""
+
+    frames: int = 3
+    motion: float = 0.01
+    _views: list[np.ndarray] = field(default_factory=list)
+    _since: np.ndarray | None = None
+    """The joints when the views last changed."""
+    _still: int = 0
+
+    def update(self, views: list[np.ndarray], joints: np.ndarray) -> str | None:
+        """This frame's images and the arm's measured joints `(6,)`: the watchdog's reason (it
+        begins `WATCHDOG`) while the views are frozen, else None."""
+        same = len(views) == len(self._views) and all(
+            np.array_equal(a, b) for a, b in zip(views, self._views, strict=True)
+        )
+        self._views = [np.array(v, copy=True) for v in views]
+        if not same or self._since is None:
+            self._since, self._still = np.array(joints, dtype=float), 0
+            return None
+        self._still += 1
+        moved = float(np.max(np.abs(np.asarray(joints, dtype=float) - self._since)))
+        if self._still < self.frames or moved <= self.motion:
+            return None
+        return (
+            f"{WATCHDOG}the camera images have not changed for {self._still} frames while the "
+            f"arm moved (joints up to {moved:.3f} rad or m)"
+        )
+
+
+@dataclass
 class Supervisor:
     """Decides, step by step, whether the policy, an intervention or the operator drives."""
 

@@ -3,9 +3,7 @@
 
 from __future__ import annotations
 
-import torch
-
-from twin.encoder import native_bf16
+from twin.encoder import amx_tiles, native_bf16
 
 SLOWER_WITHOUT_NATIVE_BF16 = (2, 5)
 """How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
@@ -15,7 +13,9 @@ the feature cache 4.8x."""
 SLOWER_ENCODING_WITHOUT_AMX = 2.1
 """How much longer the encoder's stages take on a CPU with native bf16 but no AMX tiles
 (AVX512-BF16 alone) than announced: a batch of the feature cache took 2.57 s on the Zen 4 VM of
-2026-12-19, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced."""
+2026-12-19 in bf16, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced.
+The int8 encoder, the default there since, took 0.95-1.5x less than bf16 per cache batch in
+`benchmarks/encoder_speed.py`: the announcement may run long."""
 
 SECONDS_PER_FRAME = 0.075
 """Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
@@ -40,7 +40,7 @@ def rough_minutes(low: float, high: float | None = None, encoding: bool = False)
     if not native_bf16():
         slow, slower = SLOWER_WITHOUT_NATIVE_BF16
         low, high, where = slow * low, slower * high, f"{where} without native bf16"
-    elif encoding and not getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)():
+    elif encoding and not amx_tiles():
         factor = SLOWER_ENCODING_WITHOUT_AMX
         low, high, where = factor * low, factor * high, f"{where} without AMX"
     if round(high) < 1:

@@ -1,12 +1,13 @@
 """Faults in the loop: every fault the supervisor watches (the policy raises or returns NaN, the
-monitor raises or returns NaN, the monitor's verdict comes later than its budget) crossed with
-every intervention, `none` included (a watchdog alarm then engages the pause). Each run ends with
-the arm brought to rest by the intervention, the watchdog's reason in `metrics.json`, and no
-non-finite command at the arm.
+monitor raises or returns NaN, the monitor's verdict comes later than its budget, the cameras
+freeze while the arm moves) crossed with every intervention, `none` included (a watchdog alarm
+then engages the pause). Each run ends with the arm brought to rest by the intervention, the
+watchdog's reason in `metrics.json`, and no non-finite command at the arm.
 
-The faults are injected by wrapping the real expert driver and the real tiny monitor (the code
-under test is the supervised loop around them). A covering subset runs by default (each fault
-and each intervention at least once); the whole matrix is behind the slow marker."""
+The faults are injected by wrapping the real expert driver, the real tiny monitor and the
+scenario's real observation (the code under test is the supervised loop around them). A covering
+subset runs by default (each fault and each intervention at least once); the whole matrix is
+behind the slow marker."""
 
 from __future__ import annotations
 
@@ -14,18 +15,20 @@ import contextlib
 import itertools
 import math
 import shutil
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from intervene.supervisor import WATCHDOG_FALLBACK
+from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews
 from lab.episode import Driver, Frame
 from lab.run.config import RunConfig, RunParts, build_parts
 from lab.run.supervised import run_episode
 from monitor.online import MonitorStep
 from scenarios import Scenario
+from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 
 FAULT_STEP = 5
 """The control step from which the injected fault acts."""
@@ -73,13 +76,33 @@ class FaultyMonitor:
         return result
 
 
+@contextlib.contextmanager
+def frozen_cameras() -> Iterator[None]:
+    """From `FAULT_STEP` on, every scenario observes the images of the step before it (the state
+    goes on), as a camera stream that froze."""
+    observe, kept = Scenario.observe, {}
+
+    def frozen(scenario: Scenario) -> dict[str, np.ndarray]:
+        observation = observe(scenario)
+        if scenario.steps < FAULT_STEP:
+            kept.update({k: observation[k] for k in (OBS_IMAGE_FIXED, OBS_IMAGE_WRIST)})
+            return observation
+        return {**observation, **{k: v.copy() for k, v in kept.items()}}
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Scenario, "observe", frozen)
+        yield
+
+
 FAULTS = {
     "policy raises": "watchdog: policy raised RuntimeError: injected policy fault",
     "policy returns NaN": "watchdog: policy returned a non-finite value",
     "monitor raises": "watchdog: monitor raised RuntimeError: injected monitor fault",
     "monitor returns NaN": "watchdog: monitor returned a non-finite value",
     "monitor late": "watchdog: monitor verdict after 200 ms > 100 ms",
+    "cameras freeze": f"{WATCHDOG}the camera images have not changed for 3 frames while the arm",
 }
+"""Each fault and how its alarm's reason begins."""
 INTERVENTIONS = ("pause", "hold", "retract", "handoff", "none")
 """Every intervention; under `none` a watchdog alarm engages `WATCHDOG_FALLBACK` (pause)."""
 COVERING = {(f, INTERVENTIONS[k % len(INTERVENTIONS)]) for k, f in enumerate(FAULTS)}
@@ -112,7 +135,8 @@ def run_with(monitored: Path, fault: str, intervention: str) -> dict:
         latency=latency,
         encoder="dinov2_tiny",
     )
-    with contextlib.chdir(monitored):
+    freeze = frozen_cameras() if fault == "cameras freeze" else contextlib.nullcontext()
+    with contextlib.chdir(monitored), freeze:
         parts = build_parts(config)
         return run_episode(config, faulty(parts, fault), monitored / f"{fault}_{intervention}")
 
@@ -123,9 +147,10 @@ def cells(covering: bool) -> list[tuple[str, str]]:
 
 
 def check_stopped(metrics: dict, fault: str, intervention: str) -> None:
-    assert metrics["alarm_reason"] == FAULTS[fault]
-    assert metrics["alarm_step"] == (FAULT_STEP if fault != "monitor late" else 0)
-    assert metrics["transitions"][0]["reason"] == FAULTS[fault]
+    assert metrics["alarm_reason"].startswith(FAULTS[fault]), metrics["alarm_reason"]
+    steps = {"monitor late": 0, "cameras freeze": FAULT_STEP + FrozenViews.frames - 1}
+    assert metrics["alarm_step"] == steps.get(fault, FAULT_STEP)
+    assert metrics["transitions"][0]["reason"] == metrics["alarm_reason"]
     stop = metrics["stop"]
     assert stop is not None and stop["rest_s"] is not None, stop
     assert stop["measured_velocity_within_limits"]
@@ -150,3 +175,27 @@ def test_every_fault_under_every_intervention(
     monitored: Path, fault: str, intervention: str
 ) -> None:
     check_stopped(run_with(monitored, fault, intervention), fault, intervention)
+
+
+def test_frozen_views_alarm_only_while_the_arm_moves() -> None:
+    rng = np.random.default_rng(0)
+
+    def views() -> list[np.ndarray]:
+        return [rng.integers(0, 256, (8, 8, 3), dtype=np.uint8) for _ in range(2)]
+
+    def moved(k: int) -> np.ndarray:
+        return np.full(6, 0.004 * k)
+
+    frozen, still = views(), np.zeros(6)
+    check = FrozenViews()
+    assert all(check.update(frozen, still) is None for _ in range(10))  # a still scene
+    check = FrozenViews()
+    assert all(check.update(views(), moved(k)) is None for k in range(10))  # a moving arm
+    check = FrozenViews()
+    reasons = [check.update(frozen, moved(k)) for k in range(5)]
+    assert reasons[:3] == [None] * 3  # 3 unchanged frames, but the arm moved 0.008 < 0.01
+    assert reasons[3] is not None and reasons[3].startswith(FAULTS["cameras freeze"])
+    assert "joints up to 0.012" in reasons[3] and reasons[4] is not None
+    changed = [frozen[0], views()[1]]  # one view that changes is a working camera
+    check = FrozenViews()
+    assert all(check.update(changed if k % 2 else frozen, moved(k)) is None for k in range(8))

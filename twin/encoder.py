@@ -81,11 +81,17 @@ def native_bf16() -> bool:
     return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
 
 
+def amx_tiles() -> bool:
+    """Whether this CPU has AMX tiles: only there is the bf16 encoder faster than the int8 one."""
+    return bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+
+
 def default_encoder(device: torch.device) -> str:
-    """The encoder used where none is named: `dinov2_vits14_int8` on a CPU without native bf16
-    (1.3-1.4x faster there, mean per-patch cosine > 0.999 to fp32: docs/results/speed.md),
-    `dinov2_vits14` on CUDA and on a CPU with native bf16 (where it runs in bf16)."""
-    if device.type == "cpu" and not native_bf16():
+    """The encoder used where none is named: `dinov2_vits14_int8` on a CPU without AMX tiles
+    (1.3-1.6x faster than fp32 on an AVX2 CPU; 1.2-1.5x faster than bf16 on a Zen 4 CPU with
+    AVX512-BF16 and VNNI; mean per-patch cosine > 0.999 to fp32: docs/results/speed.md),
+    `dinov2_vits14` on CUDA and on a CPU with AMX (where it runs in bf16)."""
+    if device.type == "cpu" and not amx_tiles():
         return "dinov2_vits14_int8"
     return "dinov2_vits14"
 
@@ -126,7 +132,7 @@ _register(
 _register(
     EncoderSpec(
         "dinov2_vits14_int8",
-        # dinov2_vits14 with int8 Linear layers: 1.3x faster on a CPU without native bf16, mean
+        # dinov2_vits14 with int8 Linear layers: the faster on a CPU without AMX, mean
         # per-patch cosine > 0.999 to fp32 (benchmarks/encoder_speed.py, docs/results/speed.md)
         lambda: ENCODERS.get("dinov2_vits14").build(),
         "timm/vit_small_patch14_dinov2.lvd142m",

@@ -291,7 +291,7 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
         help="visual encoder of the policy and the monitor, a registered name: "
         "dinov2_vits14, dinov2_vits14_int8 (its Linear layers in int8, CPU only), "
         "dinov2_vits14_smooth (a smooth stand-in without pretrained weights), dinov2_tiny "
-        "(tests); unset: dinov2_vits14_int8 on a CPU without native bf16, else dinov2_vits14",
+        "(tests); unset: dinov2_vits14_int8 on a CPU without AMX, else dinov2_vits14",
     )
     parser.add_argument(
         "--encoder-weights",

@@ -15,9 +15,9 @@ later than in `twin run`, which knows the goal as it is sent.
 Clock `real`: the verdict acts when computed and its latency is measured (the watchdog alarms
 when it exceeds the budget). Clock `lockstep` (the served twin waits for `twin/step`, sent at
 the end of every tick): the verdict lands `latency` simulated seconds after the frame, as in
-`twin run`. A failing monitor, stale arm state or camera silence raises the watchdog's alarm;
-stale state sends `hold` at once (a real arm's own stop), the intervention resumes from the
-state when it comes back.
+`twin run`. A failing monitor, stale arm state, camera silence or frozen images
+(`FrozenViews`) raise the watchdog's alarm; stale state sends `hold` at once (a real arm's own
+stop), the intervention resumes from the state when it comes back.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from bridge.topics import STATE_PERIOD, STEP, SUPERVISOR
 from bridge.transport import Transport
 from intervene.controllers import Hold, Intervention, JointSample
 from intervene.interventions import MotionSettings
-from intervene.supervisor import WATCHDOG, Mode, Supervisor
+from intervene.supervisor import WATCHDOG, FrozenViews, Mode, Supervisor
 from lab.hardware.config import WatchConfig
 from lab.run.config import RunParts
 from lab.run.motion import MotionLog, settled
@@ -99,6 +99,7 @@ class WatchState:
     delivered: float | None = None
     ended: str | None = None
     pending: list[Pending] = field(default_factory=list)
+    frozen: FrozenViews = field(default_factory=FrozenViews)
     limits: dict[str, float] = field(default_factory=dict)
     progress: float | None = None
     latency: float | None = None
@@ -255,6 +256,9 @@ class Watcher:
         score: dict[str, float | None] = dict.fromkeys(self.shown)
         state.latency = None
         if self.supervisor.policy_in_control:
+            joints = self.arm.measured_js().position
+            if (frozen := state.frozen.update(list(observation.values()), joints)) is not None:
+                self._alarm(now, frozen)
             begin = time.perf_counter()
             tokens = self.parts.encoder.encode_views(list(observation.values()))
             encode = time.perf_counter() - begin

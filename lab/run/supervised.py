@@ -27,7 +27,7 @@ from intervene.arm import Arm
 from intervene.controllers import Intervention, JointLimits, JointSample
 from intervene.handoff import Operator, make_operator
 from intervene.interventions import MotionSettings
-from intervene.supervisor import WATCHDOG, Mode, Supervisor
+from intervene.supervisor import WATCHDOG, FrozenViews, Mode, Supervisor
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
@@ -42,6 +42,9 @@ from twin.constants import (
     JERK_LIMITS,
     JOINT_LOWER,
     JOINT_UPPER,
+    OBS_IMAGE_FIXED,
+    OBS_IMAGE_WRIST,
+    OBS_STATE,
     PHYSICS_HZ,
     SUBSTEPS,
     VELOCITY_LIMITS,
@@ -128,6 +131,7 @@ class SupervisedDriver(Driver):
         self.record = RunRecord()
         scenario.world.substep_hooks.append(lambda _step: self.record.log.record(self.psm))
         self.pending: list[Verdict] = []
+        self.frozen = FrozenViews()
         self.intervention: InterventionTick | None = None
         self.motion_ended: int | None = None
         self.operator: Operator | None = None
@@ -152,6 +156,7 @@ class SupervisedDriver(Driver):
                 self.record.delivery = start
             self.action = proposed if proposed is not None else self.action
             self.score = self._monitor_step(frame)
+            self._check_views(frame)
             at = self._deliver(frame.step, start)
             if supervisor.policy_in_control:
                 return self.action
@@ -168,6 +173,14 @@ class SupervisedDriver(Driver):
             self.ticked = True
             return self._takeover()
         return _hold  # PAUSED or RETRACTED
+
+    def _check_views(self, frame: Frame) -> None:
+        """The watchdog's frozen-camera check (`FrozenViews`): its alarm acts at once."""
+        observation = frame.observation
+        views = [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
+        reason = self.frozen.update(views, observation[OBS_STATE][:6])
+        if reason is not None:
+            self.pending.append(Verdict(frame.step, frame.step * SUBSTEPS, reason))
 
     def _takeover(self) -> InterventionTick:
         if self.intervention is None:
