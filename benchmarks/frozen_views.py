@@ -15,7 +15,6 @@ import argparse
 import statistics
 import time
 
-import numpy as np
 from machine import describe
 from tqdm import tqdm
 
@@ -31,18 +30,13 @@ class ViewsWatch(Hook):
     frames with unchanged views."""
 
     def reset(self, scenario: Scenario) -> None:
-        self.check, self.longest, self.run = FrozenViews(), 0, 0
+        self.check, self.longest = FrozenViews(), 0
         self.alarm: int | None = None
-        self.previous: list[np.ndarray] = []
 
     def before(self, scenario: Scenario, frame: Frame) -> None:
         views = [frame.observation[OBS_IMAGE_FIXED], frame.observation[OBS_IMAGE_WRIST]]
-        same = bool(self.previous) and all(
-            np.array_equal(a, b) for a, b in zip(views, self.previous, strict=True)
-        )
-        self.run = self.run + 1 if same else 0
-        self.longest, self.previous = max(self.longest, self.run), views
         reason = self.check.update(views, frame.observation[OBS_STATE][:6])
+        self.longest = max(self.longest, self.check.still)
         if reason is not None and self.alarm is None:
             self.alarm = frame.step
 

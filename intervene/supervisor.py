@@ -73,7 +73,8 @@ class FrozenViews:
     _views: list[np.ndarray] = field(default_factory=list)
     _since: np.ndarray | None = None
     """The joints when the views last changed."""
-    _still: int = 0
+    still: int = 0
+    """Frames in a row whose views were those of the frame before."""
 
     def update(self, views: list[np.ndarray], joints: np.ndarray) -> str | None:
         """This frame's images and the arm's measured joints `(6,)`: the watchdog's reason (it
@@ -83,14 +84,14 @@ class FrozenViews:
         )
         self._views = [np.array(v, copy=True) for v in views]
         if not same or self._since is None:
-            self._since, self._still = np.array(joints, dtype=float), 0
+            self._since, self.still = np.array(joints, dtype=float), 0
             return None
-        self._still += 1
+        self.still += 1
         moved = float(np.max(np.abs(np.asarray(joints, dtype=float) - self._since)))
-        if self._still < self.frames or moved <= self.motion:
+        if self.still < self.frames or moved <= self.motion:
             return None
         return (
-            f"{WATCHDOG}the camera images have not changed for {self._still} frames while the "
+            f"{WATCHDOG}the camera images have not changed for {self.still} frames while the "
             f"arm moved (joints up to {moved:.3f} rad or m)"
         )
 

@@ -281,14 +281,16 @@ def summary(metrics: dict) -> str:
             f"{stop['peak_tip_deceleration_m_s2']:.3g} m/s^2, limits "
             + ("kept" if stop["commanded_within_limits"] else "exceeded (commanded)")
         )
-    compute = metrics["monitor_compute_ms"]
+    compute, latency = metrics["monitor_compute_ms"], metrics["monitor_latency_s"]
+    if isinstance(latency, int | float):
+        latency = f"{latency * 1e3:.1f} ms"
     lines = [
         f"scenario        {metrics['scenario']} (seed {metrics['seed']})",
         f"encoder         {metrics['encoder']}"
         + ("" if metrics["encoder_pretrained"] else "  [no pretrained DINOv2 weights]"),
         f"failure onset   step {metrics['failure_onset_step']}",
         f"alarm           step {metrics['alarm_step']} ({metrics['alarm_reason'] or 'none'}), "
-        f"delivered at {metrics['alarm_delivered_s']} s (latency {metrics['monitor_latency_s']})",
+        f"delivered at {metrics['alarm_delivered_s']} s (latency {latency})",
         f"time to detect  {metrics['time_to_detection_s']} s"
         + ("  (false alarm: before the onset)" if metrics["false_alarm"] else ""),
         f"intervention    {metrics['intervention']} -> {metrics['final_mode']}{stopped}",
