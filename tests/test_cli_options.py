@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from lab.cli import hardware, main
-from lab.cli import options as types
+from lab.cli import values as types
 from lab.cli.parser import build_parser
 
 BLOCKER = "tests/test_cli_options.py/inside"

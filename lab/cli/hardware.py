@@ -19,6 +19,8 @@ from lab.cli.options import (
     add_encoder_options,
     add_policy_option,
     add_threshold_option,
+)
+from lab.cli.values import (
     latency,
     non_negative_float,
     non_negative_int,

@@ -1,16 +1,25 @@
-"""The `twin` command line's parser pieces: one-line errors, argument types, choices read from the
-registries when they are first needed (so that `twin --help` does not wait for torch and
-PyBullet), and the options several commands share."""
+"""The `twin` command line's parser pieces: one-line errors, choices read from the registries
+when they are first needed (so that `twin --help` does not wait for torch and PyBullet), the
+checks of options together, and the options several commands share (their argument types:
+`lab.cli.values`)."""
 
 from __future__ import annotations
 
 import argparse
-import math
-import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
+from lab.cli.values import (
+    cluster_option,
+    device_option,
+    existing_path,
+    miscoverage,
+    mode_list,
+    output_folder,
+    positive_int,
+    task_name,
+)
 from lab.defaults import ALPHA, DEMONSTRATIONS, THRESHOLD
 from monitor.normalise import THRESHOLD_KINDS
 
@@ -94,28 +103,6 @@ VIEW_CHOICES = ("wrist", "fixed", "both")
 SIZE_CHOICES = ("default", "tiny")
 
 
-def _integer(text: str, least: int, what: str) -> int:
-    """`text` as an integer of at least `least`, else a usage error naming `what` it must be."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = least - 1
-    if value < least:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
-    return value
-
-
-def miscoverage(text: str) -> float:
-    """A conformal miscoverage level, in (0, 1) (`alpha_allowed` checks it against N)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a miscoverage level in (0, 1), got {text!r}")
-    return value
-
-
 Check = Callable[[argparse.Namespace], "str | None"]
 """A check of a command's parsed options together, before any work: the usage error, or None."""
 
@@ -150,49 +137,6 @@ def demos_exist(args: argparse.Namespace) -> str | None:
     )
 
 
-def existing_path(text: str) -> Path:
-    """A file or folder that must exist (weights, a policy or monitor folder)."""
-    path = Path(text)
-    if not path.exists():
-        raise argparse.ArgumentTypeError(f"{text!r} does not exist")
-    return path
-
-
-def output_folder(text: str) -> Path:
-    """A folder to write into: refused when it, or the first of its parents that exists, is a
-    file or cannot be written to."""
-    path = Path(text)
-    if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} is a file, not a folder")
-    parent = path
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"cannot write under {text!r}: {parent} is a file")
-    if not os.access(parent, os.W_OK):
-        raise argparse.ArgumentTypeError(f"cannot write under {text!r}: {parent} is read-only")
-    return path
-
-
-def intervention_list(text: str) -> list[str]:
-    """Comma-separated registered interventions (`twin study online --intervene`): their names."""
-    names = [name.strip() for name in text.split(",") if name.strip()]
-    unknown = [name for name in names if name not in INTERVENTION_CHOICES]
-    if unknown or not names:
-        valid = ", ".join(INTERVENTION_CHOICES)
-        wrong = ", ".join(unknown) if unknown else repr(text)
-        raise argparse.ArgumentTypeError(f"unknown intervention(s) {wrong}; valid: {valid}")
-    return names
-
-
-def mode_list(text: str) -> list[str]:
-    """Comma-separated failure modes (`--modes`; checked against the task by `modes_of_task`)."""
-    names = [name.strip() for name in text.split(",") if name.strip()]
-    if not names:
-        raise argparse.ArgumentTypeError(f"expected comma-separated failure modes, got {text!r}")
-    return names
-
-
 def add_modes_option(parser: argparse.ArgumentParser) -> None:
     """`--modes`, checked against `--task` once parsed (`modes_of_task`, among the checks)."""
     parser.set_defaults(checks=[*(parser.get_default("checks") or []), modes_of_task])
@@ -219,68 +163,6 @@ def modes_of_task(args: argparse.Namespace) -> str | None:
         f"argument --modes: unknown failure mode(s) {', '.join(unknown)} of {args.task}; valid: "
         f"{', '.join(valid)}"
     )
-
-
-def ensemble_coefficient(text: str) -> float | str:
-    """ACT's temporal-ensembling coefficient (a finite number >= 0) or `none`."""
-    if text == "none":
-        return text
-    try:
-        return non_negative_float(text)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected a finite number >= 0 or 'none', got {text!r}"
-        ) from None
-
-
-def positive_int(text: str) -> int:
-    return _integer(text, 1, "a positive integer")
-
-
-def non_negative_int(text: str) -> int:
-    return _integer(text, 0, "a non-negative integer")
-
-
-def non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
-
-
-def latency(text: str) -> float | str:
-    """`zero`, `measured`, or seconds >= 0."""
-    if text in ("zero", "measured"):
-        return 0.0 if text == "zero" else text
-    try:
-        return non_negative_float(text)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected seconds >= 0, 'zero' or 'measured', got {text!r}"
-        ) from None
-
-
-def scenario_name(text: str) -> str:
-    """A scenario (`task/failure`, `task`, or a failure name of one task), resolved."""
-    from scenarios.scenario import resolve
-
-    try:
-        return str(resolve(text))
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-
-
-def task_name(text: str) -> str:
-    from scenarios.base import TASKS
-
-    try:
-        TASKS.get(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-    return text
 
 
 def add_encoder_options(parser: argparse.ArgumentParser) -> None:
@@ -311,16 +193,6 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def device_option(text: str) -> str:
-    """`--device`: the device it resolves to here (`cpu`, `cuda:0`), or one line on why not."""
-    from twin.device import resolve_device
-
-    try:
-        return str(resolve_device(text))
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-
-
 def add_policy_option(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument(
         "--policy",
@@ -346,16 +218,6 @@ def add_workers_option(parser: argparse.ArgumentParser, what: str) -> None:
         "$RAY_ADDRESS's) or `ray:ADDRESS` (e.g. ray:auto on a node of a running cluster); unset: "
         "local processes, or the cluster at $RAY_ADDRESS when it is set",
     )
-
-
-def cluster_option(text: str) -> str:
-    """`--cluster`: the Ray address it names (`""`: Ray's default), or one line on why not."""
-    from lab.cluster import parse_cluster
-
-    try:
-        return parse_cluster(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def add_training_options(parser: argparse.ArgumentParser, out_help: str) -> None:

@@ -24,6 +24,8 @@ from lab.cli.options import (
     add_training_options,
     add_workers_option,
     alpha_allowed,
+)
+from lab.cli.values import (
     ensemble_coefficient,
     existing_path,
     intervention_list,
@@ -35,12 +37,7 @@ from lab.cli.options import (
     scenario_name,
     task_name,
 )
-from lab.defaults import (
-    CALIBRATION_EPISODES,
-    EVAL_EPISODES,
-    PAPER_LATENCY,
-    RETRACT_DISTANCE,
-)
+from lab.defaults import CALIBRATION_EPISODES, EVAL_EPISODES, PAPER_LATENCY, RETRACT_DISTANCE
 from twin.constants import CONTROL_PERIOD
 
 
