@@ -77,8 +77,7 @@ def native_bf16() -> bool:
     """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX tiles). Only there are bf16
     weights faster than fp32; elsewhere torch emulates bf16 and it is slower
     (docs/results/speed.md)."""
-    checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
+    return amx_tiles() or bool(getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)())
 
 
 def amx_tiles() -> bool:

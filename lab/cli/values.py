@@ -6,9 +6,26 @@ torch and PyBullet)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
+from collections.abc import Iterator
 from pathlib import Path
+
+
+@contextlib.contextmanager
+def _refused() -> Iterator[None]:
+    """A `ValueError` raised inside (an unknown name, with the valid ones) becomes the option's
+    one-line usage error."""
+    try:
+        yield
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _names(text: str) -> list[str]:
+    """Comma-separated names, blanks dropped."""
+    return [name.strip() for name in text.split(",") if name.strip()]
 
 
 def _integer(text: str, least: int, what: str) -> int:
@@ -61,7 +78,7 @@ def intervention_list(text: str) -> list[str]:
     """Comma-separated registered interventions (`twin study online --intervene`): their names."""
     from intervene.interventions import INTERVENTIONS
 
-    names = [name.strip() for name in text.split(",") if name.strip()]
+    names = _names(text)
     unknown = [name for name in names if name not in INTERVENTIONS]
     if unknown or not names:
         valid = ", ".join(INTERVENTIONS)
@@ -72,7 +89,7 @@ def intervention_list(text: str) -> list[str]:
 
 def mode_list(text: str) -> list[str]:
     """Comma-separated failure modes (`--modes`; checked against the task by `modes_of_task`)."""
-    names = [name.strip() for name in text.split(",") if name.strip()]
+    names = _names(text)
     if not names:
         raise argparse.ArgumentTypeError(f"expected comma-separated failure modes, got {text!r}")
     return names
@@ -124,19 +141,15 @@ def scenario_name(text: str) -> str:
     """A scenario (`task/failure`, `task`, or a failure name of one task), resolved."""
     from scenarios.scenario import resolve
 
-    try:
+    with _refused():
         return str(resolve(text))
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def task_name(text: str) -> str:
     from scenarios.base import TASKS
 
-    try:
+    with _refused():
         TASKS.get(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
     return text
 
 
@@ -144,17 +157,13 @@ def device_option(text: str) -> str:
     """`--device`: the device it resolves to here (`cpu`, `cuda:0`), or one line on why not."""
     from twin.device import resolve_device
 
-    try:
+    with _refused():
         return str(resolve_device(text))
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def cluster_option(text: str) -> str:
     """`--cluster`: the Ray address it names (`""`: Ray's default), or one line on why not."""
     from lab.cluster import parse_cluster
 
-    try:
+    with _refused():
         return parse_cluster(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
