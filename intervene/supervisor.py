@@ -7,7 +7,8 @@ The interventions are registered in `intervene.interventions`. With `none` the m
 recorded and the policy keeps control (the state stays ALARM). Every transition is logged with its
 control step and reason. The watchdog turns a failing component (an exception, a NaN output, or a
 step slower than its latency budget) into an alarm, which under `none` engages
-`WATCHDOG_FALLBACK`: a component that failed or fell behind never keeps the arm.
+`WATCHDOG_FALLBACK`, also after the monitor's alarm: a component that failed or fell behind never
+keeps the arm.
 """
 
 from __future__ import annotations
@@ -119,16 +120,28 @@ class Supervisor:
         self.transitions.append(Transition(step, self.mode, target, reason))
         self.mode = target
 
+    def hears(self, reason: str) -> bool:
+        """Whether an alarm with `reason` acts now: any alarm while nominal, and a watchdog's
+        after the monitor's under `none` (the policy keeps control then, but a part that
+        failed or fell behind must not)."""
+        return self.mode is Mode.NOMINAL or (
+            self.mode is Mode.ALARM and reason.startswith(WATCHDOG)
+        )
+
     def report(self, step: int, alarm: bool, reason: str = "alarm") -> None:
         """The monitor's verdict for this step (or a watchdog fault, with its reason)."""
-        if self.mode is not Mode.NOMINAL or not alarm:
+        if not alarm or not self.hears(reason):
             return
-        self.alarm_step, self.alarm_reason = step, reason
-        self._go(step, Mode.ALARM, reason)
+        engaged = ""
+        if self.mode is Mode.NOMINAL:
+            self.alarm_step, self.alarm_reason = step, reason
+            self._go(step, Mode.ALARM, reason)
+        else:
+            engaged = f" after {reason}"
         if self.kind.motion is None and reason.startswith(WATCHDOG):
             self.kind = intervention_kind(WATCHDOG_FALLBACK)
         if self.kind.motion is not None:
-            self._go(step, Mode.INTERVENING, f"{self.kind.name} engaged")
+            self._go(step, Mode.INTERVENING, f"{self.kind.name} engaged{engaged}")
 
     def finished(self, step: int) -> None:
         """The intervention's motion is over: enter its final state."""

@@ -1,8 +1,9 @@
 """Faults in the loop: every fault the supervisor watches (the policy raises or returns NaN, the
 monitor raises or returns NaN, the monitor's verdict comes later than its budget, the cameras
 freeze while the arm moves) crossed with every intervention, `none` included (a watchdog alarm
-then engages the pause). Each run ends with the arm brought to rest by the intervention, the
-watchdog's reason in `metrics.json`, and no non-finite command at the arm.
+then engages the pause, also after the monitor's own alarm). Each run ends with the arm brought to
+rest by the intervention, the watchdog's reason in `metrics.json`, and no non-finite command at
+the arm.
 
 The faults are injected by wrapping the real expert driver, the real tiny monitor and the
 scenario's real observation (the code under test is the supervised loop around them). A covering
@@ -35,17 +36,17 @@ FAULT_STEP = 5
 
 
 class FaultyDriver(Driver):
-    """The expert, raising or proposing NaN from `FAULT_STEP` on."""
+    """The expert, raising or proposing NaN from control step `at` on."""
 
-    def __init__(self, inner: Driver, fault: str) -> None:
-        self.inner, self.fault = inner, fault
+    def __init__(self, inner: Driver, fault: str, at: int = FAULT_STEP) -> None:
+        self.inner, self.fault, self.at = inner, fault, at
 
     def reset(self, scenario: Scenario) -> None:
         self.inner.reset(scenario)
 
     def command(self, scenario: Scenario, frame: Frame):  # type: ignore[no-untyped-def]
         action = self.inner.command(scenario, frame)
-        if frame.step < FAULT_STEP:
+        if frame.step < self.at:
             return action
         if self.fault == "raises":
             raise RuntimeError("injected policy fault")
@@ -53,7 +54,8 @@ class FaultyDriver(Driver):
 
 
 class FaultyMonitor:
-    """The monitor, raising or scoring NaN from `FAULT_STEP` on (everything else its own)."""
+    """The monitor, raising or scoring NaN from `FAULT_STEP` on, or (`alarms`) scoring far above
+    every threshold from its first score on (everything else its own)."""
 
     def __init__(self, inner, fault: str) -> None:  # type: ignore[no-untyped-def]
         self.inner, self.fault, self.steps = inner, fault, 0
@@ -68,6 +70,12 @@ class FaultyMonitor:
     def update(self, latents, action) -> MonitorStep:  # type: ignore[no-untyped-def]
         result = self.inner.update(latents, action)
         self.steps += 1
+        if self.fault == "alarms":
+            result.scores = {
+                s: {v: None if x is None else x + 1e9 for v, x in by_view.items()}
+                for s, by_view in result.scores.items()
+            }
+            return result
         if self.steps <= FAULT_STEP:
             return result
         if self.fault == "raises":
@@ -175,6 +183,27 @@ def test_every_fault_under_every_intervention(
     monitored: Path, fault: str, intervention: str
 ) -> None:
     check_stopped(run_with(monitored, fault, intervention), fault, intervention)
+
+
+def test_under_none_a_policy_fault_after_the_monitors_alarm_pauses(monitored: Path) -> None:
+    config = RunConfig(
+        "needle_pickup/needle_drop", "none", seed=2, policy="expert", encoder="dinov2_tiny"
+    )
+    with contextlib.chdir(monitored):
+        parts = build_parts(config)
+        driver = FaultyDriver(parts.driver, "NaN", at=2 * FAULT_STEP)
+        monitor = FaultyMonitor(parts.monitor, "alarms")
+        metrics = run_episode(
+            config, replace(parts, driver=driver, monitor=monitor), monitored / "alarm_then_nan"
+        )
+    alarm = metrics["alarm_step"]
+    fault = 2 * FAULT_STEP
+    assert alarm < fault and not metrics["alarm_reason"].startswith(WATCHDOG)
+    transitions = [(t["step"], t["from"], t["to"]) for t in metrics["transitions"]]
+    assert transitions[:2] == [(alarm, "nominal", "alarm"), (fault, "alarm", "intervening")]
+    assert FAULTS["policy returns NaN"] in metrics["transitions"][1]["reason"]
+    assert metrics["final_mode"] == "paused" and metrics["stop"]["rest_s"] is not None
+    assert metrics["stop"]["commanded_within_limits"]
 
 
 def test_frozen_views_alarm_only_while_the_arm_moves() -> None:

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from intervene.controllers import JointLimits, JointSample, Pause, Retract
 from intervene.handoff import OPERATORS, make_operator, register_operator
-from intervene.supervisor import Mode, Supervisor
+from intervene.supervisor import WATCHDOG_FALLBACK, Mode, Supervisor
 from twin.constants import (
     ACCELERATION_LIMITS,
     JERK_LIMITS,
@@ -156,6 +156,19 @@ def test_no_alarm_keeps_the_policy_in_control_and_none_only_records() -> None:
     recording.report(6, True)
     assert recording.mode is Mode.ALARM and recording.policy_in_control
     assert len(recording.transitions) == 1 and recording.alarm_step == 5
+
+
+def test_under_none_a_watchdog_fault_after_the_alarm_engages_the_pause() -> None:
+    supervisor = Supervisor("none")
+    supervisor.report(3, True, "wm-nc wrist score 9 > 2")
+    assert not supervisor.hears("wm-nc wrist score 9 > 2") and supervisor.hears("watchdog: x")
+    assert supervisor.watch(6, "policy", lambda: np.full(7, math.nan)) is None
+    assert supervisor.mode is Mode.INTERVENING and supervisor.kind.name == WATCHDOG_FALLBACK
+    assert (supervisor.alarm_step, supervisor.alarm_reason) == (3, "wm-nc wrist score 9 > 2")
+    assert [(t.step, t.target, t.reason) for t in supervisor.transitions[1:]] == [
+        (6, Mode.INTERVENING, "pause engaged after watchdog: policy returned a non-finite value")
+    ]
+    assert not supervisor.hears("watchdog: x")
 
 
 @pytest.mark.parametrize(

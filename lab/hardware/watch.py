@@ -215,20 +215,22 @@ class Watcher:
         self._frame(now, action)
         if self.supervisor.policy_in_control and now - state.last_image > IMAGE_TIMEOUT:
             self._alarm(now, f"{WATCHDOG}no camera images for {IMAGE_TIMEOUT * 1e3:.0f} ms")
+        state.pending = [p for p in state.pending if self.supervisor.hears(p.reason)]
         due = [p for p in state.pending if p.due <= now + 1e-9]
-        if due and self.supervisor.mode is Mode.NOMINAL:
+        if due:
             first = min(due, key=lambda p: p.due)
             self._alarm(now, first.reason, first.step)
         self._control(now, setpoint)
         self._end(now)
 
     def _alarm(self, now: float, reason: str, step: int | None = None) -> None:
-        if self.supervisor.mode is not Mode.NOMINAL:
+        supervisor = self.supervisor
+        if not supervisor.hears(reason):
             return
         self.state.pending.clear()
-        self.supervisor.report(self.state.frames if step is None else step, True, reason)
-        self.state.delivered = now
-        self.record.delivery = len(self.record.log) - 1
+        supervisor.report(self.state.frames if step is None else step, True, reason)
+        self.state.delivered = now if self.state.delivered is None else self.state.delivered
+        self.record.heard(len(self.record.log) - 1, supervisor.mode)
 
     def _fault(self, now: float, reason: str) -> None:
         """The arm's state is stale: alarm and `hold` at once (a motion engaged later starts
@@ -382,8 +384,9 @@ class Watcher:
             if self.silent(SILENT):
                 self.state.ended = "the arm went silent"
             elif self.config.clock == "real" and self.start is not None and self.silent(timeout):
-                if self.supervisor.mode is Mode.NOMINAL:
-                    self._fault(self.now, f"{WATCHDOG}no measured_js for {timeout * 1e3:.0f} ms")
+                reason = f"{WATCHDOG}no measured_js for {timeout * 1e3:.0f} ms"
+                if self.supervisor.hears(reason):
+                    self._fault(self.now, reason)
 
 
 def _view(image: Image) -> np.ndarray:

@@ -91,15 +91,16 @@ def metrics_of(
 
 
 def stop_of(kind: InterventionKind, record: RunRecord, note: str | None = None) -> dict | None:
-    """The stop's metrics (`lab.run.motion.stop_metrics`) from the alarm's delivery, up to the
-    operator's take-over for a hand-off, and whether the motion kept the jerk limit (with `note`
-    where it did not); None without a delivered alarm or a motion (`twin run`, `twin watch`)."""
+    """The stop's metrics (`lab.run.motion.stop_metrics`) from the intervention's take-over (the
+    alarm's delivery, or a later watchdog fault's under `none`), up to the operator's take-over
+    for a hand-off, and whether the motion kept the jerk limit (with `note` where it did not);
+    None without an engaged motion (`twin run`, `twin watch`)."""
     from lab.run.supervised import PSM_LIMITS
 
-    if record.delivery is None or kind.motion is None:
+    if record.takeover is None or kind.motion is None:
         return None
     end = record.settled if kind.hand_off else None
-    stop = stop_metrics(record.log, record.delivery, PSM_LIMITS, end)
+    stop = stop_metrics(record.log, record.takeover, PSM_LIMITS, end)
     stop["jerk_limited"] = kind.jerk_limited
     if not kind.jerk_limited and note is not None:
         stop["note"] = note

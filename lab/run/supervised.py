@@ -101,16 +101,25 @@ class Verdict:
 class RunRecord:
     """What a run keeps: `rows` (step, mode, scores, latency) for `scores.csv`, the annotated
     `frames` for the video, every physics step's motion (`log`), the physics step at which the
-    alarm was delivered, and the monitor's compute times (s)."""
+    alarm was delivered and the one the intervention took the arm at, and the monitor's compute
+    times (s)."""
 
     rows: list[dict] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
     log: MotionLog = field(default_factory=MotionLog)
     delivery: int | None = None
+    takeover: int | None = None
+    """The alarm's delivery, or later: a watchdog's fault after the monitor's alarm under `none`."""
     settled: int | None = None
     """The physics step the intervention's final state was entered (its motion over, the arm at
     rest or waited for)."""
     compute: list[float] = field(default_factory=list)
+
+    def heard(self, at: int, mode: Mode) -> None:
+        """The supervisor heard an alarm at log sample `at` and is now in `mode`."""
+        self.delivery = at if self.delivery is None else self.delivery
+        if mode is Mode.INTERVENING and self.takeover is None:
+            self.takeover = at
 
 
 class SupervisedDriver(Driver):
@@ -153,7 +162,7 @@ class SupervisedDriver(Driver):
             act = partial(self.parts.driver.command, scenario, frame)
             proposed = supervisor.watch(frame.step, "policy", act)
             if proposed is None:  # the policy failed: the watchdog's alarm acts at once
-                self.record.delivery = start
+                self.record.heard(start, supervisor.mode)
             self.action = proposed if proposed is not None else self.action
             self.score = self._monitor_step(frame)
             self._check_views(frame)
@@ -205,14 +214,17 @@ class SupervisedDriver(Driver):
         """Deliver the first pending verdict that lands in this period (physics steps `start` to
         `start + SUBSTEPS`): the supervisor hears the alarm; returns the physics step of the
         period it landed at, or None."""
+        supervisor = self.supervisor
+        self.pending = [v for v in self.pending if supervisor.hears(v.reason)]
         due = [v for v in self.pending if v.delivery < start + SUBSTEPS]
-        if not due or self.supervisor.mode is not Mode.NOMINAL:
+        if not due:
             return None
         verdict = min(due, key=lambda v: v.delivery)
         self.pending.clear()
-        self.supervisor.report(verdict.step, True, verdict.reason)
-        self.record.delivery = max(verdict.delivery, start)
-        return self.record.delivery - start
+        supervisor.report(verdict.step, True, verdict.reason)
+        at = max(verdict.delivery, start)
+        self.record.heard(at, supervisor.mode)
+        return at - start
 
     def after(self, scenario: Scenario, frame: Frame) -> None:
         if self.ticked:
