@@ -99,12 +99,7 @@ def ensemble_coefficient(text: str) -> float | str:
     """ACT's temporal-ensembling coefficient (a finite number >= 0) or `none`."""
     if text == "none":
         return text
-    try:
-        return non_negative_float(text)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected a finite number >= 0 or 'none', got {text!r}"
-        ) from None
+    return _non_negative_or(text, "a finite number >= 0 or 'none'")
 
 
 def positive_int(text: str) -> int:
@@ -129,12 +124,15 @@ def latency(text: str) -> float | str:
     """`zero`, `measured`, or seconds >= 0."""
     if text in ("zero", "measured"):
         return 0.0 if text == "zero" else text
+    return _non_negative_or(text, "seconds >= 0, 'zero' or 'measured'")
+
+
+def _non_negative_or(text: str, expected: str) -> float:
+    """`non_negative_float` for a value that may also be a word: its usage error says `expected`."""
     try:
         return non_negative_float(text)
     except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected seconds >= 0, 'zero' or 'measured', got {text!r}"
-        ) from None
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
 
 
 def scenario_name(text: str) -> str:
