@@ -11,11 +11,14 @@ they announce: on the 2026-12-16 VM a policy training step took 2.3x as long (fp
 the feature cache 4.8x."""
 
 SLOWER_ENCODING_WITHOUT_AMX = 2.1
-"""How much longer the encoder's stages take on a CPU with native bf16 but no AMX tiles
+"""How much longer the bf16 encoder's stages take on a CPU with native bf16 but no AMX tiles
 (AVX512-BF16 alone) than announced: a batch of the feature cache took 2.57 s on the Zen 4 VM of
-2026-12-19 in bf16, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced.
-The int8 encoder, the default there since, took 0.95-1.5x less than bf16 per cache batch in
-`benchmarks/encoder_speed.py`: the announcement may run long."""
+2026-12-19, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced."""
+SLOWER_INT8_ENCODING = {True: 1.4, False: 1.8}
+"""How much longer the int8 encoder's stages take than announced, on a CPU without AMX with
+(True) and without (False) native bf16: a batch of the feature cache took 1.68 s on the Zen 4 VM
+of 2026-12-20 (the needle's build), 2.2 s on the AVX2 VM of 2026-12-17
+(`benchmarks/encoder_speed.py`), against the announced 1.2 s."""
 
 SECONDS_PER_FRAME = 0.075
 """Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
@@ -31,13 +34,21 @@ CALIBRATION_MINUTES = (30, 40)
 reference set)."""
 
 
-def rough_minutes(low: float, high: float | None = None, encoding: bool = False) -> str:
+def rough_minutes(
+    low: float, high: float | None = None, encoding: bool = False, int8: bool = False
+) -> str:
     """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
     bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it, and for an `encoding`
-    stage by `SLOWER_ENCODING_WITHOUT_AMX` on a CPU with native bf16 but no AMX tiles."""
+    stage by `SLOWER_ENCODING_WITHOUT_AMX` on a CPU with native bf16 but no AMX tiles, or by
+    `SLOWER_INT8_ENCODING` where the encoder is the `int8` one (the default without AMX)."""
     high = low if high is None else high
     where = "on 2 cores"
-    if not native_bf16():
+    if encoding and int8 and not amx_tiles():
+        bf16 = native_bf16()
+        factor = SLOWER_INT8_ENCODING[bf16]
+        low, high = factor * low, factor * high
+        where = f"{where} without AMX" if bf16 else f"{where} without native bf16"
+    elif not native_bf16():
         slow, slower = SLOWER_WITHOUT_NATIVE_BF16
         low, high, where = slow * low, slower * high, f"{where} without native bf16"
     elif encoding and not amx_tiles():
