@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from twin.encoder import amx_tiles, native_bf16
 
-SLOWER_WITHOUT_NATIVE_BF16 = (2, 5)
+SLOWER_WITHOUT_NATIVE_BF16 = (2.0, 5.0)
 """How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
 they announce: on the 2026-12-16 VM a policy training step took 2.3x as long (fp32), a batch of
 the feature cache 4.8x."""
@@ -14,11 +14,10 @@ SLOWER_ENCODING_WITHOUT_AMX = 2.1
 """How much longer the bf16 encoder's stages take on a CPU with native bf16 but no AMX tiles
 (AVX512-BF16 alone) than announced: a batch of the feature cache took 2.57 s on the Zen 4 VM of
 2026-12-19, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced."""
-SLOWER_INT8_ENCODING = {True: 1.4, False: 1.8}
-"""How much longer the int8 encoder's stages take than announced, on a CPU without AMX with
-(True) and without (False) native bf16: a batch of the feature cache took 1.68 s on the Zen 4 VM
-of 2026-12-20 (the needle's build), 2.2 s on the AVX2 VM of 2026-12-17
-(`benchmarks/encoder_speed.py`), against the announced 1.2 s."""
+SLOWER_INT8_ENCODING_WITHOUT_AMX = (1.7, 1.8)
+"""The same for the int8 encoder (the default there): the needle's feature cache took 25.2 min
+for 12000 frames, the ring's 40.2 min for 18000 on the Zen 4 VM of 2026-12-20, 1.68x and 1.79x
+the announced 0.075 s per frame. On a CPU without native bf16 the general widening applies."""
 
 SECONDS_PER_FRAME = 0.075
 """Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
@@ -39,21 +38,18 @@ def rough_minutes(
 ) -> str:
     """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
     bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it, and for an `encoding`
-    stage by `SLOWER_ENCODING_WITHOUT_AMX` on a CPU with native bf16 but no AMX tiles, or by
-    `SLOWER_INT8_ENCODING` where the encoder is the `int8` one (the default without AMX)."""
+    stage by `SLOWER_ENCODING_WITHOUT_AMX` (`SLOWER_INT8_ENCODING_WITHOUT_AMX` for the `int8`
+    encoder) on a CPU with native bf16 but no AMX tiles."""
     high = low if high is None else high
     where = "on 2 cores"
-    if encoding and int8 and not amx_tiles():
-        bf16 = native_bf16()
-        factor = SLOWER_INT8_ENCODING[bf16]
-        low, high = factor * low, factor * high
-        where = f"{where} without AMX" if bf16 else f"{where} without native bf16"
-    elif not native_bf16():
+    if not native_bf16():
         slow, slower = SLOWER_WITHOUT_NATIVE_BF16
         low, high, where = slow * low, slower * high, f"{where} without native bf16"
     elif encoding and not amx_tiles():
-        factor = SLOWER_ENCODING_WITHOUT_AMX
-        low, high, where = factor * low, factor * high, f"{where} without AMX"
+        slow, slower = (
+            SLOWER_INT8_ENCODING_WITHOUT_AMX if int8 else (SLOWER_ENCODING_WITHOUT_AMX,) * 2
+        )
+        low, high, where = slow * low, slower * high, f"{where} without AMX"
     if round(high) < 1:
         return f"under a minute {where}"
     span = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"

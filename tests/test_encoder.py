@@ -62,14 +62,16 @@ def test_announced_durations_widen_on_a_cpu_without_native_bf16_or_amx(
     assert rough_minutes(20, encoding=True, int8=True) == "about 20 minutes on 2 cores"
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # AVX512-BF16 alone
     assert rough_minutes(20, encoding=True) == "about 42 minutes on 2 cores without AMX"
-    assert rough_minutes(20, encoding=True, int8=True) == "about 28 minutes on 2 cores without AMX"
+    assert (
+        rough_minutes(20, encoding=True, int8=True) == "about 34-36 minutes on 2 cores without AMX"
+    )
     assert rough_minutes(30) == "about 30 minutes on 2 cores"  # training: as fast as announced
     pretend_native_bf16(monkeypatch, False)  # as measured: 2.3x (training) to 4.8x (cache)
     assert rough_minutes(30) == "about 60-150 minutes on 2 cores without native bf16"
     assert rough_minutes(15, 20) == "about 30-100 minutes on 2 cores without native bf16"
     assert rough_minutes(0.01) == "under a minute on 2 cores without native bf16"
-    int8 = rough_minutes(20, encoding=True, int8=True)  # 2.2 s per batch against fp32's 3.5
-    assert int8 == "about 36 minutes on 2 cores without native bf16"
+    int8 = rough_minutes(20, encoding=True, int8=True)
+    assert int8 == "about 40-100 minutes on 2 cores without native bf16"
 
 
 def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:
