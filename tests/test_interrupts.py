@@ -189,7 +189,7 @@ def test_a_killed_encoding_goes_on_from_its_last_saved_batch(
             super().__init__()
             self.after = after
             self.identity, self.grid = tiny_encoder.identity, tiny_encoder.grid
-            self.dim = tiny_encoder.dim
+            self.dim, self.int8 = tiny_encoder.dim, tiny_encoder.int8
 
         def forward(self, views: torch.Tensor) -> torch.Tensor:
             calls.append(len(views))
