@@ -22,8 +22,11 @@ ALPHA = 0.05
 REFERENCE_EPISODES = 19
 """Reference successes per calibration: disjoint from the calibration's, they fit how scores are
 normalised (`monitor.normalise`: the progress scale, the joint score of both views)."""
-THRESHOLD = "episode"
-"""The default threshold kind (`monitor.normalise.THRESHOLD_KINDS`): docs/results/monitor.md."""
+THRESHOLD = "progress"
+"""The default threshold kind (`monitor.normalise.THRESHOLD_KINDS`): the one with the higher WM-NC
+wrist FDR at FAR <= alpha on held-out rollouts of both simulated tasks (ring over post 100.0%
+against the episode threshold's 90.0%, needle pickup level at 43.3%, both with the expert driving;
+docs/results/monitor.md)."""
 
 EVAL_SEEDS = 100_000
 """Evaluation seeds start here, far from the demonstration seeds (which start at 0)."""

@@ -50,7 +50,7 @@ def run_needle_drop(workdir: Path, out: Path, intervention: str, view: str, *ext
 def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> None:
     out = workdir / f"run_{intervention}"
     view = "wrist"  # both views' joint score: test_a_run_replays_the_stored_study_rollout
-    metrics = run_needle_drop(workdir, out, intervention, view)
+    metrics = run_needle_drop(workdir, out, intervention, view, "--threshold", "episode")
     for name in ("config.json", "metrics.json", "scores.csv", "scores.png", "episode.mp4"):
         assert (out / name).stat().st_size > 0, name
     for name in ("config.json", "metrics.json", "scores.csv"):  # as recorded (tests/golden)
@@ -103,11 +103,11 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
 
 
 def test_a_progress_threshold_follows_the_steps_progress(workdir: Path) -> None:
-    """Under `--threshold progress` each step's threshold is the calibrated one times the nominal
-    scale at the step's estimated progress (`monitor.normalise`), drawn as such, and the alarm
-    is the first score above its step's threshold."""
+    """Under the progress threshold (the default) each step's threshold is the calibrated one
+    times the nominal scale at the step's estimated progress (`monitor.normalise`), drawn as such,
+    and the alarm is the first score above its step's threshold."""
     out = workdir / "progress"
-    metrics = run_needle_drop(workdir, out, "pause", "wrist", "--threshold", "progress")
+    metrics = run_needle_drop(workdir, out, "pause", "wrist")
     config = json.loads((out / "config.json").read_text())
     assert config["threshold"] == "progress"
     (calibrated,) = (workdir / "artifacts" / "monitor" / "needle_pickup").rglob("thresholds_*")

@@ -23,6 +23,7 @@ COMMON = ["--task", "ring_over_post", "--policy", "expert", "--encoder", "dinov2
 def watch(cwd: Path, out: Path, intervention: str, *extra: str) -> dict:
     """`twin watch` on the seed-0 ring drop served in this process (loopback, lockstep)."""
     link = ["--transport", "loopback", "--serve", "ring_drop", "--clock", "lockstep"]
+    link += ["--threshold", "episode"]  # the one `ring_watch` sets
     result = run_twin(
         "watch",
         *COMMON,

@@ -285,5 +285,6 @@ def add_threshold_option(parser: argparse.ArgumentParser) -> None:
         choices=THRESHOLD_KINDS,
         default=THRESHOLD,
         help="episode: one threshold per view on the score (the paper's); progress: on the "
-        "score divided by its nominal scale at the step's estimated progress in the task",
+        "score divided by its nominal scale at the step's estimated progress in the task "
+        "(default: %(default)s)",
     )
