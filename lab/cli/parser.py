@@ -73,8 +73,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     run.add_argument(
         "--intervene",
         choices=INTERVENTION_CHOICES,
+        metavar="NAME",
         default="pause",
-        help="what happens on the alarm",
+        help="what happens on the alarm: %(choices)s",
     )
     run.add_argument("--seed", type=non_negative_int, default=0, help="the episode's seed")
     add_policy_option(run, "the episode")
@@ -87,13 +88,18 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     add_threshold_option(run)
     run.add_argument(
-        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
+        "--scorer",
+        choices=SCORER_CHOICES,
+        metavar="NAME",
+        default="wm-nc",
+        help="the failure score that alarms: %(choices)s",
     )
     run.add_argument(
         "--operator",
         choices=OPERATOR_CHOICES,
+        metavar="NAME",
         default="scripted_expert",
-        help="who takes over after --intervene handoff",
+        help="who takes over after --intervene handoff: %(choices)s",
     )
     run.add_argument(
         "--retract-distance",

@@ -4,12 +4,15 @@ record."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from bridge.arm import TIMEOUT
 from bridge.topics import CAMERA_TOPICS
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE, THRESHOLD
-from lab.run.config import RunConfig
 from twin.constants import CONTROL_PERIOD
+
+if TYPE_CHECKING:
+    from lab.run.config import RunConfig
 
 CLOCKS = ("real", "lockstep")
 """`real`: paced by the wall clock; `lockstep`: the served twin waits for the watch's
@@ -77,6 +80,8 @@ class WatchConfig:
 
     def run_config(self) -> RunConfig:
         """The `twin run` configuration whose parts (encoder, monitor, thresholds) it loads."""
+        from lab.run.config import RunConfig  # torch: not for `twin --help` (`lab.cli`)
+
         return RunConfig(
             scenario=self.task,
             intervene=self.intervene,
