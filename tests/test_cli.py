@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -16,6 +18,17 @@ def test_help_and_version() -> None:
     assert help_.returncode == 0 and "sim" in help_.stdout
     version = run_twin("--version")
     assert version.returncode == 0 and version.stdout.strip() == f"dvrk-twin {twin.__version__}"
+
+
+def test_the_parser_is_built_without_the_heavy_packages() -> None:
+    """`twin --help`, `--version` and a top-level usage error need no torch, simulator or lerobot:
+    a registry's names are read when an option's help or check asks (`RegistryChoices`)."""
+    code = (
+        "import sys; from lab.cli.parser import build_parser; build_parser(); "
+        "print(sorted(m for m in ('torch', 'pybullet', 'lerobot', 'timm') if m in sys.modules))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0 and result.stdout.strip() == "[]", result.stdout + result.stderr
 
 
 def test_sim_writes_a_video_of_both_views_and_the_first_frame(tmp_path: Path) -> None:
