@@ -114,9 +114,8 @@ def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # 
     watch.add_argument(
         "--intervene",
         choices=INTERVENTION_CHOICES,
-        metavar="NAME",
         default="pause",
-        help="what the arm does on the alarm: %(choices)s",
+        help="what the arm does on the alarm",
     )
     watch.add_argument(
         "--view",
@@ -125,11 +124,7 @@ def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # 
         help="the view whose score raises the alarm (both: the joint score)",
     )
     watch.add_argument(
-        "--scorer",
-        choices=SCORER_CHOICES,
-        metavar="NAME",
-        default="wm-nc",
-        help="the failure score that alarms: %(choices)s",
+        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
     )
     add_threshold_option(watch)
     for view in ("fixed", "wrist"):

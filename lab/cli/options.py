@@ -44,6 +44,15 @@ class Parser(argparse.ArgumentParser):
         kwargs.setdefault("formatter_class", Formatter)
         super().__init__(*args, **kwargs)
 
+    def add_argument(self, *args, **kwargs) -> argparse.Action:  # type: ignore[no-untyped-def]
+        """As argparse's, but a registry's names (`RegistryChoices`) are read only when the help
+        or a check asks: argparse would format them here, loading the registry's packages (torch,
+        the simulator) for `twin --help`. Its names go into the help instead of the usage line."""
+        if isinstance(kwargs.get("choices"), RegistryChoices) and "metavar" not in kwargs:
+            kwargs["metavar"] = "NAME"
+            kwargs["help"] = f"{kwargs.get('help', '')}: %(choices)s"
+        return super().add_argument(*args, **kwargs)
+
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
@@ -285,6 +294,5 @@ def add_threshold_option(parser: argparse.ArgumentParser) -> None:
         choices=THRESHOLD_KINDS,
         default=THRESHOLD,
         help="episode: one threshold per view on the score (the paper's); progress: on the "
-        "score divided by its nominal scale at the step's estimated progress in the task "
-        "(default: %(default)s)",
+        "score divided by its nominal scale at the step's estimated progress in the task",
     )

@@ -73,9 +73,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     run.add_argument(
         "--intervene",
         choices=INTERVENTION_CHOICES,
-        metavar="NAME",
         default="pause",
-        help="what happens on the alarm: %(choices)s",
+        help="what happens on the alarm",
     )
     run.add_argument("--seed", type=non_negative_int, default=0, help="the episode's seed")
     add_policy_option(run, "the episode")
@@ -88,18 +87,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     add_threshold_option(run)
     run.add_argument(
-        "--scorer",
-        choices=SCORER_CHOICES,
-        metavar="NAME",
-        default="wm-nc",
-        help="the failure score that alarms: %(choices)s",
+        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
     )
     run.add_argument(
         "--operator",
         choices=OPERATOR_CHOICES,
-        metavar="NAME",
         default="scripted_expert",
-        help="who takes over after --intervene handoff: %(choices)s",
+        help="who takes over after --intervene handoff",
     )
     run.add_argument(
         "--retract-distance",
