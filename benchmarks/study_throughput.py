@@ -3,14 +3,16 @@
 scorers run on the whole rollout in batches once it is over (`lab.studies.rollouts.study_rollout`).
 
     .venv/bin/python benchmarks/study_throughput.py [--task ring_over_post] [--rollouts 6]
-        [--policy act|expert] [--monitor DIR]
+        [--policy act|expert] [--monitor DIR] [--before-encoder dinov2_vits14]
 
 Both ways run the same nominal seeds one after the other in this process on one torch thread, as
 a study's workers do, so the ratio is measured in one run. The task's monitor is used when it is
 built (or `--monitor DIR`); otherwise the monitor's models have the default size and fresh weights,
 and with `--policy act` the policy too (speed does not depend on the weights). Prints the CPU, the
 encoder, seconds per rollout and per step (medians), rollouts per hour, the ratio, and how far the
-batched scores are from the stepped ones.
+batched scores are from the stepped ones. With `--before-encoder` the stepped rollouts encode with
+that encoder, so that one run compares the study rollout before issue 33 (fp32 encoder, every
+scorer at every step) with today's (the machine's default encoder, batched scoring).
 """
 
 from __future__ import annotations
@@ -21,21 +23,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from fresh import fresh_models, fresh_policy
 from machine import add_device_option, describe
-from policy_latency import fresh_policy
 
 from lab.episode import Driver, ExpertDriver, Frame, Hook, PolicyDriver, rollout
 from lab.paths import monitor_dir
-from lab.pool import torch_threads
 from lab.studies.rollouts import rollout_scores, study_rollout
-from lab.train.monitor import train_monitor_models
 from monitor.artifacts import load_models
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig
-from monitor.train import MonitorData, MonitorTrainConfig
-from monitor.world_model import WorldModelConfig
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES
+from twin.device import torch_threads
 from twin.encoder import Encoder
 
 
@@ -67,26 +66,17 @@ class SteppedScoring(Hook):
                 self.scores[s][v].append(np.nan if value is None else value)
 
 
-def fresh_models(encoder: Encoder) -> MonitorModels:
-    """The monitor's four models at their default sizes with fresh weights (no training step),
-    on the encoder's device."""
-    rng = np.random.default_rng(0)
-    features = {
-        v: rng.standard_normal((32, *encoder.grid, encoder.dim)).astype(np.float32)
-        for v in CAMERA_NAMES
-    }
-    data = MonitorData(features, np.zeros((32, 7), np.float32), np.zeros(32, np.int64))
-    untrained = MonitorTrainConfig(vae_steps=0, world_model_steps=0, logpzo_steps=0, rnd_steps=0)
-    models, _ = train_monitor_models(data, encoder, WorldModelConfig(), untrained)
-    return models
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--rollouts", type=int, default=6)
     parser.add_argument("--policy", choices=("act", "expert"), default="act")
     parser.add_argument("--monitor", type=Path, help="a trained monitor (default: the task's)")
+    parser.add_argument(
+        "--before-encoder",
+        help="the stepped rollouts' encoder, e.g. dinov2_vits14 (today's before issue 33; "
+        "default: the batched rollouts'; fresh models only)",
+    )
     add_device_option(parser)
     args = parser.parse_args()
     encoder = Encoder.quiet(device=args.device)
@@ -95,15 +85,21 @@ def main() -> None:
     models = (
         load_models(folder, encoder.identity, encoder.device) if trained else fresh_models(encoder)
     )
+    before = (
+        Encoder.quiet(args.before_encoder, device=args.device) if args.before_encoder else encoder
+    )
+    if trained and before.identity != encoder.identity:
+        parser.error("--before-encoder times fresh models only: the trained monitor is another's")
     driver: Driver = PolicyDriver(fresh_policy(encoder)) if args.policy == "act" else ExpertDriver()
     scenario = Scenario(f"{args.task}/nominal")
-    stepped, batched, steps, gaps = [], [], [], []
+    stepped, batched, steps, steps_before, gaps = [], [], [], [], []
     scoring: dict[str, list[float]] = {"stepped": [], "batched": []}
     for seed in range(args.rollouts):
         hook = SteppedScoring(models)
         start = time.perf_counter()
-        rollout(scenario, seed, driver, encoder=encoder, hooks=[hook])
+        rollout(scenario, seed, driver, encoder=before, hooks=[hook])
         stepped.append(time.perf_counter() - start)
+        steps_before.append(len(hook.scores["wm-nc"]["wrist"]))
         start = time.perf_counter()
         result = study_rollout(scenario, seed, driver, encoder, models)
         batched.append(time.perf_counter() - start)
@@ -113,6 +109,8 @@ def main() -> None:
         with torch_threads(1):
             rollout_scores(models, result.latents, result.actions)
         scoring["batched"].append(time.perf_counter() - start)
+        if before is not encoder:  # other features: other scores
+            continue
         for s in SCORERS:
             for v in CAMERA_NAMES:
                 old, new = np.array(hook.scores[s][v]), result.scores[s][v]
@@ -124,21 +122,24 @@ def main() -> None:
     weights = f"monitor {folder}" if trained else "monitor of the default size, fresh weights"
     policy = "the scripted expert" if args.policy == "expert" else "a fresh default-size policy"
     print(f"encoder {encoder.identity}; {weights}; {policy} drives {args.task}/nominal")
+    if before is not encoder:
+        print(f"the stepped rollouts' encoder: {before.identity}")
     print(f"{args.rollouts} rollouts of {int(np.median(steps))} steps (median), one torch thread")
     print(
         "\n| scoring | s per rollout | s per step | rollouts per hour | of which scoring, s per "
         "step |\n|---|---|---|---|---|"
     )
-    for name, times, key in (
-        ("every scorer at every step", stepped, "stepped"),
-        ("batched after", batched, "batched"),
+    for name, times, key, lengths in (
+        ("every scorer at every step", stepped, "stepped", steps_before),
+        ("batched after", batched, "batched", steps),
     ):
-        per_step = np.median(np.array(times) / np.array(steps))
-        median, score = float(np.median(times)), np.median(np.array(scoring[key]) / steps)
+        per_step = np.median(np.array(times) / np.array(lengths))
+        median, score = float(np.median(times)), np.median(np.array(scoring[key]) / lengths)
         print(f"| {name} | {median:.2f} | {per_step:.3f} | {3600 / median:.0f} | {score:.3f} |")
     ratio = float(np.median(np.array(stepped) / np.array(batched)))
     print(f"\nspeed-up (median of per-seed ratios): {ratio:.2f}x")
-    print(f"largest relative score difference, batched against stepped: {max(gaps):.2e}")
+    if gaps:
+        print(f"largest relative score difference, batched against stepped: {max(gaps):.2e}")
 
 
 if __name__ == "__main__":

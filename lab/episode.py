@@ -20,9 +20,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lab.pool import torch_threads
 from scenarios import Scenario
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.device import torch_threads
 
 if TYPE_CHECKING:
     import torch

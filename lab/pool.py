@@ -10,11 +10,10 @@ models): `worker_pool(workers, build, args)` starts them, `in_order(pool, task, 
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing
 import os
 from collections import deque
-from collections.abc import Callable, Generator, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from functools import partial
 from itertools import islice
@@ -43,19 +42,6 @@ def default_workers() -> int:
 
         return cluster_cpus()
     return os.cpu_count() or 1
-
-
-@contextlib.contextmanager
-def torch_threads(threads: int) -> Iterator[None]:
-    """Run the block with torch on `threads` threads, then restore the count."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 class ThreadsWhenDone:

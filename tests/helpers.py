@@ -102,6 +102,11 @@ RECORD_GOLDEN = "DVRK_TWIN_RECORD_GOLDEN"
 """Set to 1, the tests copy the files they make into `golden/` instead of comparing them."""
 
 
+MACHINE_KEYS = ("monitor_compute_ms", "encoder_threads")
+"""Metrics of the machine, not of the episode: the monitor's wall-clock timing, the encoder's
+threads (`Encoder.use_threads`)."""
+
+
 def assert_golden(path: Path, name: str) -> None:
     """The file at `path` holds what the golden file `name` holds (`golden/README.md`): exactly on
     the recording CPU; elsewhere numbers within a relative 1e-4 and weight digests left out. JSON
@@ -111,7 +116,8 @@ def assert_golden(path: Path, name: str) -> None:
     if os.environ.get(RECORD_GOLDEN) == "1":  # recording them again, on purpose (README)
         if name.endswith(".json"):
             recorded = json.loads(path.read_text())
-            recorded.pop("monitor_compute_ms", None)
+            for key in MACHINE_KEYS:
+                recorded.pop(key, None)
             golden_path.write_text(json.dumps(recorded, indent=2) + "\n")
         else:
             golden_path.write_bytes(path.read_bytes())
@@ -122,5 +128,6 @@ def assert_golden(path: Path, name: str) -> None:
         _compare(rows, expected, strict, name)
         return
     actual = json.loads(path.read_text())
-    actual.pop("monitor_compute_ms", None)  # wall-clock timing
+    for key in MACHINE_KEYS:
+        actual.pop(key, None)
     _compare(actual, json.loads(golden_path.read_text()), strict, name)

@@ -57,7 +57,8 @@ def test_a_training_takes_the_cores_its_partner_freed() -> None:
 
     import torch
 
-    from lab.pool import ThreadsWhenDone, torch_threads
+    from lab.pool import ThreadsWhenDone
+    from twin.device import torch_threads
 
     partner_done = threading.Event()
     before = torch.get_num_threads()

@@ -214,3 +214,27 @@ def test_the_default_encoder_is_int8_on_a_cpu_without_amx(
 
     assert RunConfig("needle_pickup").encoder == "dinov2_vits14"
     assert RunConfig("needle_pickup", encoder="dinov2_tiny").encoder == "dinov2_tiny"
+
+
+def test_spare_threads_encode_the_tokens_of_one_thread(world) -> None:  # type: ignore[no-untyped-def]
+    """`twin run` encodes on the machine's cores only where that gives one thread's tokens bit
+    for bit, so the episode is the one a study's one-thread rollout of the seed made."""
+    encoder = Encoder.quiet("dinov2_tiny")
+    views = [world.render("fixed"), world.render("wrist")]
+    torch.set_num_threads(1)
+    one = encoder.encode_views(views)
+    used = encoder.use_threads(2)
+    assert used in (1, 2) and encoder.threads == (2 if used == 2 else None)
+    assert torch.get_num_threads() == 1  # the caller's count is left as it was
+    assert torch.equal(encoder.encode_views(views), one)
+    assert torch.get_num_threads() == 1
+    assert encoder.use_threads(1) == 1 and encoder.threads is None
+
+
+def test_threads_that_change_the_tokens_are_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    encoder = Encoder.quiet("dinov2_tiny")
+    tokens = encoder._tokens
+    monkeypatch.setattr(
+        encoder, "_tokens", lambda images: tokens(images) + 1e-6 * torch.get_num_threads()
+    )
+    assert encoder.use_threads(2) == 1 and encoder.threads is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -163,7 +164,9 @@ def test_a_run_replays_the_stored_study_rollout_of_its_seed(workdir: Path) -> No
         replayed = [float(r[f"wm-nc_{view}"]) if r[f"wm-nc_{view}"] else np.nan for r in rows]
         stored = rollout.view_scores("wm-nc", view)
         np.testing.assert_allclose(replayed, stored, rtol=1e-3, atol=1e-5)
-    assert json.loads((out / "metrics.json").read_text())["task_success"] == rollout.success
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["task_success"] == rollout.success
+    assert metrics["encoder_threads"] in (1, os.cpu_count())  # `Encoder.use_threads`
 
 
 def test_an_episode_runs_on_one_torch_thread(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -38,6 +38,10 @@ WRIST_TARGET_IN_SHAFT = np.array([0.0, 0.0, 0.03])
 WRIST_SPEC = CameraSpec(fov_deg=60.0, near=0.003, far=0.6)
 
 LIGHT_DIRECTION = [0.3, -0.5, 1.0]
+RENDER_OPTIONS = {"renderer": pb.ER_TINY_RENDERER, "lightDirection": LIGHT_DIRECTION, "shadow": 0}
+"""`getCameraImage`'s settings beyond the size and the matrices. Without a segmentation mask
+(`flags=pb.ER_NO_SEGMENTATION_MASK`) the images are the same bit for bit and no faster
+(`benchmarks/render_speed.py`, docs/results/speed.md)."""
 
 
 def fixed_view() -> tuple[list[float], list[float]]:
@@ -62,10 +66,8 @@ def render(client: int, view: list[float], projection: list[float]) -> np.ndarra
         IMAGE_SIZE,
         viewMatrix=view,
         projectionMatrix=projection,
-        renderer=pb.ER_TINY_RENDERER,
-        lightDirection=LIGHT_DIRECTION,
-        shadow=0,
         physicsClientId=client,
+        **RENDER_OPTIONS,
     )
     image = np.asarray(rgba, dtype=np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)
     return np.ascontiguousarray(image[:, :, :3])

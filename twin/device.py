@@ -7,8 +7,10 @@ identity (as its dtype does not): caches and checkpoints made on one device serv
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
+from collections.abc import Iterator
 
 import torch
 
@@ -48,3 +50,14 @@ def resolve_device(name: str | torch.device | None = None) -> torch.device:
             f"(cuda:0..cuda:{torch.cuda.device_count() - 1})"
         )
     return torch.device("cuda", index)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the block with torch on `threads` threads, then restore the count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

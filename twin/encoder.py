@@ -34,7 +34,8 @@ import timm
 import torch
 from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
 
-from twin.device import resolve_device
+from twin.constants import IMAGE_SIZE
+from twin.device import resolve_device, torch_threads
 from twin.registry import Registry
 
 WEIGHTS_ENV = "DVRK_TWIN_ENCODER_WEIGHTS"
@@ -313,6 +314,8 @@ class Encoder(torch.nn.Module):
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
         self.to(self.device)
+        self.threads: int | None = None
+        """The torch threads it encodes on (None: the caller's); set by `use_threads`."""
 
     @property
     def spec(self) -> tuple[str, Path | None, str]:
@@ -339,10 +342,35 @@ class Encoder(torch.nn.Module):
         made the spec has given it)."""
         return Encoder.quiet(spec[0], weights=spec[1], device=spec[2])
 
+    def use_threads(self, threads: int) -> int:
+        """Encode on `threads` torch threads from now on if that gives the tokens of one thread
+        bit for bit, so that a closed loop on one thread replays the same episode with the
+        encoder on spare cores; the count it will use (1 where they differ, or on a GPU).
+        Checked on a seeded pair of views: which kernels run, and how they split the work among
+        threads, depend on the shapes, not the pixels."""
+        self.threads = None
+        if threads <= 1 or self.device.type != "cpu":
+            return 1
+        rng = np.random.default_rng(INIT_SEED)
+        size = (IMAGE_SIZE, IMAGE_SIZE, 3)
+        views = [rng.integers(0, 256, size, dtype=np.uint8) for _ in range(2)]
+        with torch_threads(1):
+            one = self.encode_views(views)
+        with torch_threads(threads):
+            same = torch.equal(self.encode_views(views), one)
+        self.threads = threads if same else None
+        return threads if same else 1
+
     @torch.inference_mode()
     def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
         """Views `(B, 3, 224, 224)` uint8 or float in [0, 1] -> patch tokens `(B, 16, 16, C)`
-        float32, on the CPU."""
+        float32, on the CPU; on `threads` torch threads when `use_threads` set them."""
+        if self.threads is None:
+            return self._tokens(images)
+        with torch_threads(self.threads):
+            return self._tokens(images)
+
+    def _tokens(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
         x = torch.as_tensor(images).to(self.device)
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"expected views of shape (B, 3, H, W), got {tuple(x.shape)}")

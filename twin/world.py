@@ -107,10 +107,13 @@ class World:
 
     def render(self, camera: str) -> np.ndarray:
         """RGB image `(224, 224, 3)` uint8 of the camera `fixed` or `wrist`."""
+        return render(self.client, *self.camera_matrices(camera))
+
+    def camera_matrices(self, camera: str) -> tuple[list[float], list[float]]:
+        """View and projection matrices of the camera `fixed` or `wrist` now."""
         if check_camera_name(camera) == "fixed":
-            return render(self.client, *fixed_view())
-        shaft = link_pose(self.client, self.psm.body, self._shaft_link)
-        return render(self.client, *wrist_view(shaft))
+            return fixed_view()
+        return wrist_view(link_pose(self.client, self.psm.body, self._shaft_link))
 
     def close(self) -> None:
         if pb.isConnected(self.client):

@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -247,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
     # with --json stdout carries the metrics alone: the first build's announcements go to stderr
     with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
         parts = build_parts(config)
+        parts.encoder.use_threads(os.cpu_count() or 1)  # the one episode's spare cores
         out = args.out or run_dir(config.scenario, config.intervene)
         metrics = run_episode(config, parts, out)
     return report(args.json, metrics, summary, out)

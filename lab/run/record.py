@@ -67,6 +67,7 @@ def metrics_of(
         "intervention": config.intervene,
         "encoder": parts.encoder.identity,
         "encoder_pretrained": parts.encoder.pretrained,
+        "encoder_threads": parts.encoder.threads or 1,
         "detected": alarm is not None and not false_alarm,
         "false_alarm": false_alarm,
         "failure_onset_step": onset,
@@ -297,6 +298,7 @@ def summary(metrics: dict) -> str:
         f"intervention    {metrics['intervention']} -> {metrics['final_mode']}{stopped}",
         f"outcome         task {'succeeded' if metrics['task_success'] else 'failed'}"
         + ("" if metrics["recovered"] is None else f", recovered: {metrics['recovered']}"),
-        f"monitor compute median {compute['median']} ms, p95 {compute['p95']} ms (wall clock)",
+        f"monitor compute median {compute['median']} ms, p95 {compute['p95']} ms (wall clock; "
+        f"encoder on {metrics['encoder_threads']} thread(s))",
     ]
     return "\n".join(lines)

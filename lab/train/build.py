@@ -30,7 +30,7 @@ from lab.durations import (
     rough_minutes,
 )
 from lab.paths import monitor_demos, monitor_dir, policy_demos, policy_dir, thresholds_path
-from lab.pool import ThreadsWhenDone, submit, torch_threads, worker_pool
+from lab.pool import ThreadsWhenDone, submit, worker_pool
 from lab.studies.calibration import calibrate_run, stale_thresholds
 from lab.studies.setup import StudySetup
 from lab.train.monitor import train_monitor_run
@@ -39,6 +39,7 @@ from monitor.train import MonitorTrainConfig
 from monitor.world_model import WorldModelConfig
 from policy.dino_act import PolicySize, is_policy_folder
 from policy.train import TrainConfig
+from twin.device import torch_threads
 from twin.encoder import Encoder
 
 
