@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import pytest
@@ -123,7 +124,7 @@ def test_run_json_keeps_the_first_builds_messages_off_stdout(
 
     def build_parts(config: object) -> object:  # stands in for a first build: it announces
         print("recording 200 demonstrations ...")
-        return object()
+        return SimpleNamespace(encoder=SimpleNamespace(use_threads=lambda threads: 1))
 
     monkeypatch.setattr(lab.run.config, "build_parts", build_parts)
     monkeypatch.setattr(
