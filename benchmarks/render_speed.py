@@ -21,8 +21,8 @@ from machine import describe
 from lab.episode import ExpertDriver, Frame, Hook, rollout
 from scenarios import Scenario
 from twin.bullet import pb
-from twin.camera import RENDER_OPTIONS
-from twin.constants import CAMERA_NAMES, IMAGE_SIZE
+from twin.camera import RENDER_OPTIONS, render
+from twin.constants import CAMERA_NAMES
 
 SETTINGS: dict[str, dict[str, object]] = {
     "today": {},
@@ -52,27 +52,13 @@ class Renders(Hook):
         for name in names[turn:] + names[:turn]:
             options = {**RENDER_OPTIONS, **SETTINGS[name]}
             start = time.perf_counter()
-            images[name] = [render(world.client, view, options) for view in views]
+            images[name] = [render(world.client, *matrices, options) for matrices in views]
             self.seconds[name].append(time.perf_counter() - start)
         today = images["today"]
         for name in names:
             pairs = zip(images[name], today, strict=True)
             self.differed[name] += not all(np.array_equal(a, b) for a, b in pairs)
         self.left -= 1
-
-
-def render(client: int, matrices: tuple[list[float], list[float]], options: dict) -> np.ndarray:
-    """RGBA `(224, 224, 4)` uint8 of one view under `options`."""
-    view, projection = matrices
-    _, _, rgba, _, _ = pb.getCameraImage(
-        IMAGE_SIZE,
-        IMAGE_SIZE,
-        viewMatrix=view,
-        projectionMatrix=projection,
-        physicsClientId=client,
-        **options,
-    )
-    return np.asarray(rgba, dtype=np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)
 
 
 def main() -> None:

@@ -59,15 +59,17 @@ def wrist_view(world_from_shaft: np.ndarray) -> tuple[list[float], list[float]]:
     return view, WRIST_SPEC.projection()
 
 
-def render(client: int, view: list[float], projection: list[float]) -> np.ndarray:
-    """RGB image `(224, 224, 3)` uint8."""
+def render(
+    client: int, view: list[float], projection: list[float], options: dict | None = None
+) -> np.ndarray:
+    """RGB image `(224, 224, 3)` uint8, under `options` (None: `RENDER_OPTIONS`)."""
     _, _, rgba, _, _ = pb.getCameraImage(
         IMAGE_SIZE,
         IMAGE_SIZE,
         viewMatrix=view,
         projectionMatrix=projection,
         physicsClientId=client,
-        **RENDER_OPTIONS,
+        **(RENDER_OPTIONS if options is None else options),
     )
     image = np.asarray(rgba, dtype=np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)
     return np.ascontiguousarray(image[:, :, :3])
