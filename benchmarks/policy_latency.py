@@ -41,7 +41,7 @@ from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_STATE
 from twin.device import resolve_device
-from twin.encoder import Encoder, default_encoder
+from twin.encoder import ENCODERS, Encoder, default_encoder
 
 STAGES = ("render", "encode", "policy", "monitor", "step")
 SCORER = "wm-nc"
@@ -133,7 +133,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument(
-        "--encoders", help="comma-separated (default: dinov2_vits14 and this machine's default)"
+        "--encoders",
+        help="comma-separated, NAME or NAME:THREADS (default: dinov2_vits14, this machine's "
+        "default, and the default on every core)",
     )
     parser.add_argument("--policy-dir", help="a trained policy (one encoder; default: fresh)")
     parser.add_argument("--monitor", type=Path, help="a trained monitor (one encoder)")
@@ -150,6 +152,12 @@ def main() -> None:
         if args.encoders
         else list(dict.fromkeys(["dinov2_vits14", default, f"{default}:{cores}"]))
     )
+    for entry in names:
+        name, _, threads = entry.partition(":")
+        if name not in ENCODERS or not (threads or "1").isdigit():
+            parser.error(
+                f"--encoders: {entry!r} is not NAME[:THREADS]; names: {', '.join(ENCODERS)}"
+            )
     if len(names) > 1 and (args.policy_dir or args.monitor):
         parser.error("--policy-dir and --monitor are trained for one encoder: name one")
     runs = [measure(args, name) for name in names]

@@ -359,7 +359,7 @@ class Encoder(torch.nn.Module):
         with torch_threads(threads):
             same = torch.equal(self.encode_views(views), one)
         self.threads = threads if same else None
-        return threads if same else 1
+        return self.threads or 1
 
     @torch.inference_mode()
     def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
