@@ -17,8 +17,9 @@ import argparse
 
 from machine import describe
 
-from intervene.controllers import Pause
+from intervene.guard import guarded
 from intervene.handoff import make_operator
+from intervene.interventions import MotionSettings, intervention_kind
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.run.supervised import PSM_LIMITS, InterventionTick
@@ -46,7 +47,8 @@ def recovered(scenario: Scenario, seed: int, delay: int) -> bool | None:
     if not drive_to_alarm(scenario, seed, delay):
         return None
     assert scenario.world is not None
-    tick = InterventionTick(scenario.world.psm, Pause(PSM_LIMITS, 1.0 / PHYSICS_HZ))
+    pause = guarded(intervention_kind("pause"), PSM_LIMITS, 1.0 / PHYSICS_HZ, MotionSettings())
+    tick = InterventionTick(scenario.world.psm, pause)
     while not tick.done:
         scenario.step_supervised(tick)
     operator = make_operator("scripted_expert", scenario=scenario)

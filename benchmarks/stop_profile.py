@@ -22,6 +22,7 @@ import numpy as np
 from handoff_recovery import drive_to_alarm
 from machine import describe
 
+from intervene.guard import guarded
 from intervene.interventions import MotionSettings, intervention_kind
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
 from lab.run.motion import MotionLog, stop_metrics
@@ -50,11 +51,10 @@ def stop(scenario: Scenario, intervention: str, latency: float) -> dict:
     assert scenario.world is not None
     psm, log = scenario.world.psm, MotionLog()
     scenario.world.substep_hooks.append(lambda _step: log.record(psm))
-    motion = intervention_kind(intervention).motion
-    assert motion is not None, f"{intervention} does not stop the arm"
-    tick = InterventionTick(
-        psm, motion(PSM_LIMITS, 1.0 / PHYSICS_HZ, MotionSettings(RETRACT_DISTANCE))
-    )
+    kind = intervention_kind(intervention)
+    assert kind.motion is not None, f"{intervention} does not stop the arm"
+    motion = guarded(kind, PSM_LIMITS, 1.0 / PHYSICS_HZ, MotionSettings(RETRACT_DISTANCE))
+    tick = InterventionTick(psm, motion)
     delivery = physics_steps(latency)
     scenario.step(scenario.expert_action(), takeover=tick, at=delivery)
     while not tick.done:

@@ -14,6 +14,9 @@ import numpy as np
 
 
 class Operator(Protocol):
+    """A hand-off operator. A class may say `sees_images = False` when its `act` never reads the
+    observation's images (a branched study then renders none for it, `lab.run.branch`)."""
+
     def take_over(self) -> None:
         """Called once, when control passes to the operator (the arm is at rest)."""
 

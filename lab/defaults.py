@@ -38,9 +38,6 @@ FAILURE_SEEDS = 400_000
 `FAILURE_SEEDS + MODE_SEED_STRIDE * k`."""
 REFERENCE_SEEDS = 600_000
 """Reference successes of a calibration (`REFERENCE_EPISODES`)."""
-ONLINE_SEEDS = 500_000
-"""Online study episodes: nominal from here, mode k from `ONLINE_SEEDS + MODE_SEED_STRIDE * k`
-(k counted from 1, nominal being 0)."""
 MODE_SEED_STRIDE = 10_000
 
 SUCCESS_ATTEMPTS = 4

@@ -76,28 +76,48 @@ class OnlineMonitor:
         for view in self.models.views:
             self._latents[view].append(torch.as_tensor(latents[view]).float())
         self._actions.append(np.asarray(action, dtype=np.float32))
-        result = MonitorStep(self.step)
-        if self.progress is not None:
-            latest = {v: q[-1].numpy()[None] for v, q in self._latents.items()}
-            features = progress_features(latest, np.asarray(action, dtype=np.float32)[None])
-            result.progress = float(self.progress.predict(features)[0])
+        latest = {v: q[-1].numpy() for v, q in self._latents.items()}
+        progress = self.estimate_progress(latest, action)
         ready = self.step >= self.window - 1
-        for name, scorer in self.scorers.items():
-            scores: dict[str, float | None] = dict.fromkeys(self.models.views)
+        raw = {
+            name: {
+                v: float(scorer.score(v, self._window(v))[0]) if ready else None
+                for v in self.models.views
+            }
+            for name, scorer in self.scorers.items()
+        }
+        return self.judge(self.step, raw, progress)
+
+    def estimate_progress(self, latents: dict[str, np.ndarray], action: np.ndarray) -> float | None:
+        """This step's progress from its latents `{view: (H, W, Z)}` and action (None without a
+        progress model)."""
+        if self.progress is None:
+            return None
+        latest = {v: np.asarray(z)[None] for v, z in latents.items()}
+        features = progress_features(latest, np.asarray(action, dtype=np.float32)[None])
+        return float(self.progress.predict(features)[0])
+
+    def judge(
+        self, step: int, raw: dict[str, dict[str, float | None]], progress: float | None
+    ) -> MonitorStep:
+        """The verdict on step `step` from each scorer's raw per-view scores `raw[scorer][view]`
+        (None before a full window) and the step's progress: the joint score, the thresholds in
+        the scores' units and the alarms (`update`, and a branch from stored scores)."""
+        result = MonitorStep(step, progress)
+        for name in self.scorers:
+            scores = dict(raw[name])
             limits = dict(self.thresholds.get(name, {}))
             norm = self.normalisations.get(name)
-            if ready:
-                scores.update({v: float(scorer.score(v, self._window(v))[0]) for v in scores})
             if norm is not None:
-                progress = np.array([np.nan if result.progress is None else result.progress])
-                if ready:
-                    raw = {v: np.array([scores[v]]) for v in self.models.views}
-                    scores[JOINT_VIEW] = float(norm.apply(raw, progress)[JOINT_VIEW][0])
+                at = np.array([np.nan if progress is None else progress])
+                if all(scores[v] is not None for v in self.models.views):
+                    values = {v: np.array([scores[v]]) for v in self.models.views}
+                    scores[JOINT_VIEW] = float(norm.apply(values, at)[JOINT_VIEW][0])
                 else:
                     scores[JOINT_VIEW] = None
                 for view in self.models.views:
                     if view in limits:
-                        limits[view] = float(norm.raw_limit(view, limits[view], progress)[0])
+                        limits[view] = float(norm.raw_limit(view, limits[view], at)[0])
             result.scores[name], result.limits[name], result.alarms[name] = scores, limits, {}
             for view, value in scores.items():
                 limit = limits.get(view)

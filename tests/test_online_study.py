@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from lab.studies.online import summary_row
+from lab.studies.online_tables import summary_row
 
 
 def episode(

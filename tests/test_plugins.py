@@ -5,6 +5,7 @@ they appear in `twin list`, drive `twin run`, and an offline study of that mode 
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -75,3 +76,38 @@ def test_a_plugin_that_fails_to_load_is_one_line(tmp_path: Path) -> None:
         "twin: error: plug-in broken (no_such_module_here) failed to load: "
         "ModuleNotFoundError: No module named 'no_such_module_here'"
     ]
+
+
+HANDOFF_EXAMPLE = Path(__file__).parents[1] / "examples" / "handoff_plugin"
+
+
+def test_the_handoff_example_is_compared_with_the_built_ins_on_the_same_alarms(
+    tiny_monitored: Path, tmp_path: Path
+) -> None:
+    """docs/plugins.md's example, installed offline, in a tiny online study beside the built-ins:
+    its rows come from the same stored rollouts and alarms as theirs."""
+    target = tmp_path / "site"
+    install = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps"]
+    install += ["--no-build-isolation", "--no-index", "--target", str(target), str(HANDOFF_EXAMPLE)]
+    done = subprocess.run(install, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    work = tmp_path / "work"
+    shutil.copytree(tiny_monitored, work)
+    listed = twin("list", cwd=work, path=target)
+    assert "gentle_handoff" in listed.stdout and "late_surgeon" in listed.stdout
+    study = ("study", "online", "--task", "needle_pickup", *TINY, "--threshold", "episode")
+    study += ("--modes", "needle_drop", "--per-mode", "1", "--nominal", "1", "--videos", "0")
+    study += ("--intervene", "pause,handoff,gentle_handoff")
+    study += ("--operators", "scripted_expert,late_surgeon", "--workers", "2")
+    ran = twin(*study, cwd=work, path=target)
+    assert ran.returncode == 0, ran.stderr[-3000:]
+    (table,) = (work / "runs" / "study_online").rglob("modes_needle_drop/table.csv")
+    rows = {(r["intervention"], r["scenario"]): r for r in csv.DictReader(table.open())}
+    labels = ["pause", "handoff", "handoff+late_surgeon", "gentle_handoff"]
+    labels.append("gentle_handoff+late_surgeon")
+    assert sorted({i for i, _ in rows}) == sorted(labels)
+    drop = [rows[(label, "needle_drop")] for label in labels]
+    assert len({r["detection rate"] for r in drop}) == 1  # the same alarms for every one
+    assert len({r["median TTD s"] for r in drop}) == 1
+    paired = list(csv.DictReader((table.parent / "paired.csv").open()))
+    assert {r["intervention"] for r in paired} == set(labels)

@@ -215,10 +215,11 @@ def test_study_online_writes_its_table(workdir: Path) -> None:
     )
     assert result.returncode == 0, result.stderr[-3000:]
     tables = list((workdir / "runs" / "study_online").rglob("table.csv"))
-    # another scorer, view or latency: other episodes
-    assert tables[0].parent.name == "wm-nc_wrist_latency-71.53ms"
+    # another scorer, view, threshold or latency: other branches of the same rollouts
+    assert tables[0].parent.name == "wm-nc_wrist_progress_latency-71.53ms"
     rows = list(csv.DictReader(tables[0].open()))
     assert [r["scenario"] for r in rows][:2] == ["nominal", "blood_occlusion"] and len(rows) == 9
     assert [r["scenario"] for r in rows][-2:] == ["recoverable modes", "all failure modes"]
     assert (tables[0].parent / "ttd.png").stat().st_size > 0
     assert (tables[0].parent / "stops.png").stat().st_size > 0
+    assert (tables[0].parent / "paired.csv").stat().st_size > 0

@@ -270,8 +270,18 @@ def study_online(args: argparse.Namespace) -> int:
 
     base = _run_config(args, scenario=f"{args.task}/nominal", latency=args.latency)
     root = online_study(
-        args.task, args.intervene, args.per_mode, args.nominal, base, args.workers, args.modes
+        args.task,
+        args.intervene,
+        args.per_mode,
+        args.nominal,
+        base,
+        args.workers,
+        args.modes,
+        args.videos,
+        args.whole_runs,
+        args.operators,
     )
     print((root / "table.md").read_text())
-    print(f"table.md, table.csv and ttd.png in {root}")
+    print((root / "paired.md").read_text())
+    print(f"table, paired, ttd.png and stops.png in {root}")
     return 0

@@ -32,6 +32,7 @@ from lab.cli.values import (
     latency,
     non_negative_float,
     non_negative_int,
+    operator_list,
     output_folder,
     positive_int,
     scenario_name,
@@ -333,7 +334,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     online = _command(
         study,
         "online",
-        "every failure mode and nominal seeds under each intervention, one twin run each",
+        "every intervention branched from the offline study's rollouts, paired on their seeds",
         "twin study online --task ring_over_post --intervene none,pause,handoff",
         commands.study_online,
     )
@@ -346,10 +347,37 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         help="comma-separated interventions ('twin list' names them)",
     )
     online.add_argument(
-        "--per-mode", type=positive_int, default=10, metavar="N", help="episodes per mode"
+        "--per-mode",
+        type=positive_int,
+        default=10,
+        metavar="N",
+        help="failed rollouts per mode (the offline study's)",
     )
     online.add_argument(
-        "--nominal", type=positive_int, default=10, metavar="N", help="nominal episodes"
+        "--nominal",
+        type=positive_int,
+        default=20,
+        metavar="N",
+        help="held-out nominal successes whose seeds are run (the offline study's)",
+    )
+    online.add_argument(
+        "--operators",
+        type=operator_list,
+        default="scripted_expert",
+        metavar="LIST",
+        help="the hand-off operators: each hand-off runs once per operator ('twin list')",
+    )
+    online.add_argument(
+        "--videos",
+        type=non_negative_int,
+        default=1,
+        metavar="N",
+        help="episodes of each intervention and mode that write episode.mp4 (the first ones)",
+    )
+    online.add_argument(
+        "--whole-runs",
+        action="store_true",
+        help="run every episode whole instead of branching it (to compare)",
     )
     add_policy_option(online, "the episodes")
     online.add_argument(

@@ -87,6 +87,20 @@ def intervention_list(text: str) -> list[str]:
     return names
 
 
+def operator_list(text: str) -> list[str]:
+    """Comma-separated registered hand-off operators (`twin study online --operators`)."""
+    from intervene.handoff import OPERATORS
+    from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+
+    names = _names(text)
+    unknown = [name for name in names if name not in OPERATORS]
+    if unknown or not names:
+        valid = ", ".join(sorted(OPERATORS))
+        wrong = ", ".join(unknown) if unknown else repr(text)
+        raise argparse.ArgumentTypeError(f"unknown operator(s) {wrong}; valid: {valid}")
+    return names
+
+
 def mode_list(text: str) -> list[str]:
     """Comma-separated failure modes (`--modes`; checked against the task by `modes_of_task`)."""
     names = _names(text)

@@ -304,6 +304,7 @@ class Watcher:
         after `seen`)."""
         state, config = self.state, self.config
         scored = score_step(self.parts, self.run, self.shown, tokens, action)
+        assert scored.compute is not None  # the monitor computed it here
         compute = scored.compute + encode
         self.record.compute.append(compute)
         measured = config.latency == "measured"

@@ -84,6 +84,7 @@ def metrics_of(
         else _seconds(consequence * CONTROL_PERIOD - delivered),
         "stop": stop,
         "goals_clipped_to_joint_limits": scenario.world.psm.clipped_goals,
+        "intervention_fault": driver.fault,
         "task_success": bool(flags["success"]),
         "recovered": bool(flags["success"]) if kind.hand_off and alarm is not None else None,
         **supervision(supervisor, record.compute),
@@ -182,7 +183,8 @@ def _mark_rest(frames: list[np.ndarray], rest_step: int | None) -> list[np.ndarr
 
 
 def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> None:  # type: ignore[no-untyped-def]
-    """The run folder: `config.json`, `scores.csv`, `episode.mp4`, `scores.png`, and last
+    """The run folder: `config.json`, `scores.csv`, `episode.mp4` and `scores.png` (when frames
+    were kept: a branched episode keeps them only when its video is asked for), and last
     `metrics.json` (an online study takes a folder with it for a finished episode)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
@@ -198,8 +200,11 @@ def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> 
     delivered, stop = metrics["alarm_delivered_s"], metrics["stop"]
     rest_s = None if stop is None or stop["rest_s"] is None else delivered + stop["rest_s"]
     rest_step = None if rest_s is None else int(rest_s / CONTROL_PERIOD)
-    write_mp4(out / "episode.mp4", _mark_rest(record.frames, rest_step), fps=1.0 / CONTROL_PERIOD)
-    _plot(out / "scores.png", config, parts, metrics, record, limits, shown, rest_s)
+    if record.frames:
+        write_mp4(
+            out / "episode.mp4", _mark_rest(record.frames, rest_step), fps=1.0 / CONTROL_PERIOD
+        )
+        _plot(out / "scores.png", config, parts, metrics, record, limits, shown, rest_s)
     write_json(out / "metrics.json", metrics)  # last: a folder with it is a finished run
 
 

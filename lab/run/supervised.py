@@ -24,16 +24,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from intervene.arm import Arm
-from intervene.controllers import Intervention, JointLimits, JointSample
+from intervene.controllers import JointLimits, JointSample
+from intervene.guard import GuardedIntervention, guarded
 from intervene.handoff import Operator, make_operator
-from intervene.interventions import MotionSettings
-from intervene.supervisor import WATCHDOG, FrozenViews, Mode, Supervisor
+from intervene.interventions import MotionSettings, intervention_kind
+from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews, Mode, Supervisor
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
 from lab.run.motion import MotionLog, settled
 from lab.run.record import annotate, metrics_of, write_run
 from monitor.calibration import JOINT_VIEW
+from monitor.online import MonitorStep
 from scenarios import Scenario
 from twin.constants import (
     ACCELERATION_LIMITS,
@@ -61,9 +63,10 @@ PSM_LIMITS = JointLimits(
 class InterventionTick:
     """A `Tick`: the intervention commands the arm before every physics step (the jaw keeps its
     setpoint), starting from the setpoint's position and velocity (the interpolator's, at rest
-    in acceleration); `done` once its motion is over."""
+    in acceleration), its every setpoint checked by the guard (`intervene.guard`); `done` once
+    its motion is over."""
 
-    def __init__(self, psm: Arm, intervention: Intervention) -> None:
+    def __init__(self, psm: Arm, intervention: GuardedIntervention) -> None:
         self.psm, self.intervention = psm, intervention
         self.sample: JointSample | None = None
         self.done = False
@@ -130,6 +133,8 @@ class SupervisedDriver(Driver):
         self.config, self.parts = config, parts
         joint = bool(parts.monitor.normalisations)
         self.shown = (*CAMERA_NAMES, JOINT_VIEW) if joint else CAMERA_NAMES
+        self.keep_frames = True
+        """Whether the annotated frames are kept for the video (the observations have images)."""
 
     def reset(self, scenario: Scenario) -> None:
         assert scenario.world is not None
@@ -144,6 +149,9 @@ class SupervisedDriver(Driver):
         self.intervention: InterventionTick | None = None
         self.motion_ended: int | None = None
         self.operator: Operator | None = None
+        self.operator_fault: str | None = None
+        self.fallback: InterventionTick | None = None
+        """The pause that took over from a failing operator."""
         self.steps = scenario.task.max_steps
         self.action = self._setpoint()
         self.score: dict[str, float | None] | None = None
@@ -172,16 +180,43 @@ class SupervisedDriver(Driver):
             if at is not None and at > 0:
                 return Handover(self.action, self._takeover(), at)
         if supervisor.mode is Mode.HANDED_OFF:
-            if self.operator is None:
-                self.operator = make_operator(self.config.operator, scenario=scenario)
-                self.operator.take_over()
-                self.steps = scenario.task.max_steps + HANDOFF_EXTRA_STEPS
-            self.action = self.operator.act(frame.observation)
-            return self.action
+            return self._operate(scenario, frame)
         if supervisor.mode is Mode.INTERVENING:
             self.ticked = True
             return self._takeover()
         return _hold  # PAUSED or RETRACTED
+
+    def _operate(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick:
+        """The operator's next joint target; an operator that raises or returns anything but 7
+        finite values is a fault: from then on the arm pauses from its setpoint."""
+        if self.operator_fault is None:
+            try:
+                if self.operator is None:
+                    self.steps = scenario.task.max_steps + HANDOFF_EXTRA_STEPS
+                    self.operator = make_operator(self.config.operator, scenario=scenario)
+                    self.operator.take_over()
+                action = np.asarray(self.operator.act(frame.observation), dtype=float)
+                problem = None
+                if action.shape != (7,) or not np.all(np.isfinite(action)):
+                    problem = f"returned {action.tolist()}, not 7 finite values"
+            except Exception as error:  # noqa: BLE001  (a failing operator must not keep the arm)
+                problem = f"raised {type(error).__name__}: {error}"
+            if problem is None:
+                self.action = action
+                return action
+            self.operator_fault = f"operator {self.config.operator} {problem}: paused"
+            pause = intervention_kind(WATCHDOG_FALLBACK)
+            motion = guarded(pause, PSM_LIMITS, 1.0 / PHYSICS_HZ, MotionSettings())
+            self.fallback = InterventionTick(self.psm, motion)
+        assert self.fallback is not None
+        return self.fallback
+
+    @property
+    def fault(self) -> str | None:
+        """Why the guard stopped the intervention's controller or the operator (the arm then
+        paused), or None."""
+        guard = None if self.intervention is None else self.intervention.intervention.fault
+        return guard or self.operator_fault
 
     def _check_views(self, frame: Frame) -> None:
         """The watchdog's frozen-camera check (`FrozenViews`): its alarm acts at once."""
@@ -194,9 +229,8 @@ class SupervisedDriver(Driver):
     def _takeover(self) -> InterventionTick:
         if self.intervention is None:
             kind = self.supervisor.kind  # the run's, or the watchdog's fallback under none
-            assert kind.motion is not None, f"{kind.name} has no motion"
             settings = MotionSettings(self.config.retract_distance)
-            motion = kind.motion(PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
+            motion = guarded(kind, PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
             self.intervention = InterventionTick(self.psm, motion)
         self.ticked = True
         return self.intervention
@@ -245,6 +279,8 @@ class SupervisedDriver(Driver):
                 "latency_s": self.latency,
             }
         )
+        if not self.keep_frames:
+            return
         self.record.frames.append(
             annotate(
                 frame.observation,
@@ -260,15 +296,26 @@ class SupervisedDriver(Driver):
     def _setpoint(self) -> np.ndarray:
         return np.append(self.psm.setpoint_js().position, self.psm.jaw.setpoint_js().position)
 
-    def _monitor_step(self, frame: Frame) -> dict[str, float | None]:
-        """Score this step's latents with `self.action`; queue an alarm (the monitor's above the
-        threshold, or the watchdog's on a failure or a late verdict) for its delivery."""
-        config = self.config
+    def _score(self, frame: Frame) -> Scored | None:
+        """This step's verdict: the monitor on the step's tokens with `self.action` (a branch
+        gives the stored rollout's instead, `lab.run.branch`)."""
         assert frame.tokens is not None
-        scored = score_step(self.parts, config, self.shown, frame.tokens, self.action)
-        compute = scored.compute + frame.seconds.get("encode", 0.0)
-        self.record.compute.append(compute)
-        self.latency = compute if config.latency == "measured" else float(config.latency)
+        return score_step(self.parts, self.config, self.shown, frame.tokens, self.action)
+
+    def _monitor_step(self, frame: Frame) -> dict[str, float | None]:
+        """Score this step (`_score`); queue an alarm (the monitor's above the threshold, or the
+        watchdog's on a failure or a late verdict) for its delivery."""
+        config = self.config
+        scored = self._score(frame)
+        if scored is None:  # nothing scores this step (a branch after its take-over)
+            self.limits, self.progress, self.latency = {}, None, None
+            return dict.fromkeys(self.shown)
+        compute = None
+        if scored.compute is not None:
+            compute = scored.compute + frame.seconds.get("encode", 0.0)
+            self.record.compute.append(compute)
+        measured = config.latency == "measured"
+        self.latency = compute if measured and compute is not None else float(config.latency)
         budget = config.latency_budget
         start = frame.step * SUBSTEPS
         if budget is not None and self.latency > budget:
@@ -285,14 +332,15 @@ class SupervisedDriver(Driver):
 @dataclass(frozen=True)
 class Scored:
     """One step's verdict: the score per shown view (None before the monitor has its history),
-    the thresholds in the scores' units, the progress, the compute time (s, latents and score),
-    and the alarm's reason (the monitor's above its threshold, or the watchdog's when it raised
-    or returned a non-finite score) or None."""
+    the thresholds in the scores' units, the progress, the compute time (s, latents and score;
+    None where nothing was computed: a branch's stored scores), and the alarm's reason (the
+    monitor's above its threshold, or the watchdog's when it raised or returned a non-finite
+    score) or None."""
 
     score: dict[str, float | None]
     limits: dict[str, float]
     progress: float | None
-    compute: float
+    compute: float | None
     reason: str | None
 
 
@@ -310,7 +358,13 @@ def score_step(parts: RunParts, config, shown, tokens, action: np.ndarray) -> Sc
     except Exception as error:  # noqa: BLE001  (any failure of the monitor stops the arm)
         failed = f"{WATCHDOG}monitor raised {type(error).__name__}: {error}"
         return Scored(dict.fromkeys(shown), {}, None, time.perf_counter() - begin, failed)
-    compute = time.perf_counter() - begin
+    return verdict_of(result, config, shown, time.perf_counter() - begin)
+
+
+def verdict_of(result: MonitorStep, config, shown, compute: float | None) -> Scored:  # type: ignore[no-untyped-def]
+    """The verdict of `config.scorer` on `config.view` in the monitor's `result`: the
+    watchdog's when any score is non-finite, else the alarm when the score is above its
+    threshold."""
     values = [v for by_view in result.scores.values() for v in by_view.values()]
     if any(v is not None and not math.isfinite(v) for v in values):
         failed = f"{WATCHDOG}monitor returned a non-finite value"

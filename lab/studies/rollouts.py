@@ -1,7 +1,8 @@
 """A study rollout: one closed-loop episode, its latents and actions kept at every step and every
 scorer's per-step scores computed on the whole rollout afterwards, kept as `.npz` (latents,
-actions, per-step scores, outcome), so that scoring it again with another scorer or threshold never
-re-simulates."""
+actions, per-step scores, outcome, the watchdog's camera check), so that scoring it again with
+another scorer or threshold never re-simulates, and an intervention can branch from it
+(`lab.run.branch`)."""
 
 from __future__ import annotations
 
@@ -14,23 +15,30 @@ from typing import Any
 import numpy as np
 import torch
 
+from intervene.supervisor import FrozenViews
 from lab.episode import Driver, Frame, Hook, rollout
 from lab.stored import reading
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, make_scorer
 from scenarios import Scenario
-from twin.constants import CAMERA_NAMES
+from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import Encoder
+
+FORMAT = 2
+"""The stored rollout's format: 2 keeps the latents in float32, the executed actions in float64
+and the watchdog's camera check, all a branch needs to replay the episode bit for bit; a
+format-1 rollout (float16 latents, float32 actions) is still scored, but not branched from."""
 
 
 @dataclass
 class Rollout:
-    """One rollout as the study keeps it: `latents[view]` `(T, 16, 16, 8)`, `actions` `(T, 7)`,
-    `scores[scorer][view]` `(T,)` raw per camera view (NaN before the first full window);
-    `failure_onset` -1 for none. `normalise` adds (never saved) each step's `progress` and the
-    scores thresholds are calibrated on, per threshold kind: `normalised[kind][scorer][view]`,
-    the view `"both"` included."""
+    """One rollout as the study keeps it: `latents[view]` `(T, 16, 16, 8)`, `actions` `(T, 7)` as
+    the arm was sent them, `scores[scorer][view]` `(T,)` raw per camera view (NaN before the
+    first full window); `failure_onset` -1 for none; `frozen_views` the step and reason of the
+    watchdog's first frozen-camera alarm (`FrozenViews`), or None. `normalise` adds (never
+    saved) each step's `progress` and the scores thresholds are calibrated on, per threshold
+    kind: `normalised[kind][scorer][view]`, the view `"both"` included."""
 
     scenario: str
     seed: int
@@ -41,11 +49,19 @@ class Rollout:
     scores: dict[str, dict[str, np.ndarray]]
     progress: np.ndarray | None = None
     normalised: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
+    frozen_views: tuple[int, str] | None = None
+    format: int = FORMAT
+
+    @property
+    def branchable(self) -> bool:
+        """Whether an intervention can branch from it bit for bit (format 2)."""
+        return self.format >= 2
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, Any] = {
-            f"latents/{v}": z.astype(np.float16) for v, z in self.latents.items()
+            f"latents/{v}": z.astype(np.float32 if self.branchable else np.float16)
+            for v, z in self.latents.items()
         }
         arrays.update(
             {f"scores/{s}/{v}": x for s, by_view in self.scores.items() for v, x in by_view.items()}
@@ -57,6 +73,8 @@ class Rollout:
                     "seed": self.seed,
                     "success": self.success,
                     "failure_onset": self.failure_onset,
+                    "frozen_views": self.frozen_views,
+                    "format": self.format,
                 }
             )
         )
@@ -79,6 +97,7 @@ class Rollout:
                 if k.startswith("scores/"):
                     _, scorer, view = k.split("/")
                     scores.setdefault(scorer, {})[view] = f[k]
+            frozen = meta.get("frozen_views")
             return Rollout(
                 meta["scenario"],
                 meta["seed"],
@@ -87,6 +106,8 @@ class Rollout:
                 latents,
                 f["actions"],
                 scores,
+                frozen_views=None if frozen is None else (int(frozen[0]), str(frozen[1])),
+                format=int(meta.get("format", 1)),
             )
 
     def track(self, progress: ProgressModel) -> None:
@@ -131,24 +152,33 @@ class Rollout:
 
 
 class LatentKeeper(Hook):
-    """Keeps each step's frozen latents of both views (the monitor's VAEs on the step's tokens)
-    and the chosen action: all that scoring the rollout afterwards needs."""
+    """Keeps each step's frozen latents of both views (the monitor's VAEs on the step's tokens),
+    the action the arm is sent and the watchdog's camera check (`FrozenViews`, as `twin run`
+    makes it): all that scoring the rollout afterwards, or branching from it, needs."""
 
     def __init__(self, models: MonitorModels) -> None:
         self.models = models
         self.latents: dict[str, list[np.ndarray]] = {}
         self.actions: list[np.ndarray] = []
+        self.frozen = FrozenViews()
+        self.frozen_views: tuple[int, str] | None = None
 
     def reset(self, scenario: Scenario) -> None:
         self.latents = {v: [] for v in CAMERA_NAMES}
         self.actions = []
+        self.frozen, self.frozen_views = FrozenViews(), None
 
     def before(self, scenario: Scenario, frame: Frame) -> None:
         tokens = frame.tokens
         assert tokens is not None, "the monitor needs an encoder"
         for i, v in enumerate(CAMERA_NAMES):
             self.latents[v].append(self.models.latents(v, tokens[i : i + 1])[0].numpy())
-        self.actions.append(np.asarray(frame.action, dtype=np.float32))
+        self.actions.append(np.array(frame.action, dtype=np.float64))
+        observation = frame.observation
+        views = [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
+        reason = self.frozen.update(views, observation[OBS_STATE][:6])
+        if reason is not None and self.frozen_views is None:
+            self.frozen_views = (frame.step, reason)
 
 
 def rollout_scores(
@@ -189,4 +219,5 @@ def study_rollout(
         latents,
         actions,
         rollout_scores(models, latents, actions),
+        frozen_views=keeper.frozen_views,
     )

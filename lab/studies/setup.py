@@ -122,12 +122,11 @@ class StudySetup:
         saved too, for a later, larger run."""
         name = f"{self.task}/{scenario}"
         norms = self.normalisations() if normalise else None
-        folder = self.root / "rollouts" / name.replace("/", "__")
         seeds = range(first_seed, first_seed + attempts)
-        missing = ((name, seed) for seed in seeds if not (folder / f"{seed}.npz").exists())
+        missing = ((name, seed) for seed in seeds if not self.rollout_path(name, seed).exists())
 
         def keep_for_later(rollout: Rollout) -> None:  # computed ahead, not needed this time
-            rollout.save(folder / f"{rollout.seed}.npz")
+            rollout.save(self.rollout_path(name, rollout.seed))
 
         fresh = (
             in_order(self._workers(), _rollout_in_worker, missing, 2 * self.workers, keep_for_later)
@@ -141,7 +140,7 @@ class StudySetup:
                 for seed in seeds:
                     if len(kept) >= count:
                         break
-                    path = folder / f"{seed}.npz"
+                    path = self.rollout_path(name, seed)
                     if path.exists():
                         rollout = Rollout.load(path)
                     else:
@@ -160,6 +159,10 @@ class StudySetup:
         finally:
             fresh.close()
         return kept, others
+
+    def rollout_path(self, scenario: str, seed: int) -> Path:
+        """Where the rollout of the qualified `scenario` (`task/mode`) and `seed` is stored."""
+        return self.root / "rollouts" / scenario.replace("/", "__") / f"{seed}.npz"
 
     def successes(
         self, first_seed: int, count: int, normalise: bool = True
