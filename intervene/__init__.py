@@ -1,2 +1,3 @@
-"""Intervention controllers built on ruckig (pause, retract, hand-off) and the supervisor state
-machine (the online-intervention issue). Speaks only an arm protocol of its own."""
+"""Intervention controllers built on ruckig (pause, retract, hand-off), the supervisor state
+machine and its guard on every setpoint a controller commands. Speaks only an arm protocol of its
+own."""

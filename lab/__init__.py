@@ -11,7 +11,8 @@
     train/         training the policy and the monitor, and what `twin run` builds first
     evaluate.py    `twin eval policy`
     studies/       study rollouts, calibration, the offline and online studies, ablations
-    run/           `twin run`: the supervised episode and its run record
+    run/           `twin run`: the supervised episode and its run record; an episode branched
+                   from a stored study rollout
     hardware/      `twin serve` (the twin as a dVRK over CRTK topics) and `twin watch` (the
                    monitor and supervisor beside any CRTK arm)
     operators.py   the scripted-expert hand-off operator

@@ -44,6 +44,9 @@ class ScriptedExpertOperator:
     """The task's scripted expert replanned from what it measures, with its joint commands
     corrected by the offsets it measures (see the module docstring)."""
 
+    sees_images = False
+    """It acts on the simulator's measured poses, not on the images."""
+
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
 

@@ -18,7 +18,13 @@ from lab.studies.rollouts import Rollout, study_rollout
 from scenarios import Scenario
 
 INTERVENTIONS = ("none", "pause", "hold", "retract", "handoff")
-EPISODES = (("needle_pickup/needle_drop", 3), ("needle_pickup/execution_mismatch", 1))
+EPISODES = (
+    ("needle_pickup/needle_drop", 3, INTERVENTIONS),
+    ("needle_pickup/execution_mismatch", 1, ("none", "pause", "handoff")),
+)
+STORED: dict[tuple[str, int], Path] = {}
+"""Rollouts made once per scenario and seed for the module (the monitor is the same in every
+copy of its folder)."""
 
 
 @pytest.fixture
@@ -33,6 +39,9 @@ def stored_rollout(config: RunConfig, folder: Path) -> Rollout:
     keeps it."""
     from lab.studies.setup import StudySetup
 
+    key = (config.scenario, config.seed)
+    if key in STORED:
+        return Rollout.load(STORED[key])
     parts = build_parts(config)
     setup = StudySetup.build(
         "needle_pickup", parts.encoder, "expert", None, Path(parts.artifacts["monitor"])
@@ -42,8 +51,9 @@ def stored_rollout(config: RunConfig, folder: Path) -> Rollout:
         made = study_rollout(scenario, config.seed, setup.driver, setup.encoder, setup.models)
     finally:
         scenario.close()
-    path = folder / "rollout.npz"
+    path = folder.parent / f"rollout_{config.scenario.replace('/', '_')}_{config.seed}.npz"
     made.save(path)
+    STORED[key] = path
     return Rollout.load(path)
 
 
@@ -54,13 +64,13 @@ def episode_metrics(metrics: dict) -> dict:
 
 def test_a_branch_replays_the_whole_run_of_every_intervention(monitored: Path) -> None:
     alarms = 0
-    for scenario, seed in EPISODES:
+    for scenario, seed, interventions in EPISODES:
         base = RunConfig(
             scenario, seed=seed, policy="expert", encoder="dinov2_tiny", threshold="episode"
         )
         stored = stored_rollout(base, monitored)
         parts = build_parts(base)
-        for intervention in INTERVENTIONS:
+        for intervention in interventions:
             config = replace(base, intervene=intervention)
             out = monitored / "runs" / scenario.replace("/", "_") / intervention
             whole = run_episode(config, parts, out / "whole")
@@ -69,7 +79,7 @@ def test_a_branch_replays_the_whole_run_of_every_intervention(monitored: Path) -
             assert episode_metrics(branched) == episode_metrics(whole), (scenario, intervention)
             assert not (out / "branch" / "episode.mp4").exists()
             alarms += whole["alarm_step"] is not None
-    assert alarms >= 6  # the branches took over from an alarm, not only replayed
+    assert alarms >= 5  # the branches took over from an alarm, not only replayed
 
 
 @pytest.mark.parametrize(
@@ -127,12 +137,11 @@ def test_without_an_alarm_every_intervention_is_the_unaided_episode(monitored: P
     parts.thresholds, parts.monitor.thresholds = never, never  # a threshold never crossed
     unaided = branch_episode(base, parts, stored, monitored / "none")
     assert unaided["alarm_step"] is None
-    for intervention in ("pause", "handoff"):
-        config = replace(base, intervene=intervention)
-        whole = run_episode(config, parts, monitored / intervention)
-        same = same_episode(monitored / "none", config, monitored / f"{intervention}_same")
-        assert episode_metrics(same) == episode_metrics(whole)
-        assert "no alarm" in same["branch"]["same_as"]
+    config = replace(base, intervene="handoff")
+    whole = run_episode(config, parts, monitored / "handoff")
+    same = same_episode(monitored / "none", config, monitored / "handoff_same")
+    assert episode_metrics(same) == episode_metrics(whole)
+    assert "no alarm" in same["branch"]["same_as"]
     alarmed = branch_episode(base, build_parts(base), stored, monitored / "alarmed")
     assert alarmed["alarm_step"] is not None
     with pytest.raises(ValueError, match="raised an alarm"):

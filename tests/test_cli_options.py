@@ -30,6 +30,7 @@ BY_TYPE: dict[Callable[[str], object], tuple[str, str]] = {
     types.ensemble_coefficient: ("soft", "expected a finite number >= 0 or 'none', got 'soft'"),
     types.intervention_list: ("pause,freeze", "unknown intervention(s) freeze; valid: none, pause"),
     types.mode_list: (",", "expected comma-separated failure modes, got ','"),
+    types.operator_list: ("nobody", "unknown operator(s) nobody; valid: scripted_expert"),
     types.device_option: ("tpu", "unknown device 'tpu'; valid: auto, cpu, cuda, cuda:N"),
     types.cluster_option: ("slurm", "unknown cluster 'slurm'; valid: ray, ray:ADDRESS"),
     hardware.positive_seconds: ("0", "expected seconds > 0, got '0'"),

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -168,5 +167,4 @@ def test_a_run_under_a_faulty_plugin_intervention_says_so(
     assert stop["rest_s"] is not None and stop["commanded_within_limits"]
     row = summary_row("faulty_stop", "needle_drop", [metrics], None)
     assert row["intervention faults (paused by the supervisor)"] == "1/1"
-    pause = run_episode(replace(config, intervene="pause"), build_parts(config), tmp_path / "p")
-    assert pause["intervention_fault"] is None
+    # a built-in's is None: the golden runs (tests/golden/run_*.metrics.json)

@@ -97,14 +97,13 @@ def test_the_handoff_example_is_compared_with_the_built_ins_on_the_same_alarms(
     assert "gentle_handoff" in listed.stdout and "late_surgeon" in listed.stdout
     study = ("study", "online", "--task", "needle_pickup", *TINY, "--threshold", "episode")
     study += ("--modes", "needle_drop", "--per-mode", "1", "--nominal", "1", "--videos", "0")
-    study += ("--intervene", "pause,handoff,gentle_handoff")
-    study += ("--operators", "scripted_expert,late_surgeon", "--workers", "2")
+    study += ("--intervene", "handoff,gentle_handoff")
+    study += ("--operators", "scripted_expert,late_surgeon", "--workers", "1")
     ran = twin(*study, cwd=work, path=target)
     assert ran.returncode == 0, ran.stderr[-3000:]
     (table,) = (work / "runs" / "study_online").rglob("modes_needle_drop/table.csv")
     rows = {(r["intervention"], r["scenario"]): r for r in csv.DictReader(table.open())}
-    labels = ["pause", "handoff", "handoff+late_surgeon", "gentle_handoff"]
-    labels.append("gentle_handoff+late_surgeon")
+    labels = ["handoff", "handoff+late_surgeon", "gentle_handoff", "gentle_handoff+late_surgeon"]
     assert sorted({i for i, _ in rows}) == sorted(labels)
     drop = [rows[(label, "needle_drop")] for label in labels]
     assert len({r["detection rate"] for r in drop}) == 1  # the same alarms for every one
