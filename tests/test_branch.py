@@ -119,6 +119,8 @@ def test_a_branch_that_cannot_be_exact_runs_whole_and_says_why(monitored: Path) 
     assert branched["branch"]["exact"] is False
     assert "measured latency" in branched["branch"]["run_whole"]
     assert (monitored / "run" / "episode.mp4").exists()
+    with pytest.raises(ValueError, match="the rollout is needle_pickup/needle_drop seed 3"):
+        branch_episode(replace(base, seed=4), build_parts(base), stored, monitored / "other")
 
 
 def test_without_an_alarm_every_intervention_is_the_unaided_episode(monitored: Path) -> None:

@@ -168,3 +168,41 @@ def test_a_run_under_a_faulty_plugin_intervention_says_so(
     row = summary_row("faulty_stop", "needle_drop", [metrics], None)
     assert row["intervention faults (paused by the supervisor)"] == "1/1"
     # a built-in's is None: the golden runs (tests/golden/run_*.metrics.json)
+
+
+def test_a_failing_operator_is_paused_and_named(
+    tmp_path: Path, tiny_monitored: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from intervene.handoff import OPERATORS, register_operator
+    from lab.operators import ScriptedExpertOperator
+    from lab.run.config import RunConfig, build_parts
+    from lab.run.supervised import run_episode
+
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    monkeypatch.chdir(tmp_path)
+    if "failing_surgeon" not in OPERATORS:
+
+        @register_operator("failing_surgeon")
+        class FailingSurgeon(ScriptedExpertOperator):
+            """The scripted expert, returning NaN from its fourth command on."""
+
+            calls = 0
+
+            def act(self, observation: object) -> np.ndarray:
+                self.calls += 1
+                action = super().act(observation)
+                return action if self.calls < 4 else action * math.nan
+
+    config = RunConfig(
+        "needle_pickup/needle_drop",
+        seed=3,
+        intervene="handoff",
+        operator="failing_surgeon",
+        policy="expert",
+        encoder="dinov2_tiny",
+        threshold="episode",
+    )
+    metrics = run_episode(config, build_parts(config), tmp_path / "run")
+    assert metrics["final_mode"] == "handed_off"
+    assert "operator failing_surgeon returned [" in metrics["intervention_fault"]
+    assert "not 7 finite values: paused" in metrics["intervention_fault"]

@@ -90,8 +90,6 @@ def why_not_exact(config: RunConfig, stored: Rollout) -> str | None:
         return "a measured latency depends on the run's own timing"
     if not stored.branchable:
         return f"the rollout was stored in format {stored.format}, before branching"
-    if stored.seed != config.seed or stored.scenario != str(resolve(config.scenario)):
-        return f"the rollout is {stored.scenario} seed {stored.seed}"
     return None
 
 
@@ -100,7 +98,13 @@ def branch_episode(
 ) -> dict:
     """The episode of `config` branched from `stored` (its scenario and seed), the run folder
     written as `twin run` writes it (`episode.mp4` only with `video`); returns the metrics, whose
-    `branch` says where it branched from, or why it was run whole."""
+    `branch` says where it branched from, or why it was run whole. `stored` is a rollout of the
+    parts' policy and monitor (a study's rollouts are kept per policy and monitor weights)."""
+    if stored.seed != config.seed or stored.scenario != str(resolve(config.scenario)):
+        raise ValueError(
+            f"the rollout is {stored.scenario} seed {stored.seed}, the run "
+            f"{resolve(config.scenario)} seed {config.seed}"
+        )
     reason = why_not_exact(config, stored)
     if reason is not None:
         metrics = run_episode(config, parts, out)
