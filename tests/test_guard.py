@@ -140,14 +140,20 @@ def test_a_motion_that_cannot_be_built_pauses_at_once() -> None:
     assert within_limits(samples)
 
 
+@pytest.fixture
+def monitored(tmp_path: Path, tiny_monitored: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A copy of the tiny monitored folder, the working directory."""
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
 def test_a_run_under_a_faulty_plugin_intervention_says_so(
-    tmp_path: Path, tiny_monitored: Path, monkeypatch: pytest.MonkeyPatch
+    monitored: Path,
 ) -> None:
     from lab.run.config import RunConfig, build_parts
     from lab.run.supervised import run_episode
 
-    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
-    monkeypatch.chdir(tmp_path)
     if "faulty_stop" not in INTERVENTIONS:
         register_intervention(
             InterventionKind("faulty_stop", lambda limits, dt, s: Faulty("raises", 10), "paused")
@@ -160,7 +166,7 @@ def test_a_run_under_a_faulty_plugin_intervention_says_so(
         encoder="dinov2_tiny",
         threshold="episode",
     )
-    metrics = run_episode(config, build_parts(config), tmp_path / "run")
+    metrics = run_episode(config, build_parts(config), monitored / "run")
     assert metrics["alarm_step"] is not None and metrics["final_mode"] == "paused"
     assert "intervention faulty_stop raised RuntimeError" in metrics["intervention_fault"]
     stop = metrics["stop"]
@@ -171,15 +177,13 @@ def test_a_run_under_a_faulty_plugin_intervention_says_so(
 
 
 def test_a_failing_operator_is_paused_and_named(
-    tmp_path: Path, tiny_monitored: Path, monkeypatch: pytest.MonkeyPatch
+    monitored: Path,
 ) -> None:
     from intervene.handoff import OPERATORS, register_operator
     from lab.operators import ScriptedExpertOperator
     from lab.run.config import RunConfig, build_parts
     from lab.run.supervised import run_episode
 
-    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
-    monkeypatch.chdir(tmp_path)
     if "failing_surgeon" not in OPERATORS:
 
         @register_operator("failing_surgeon")
@@ -202,7 +206,7 @@ def test_a_failing_operator_is_paused_and_named(
         encoder="dinov2_tiny",
         threshold="episode",
     )
-    metrics = run_episode(config, build_parts(config), tmp_path / "run")
+    metrics = run_episode(config, build_parts(config), monitored / "run")
     assert metrics["final_mode"] == "handed_off"
     assert "operator failing_surgeon returned [" in metrics["intervention_fault"]
     assert "not 7 finite values: paused" in metrics["intervention_fault"]
