@@ -10,7 +10,7 @@ Per task and intervention (every failure mode and nominal, seeds 0, 1, ...; seed
 never fires are left out): the stops within the PSM's limits (commanded position, velocity,
 acceleration and jerk; measured velocity), stopping time and tool-tip distance (median and
 largest), the largest commanded jerk and measured acceleration as fractions of their limits, and
-the largest tracking error.
+the largest tracking error, and the stops never at rest (mode and seed).
 Prints markdown tables; `--plot` draws stopping distance per intervention.
 """
 
@@ -78,7 +78,7 @@ def stops(task: str, interventions: list[str], seeds: int, delay: int, latency: 
                 else:
                     reached = drive_to_alarm(scenario, seed, delay)
                 if reached:
-                    runs.append(stop(scenario, intervention, latency))
+                    runs.append({**stop(scenario, intervention, latency), "seed": seed})
         scenario.close()
     return found
 
@@ -144,6 +144,15 @@ def main() -> None:
         for intervention, by_mode in found[task].items():
             every = [r for runs in by_mode.values() for r in runs]
             print(f"| {intervention} | {_summary(every)} |", flush=True)
+        for intervention, by_mode in found[task].items():
+            moving = [
+                f"{mode} {r['seed']}"
+                for mode, runs in by_mode.items()
+                for r in runs
+                if r["rest_s"] is None
+            ]
+            if moving:
+                print(f"\n{intervention}, never at rest: {', '.join(moving)}")
         print(f"\n| {task}: tip distance mm, median (max) | " + " | ".join(interventions) + " |")
         print("|---" * (len(interventions) + 1) + "|")
         for mode in found[task][interventions[0]]:

@@ -16,6 +16,7 @@ from scenarios.expert import WaypointExpert
 from scenarios.grasp import Grasp
 from twin.arm import link_pose
 from twin.bullet import pb
+from twin.constants import FINGER_LINKS
 from twin.registry import Registry
 from twin.world import World
 
@@ -83,7 +84,7 @@ class Task(ABC):
         if fingers_pass:
             links = range(pb.getNumJoints(body, physicsClientId=c)) or [-1]
             parts += [(body, part) for part in links]
-        for finger in ("jaw_left_link", "jaw_right_link"):
+        for finger in FINGER_LINKS:
             for other, part in parts:
                 pb.setCollisionFilterPair(
                     psm.body, other, psm.link_index[finger], part, 0, physicsClientId=c

@@ -204,9 +204,16 @@ class BloodOcclusion(FailureMode):
         self.pool = make_blood_pool(world.client, self.centre, radius)
         on_surface = self.task.object_position()[2] < self.task.surface_height + 0.004
         reached = np.linalg.norm(self.task.object_position()[:2] - self.centre[:2]) < radius
-        self.coated = self.coated or bool(on_surface and reached)
-        if self.coated:
+        if not self.coated and on_surface and reached:
+            self.coated = True
             self.task.grasp.surface_grip = self.coated_grip
+            friction = pb.getDynamicsInfo(self.task.object, -1, physicsClientId=world.client)[1]
+            pb.changeDynamics(
+                self.task.object,
+                -1,
+                lateralFriction=friction * self.coated_grip,
+                physicsClientId=world.client,
+            )
 
 
 @FAILURES.register("needle_pickup/ood_initial_condition")

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from twin.arm import PSM, link_pose
 from twin.bullet import pb
+from twin.constants import FINGER_LINKS
 
 CLOSE_BELOW = 0.25
 OPEN_ABOVE = 0.35
@@ -58,7 +59,7 @@ class Grasp:
 
     def __init__(self, psm: PSM, body: int, link: int = -1) -> None:
         self.psm, self.body, self.link, self.client = psm, body, link, psm.client
-        self._fingers = (psm.link_index["jaw_left_link"], psm.link_index["jaw_right_link"])
+        self._fingers = tuple(psm.link_index[name] for name in FINGER_LINKS)
         self._anchor_link = psm.link_index["tool_tip_link"]
         self.constraint: int | None = None
         self.depth = 0.0

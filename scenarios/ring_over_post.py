@@ -35,6 +35,19 @@ ENCIRCLE_TOLERANCE = RING_RADIUS - RING_TUBE - POST_RADIUS + 0.0005
 """Largest distance of the ring's centre from the post's axis with the post through the hole."""
 RESTS_LOW = 0.012
 """The ring's centre must be at most this high above the board at the end."""
+PLACE_OFFSET = 0.002
+"""The expert lowers the ring with its centre this far from the post's axis towards the jaw (the
+hole leaves 3 mm of room around the post), so that the wrist and the finger inside the ring pass
+the post with room to spare."""
+WRIST_LENGTH = 0.0091
+"""From the jaw pivot (the tool tip) to the shaft's end (the wrist's clevis, `urdf/`)."""
+SHAFT_CLEARANCE = 0.002
+"""The expert lowers the ring until the shaft's end is this high above the post's top, the post
+through the ring, and lets it fall down the post: lower, the shaft, leaning towards the RCM,
+would touch the post's top edge."""
+RELEASE_JAW = 0.6
+"""The jaw opening (rad) of the release: wide enough to let go, narrow enough that the finger
+inside the ring does not swing into the post."""
 
 
 @TASKS.register("ring_over_post")
@@ -44,7 +57,8 @@ class RingOverPost(Task):
     Task description: a ring (7 mm radius, 3 mm tube) lies flat on a board next to a vertical post
     (2.5 mm radius, 25 mm tall). The PSM grasps the ring's rim on the side away from the post,
     lifts it above the post, carries it over the post, holds it just above the post's top, lowers
-    it so the post passes through the hole, holds it there, releases it and withdraws.
+    it so the post passes through the hole (until the shaft's end is just above the post's top),
+    holds it there, releases it, so that it falls down the post, and withdraws.
     Randomisations: the post's position (±6 mm in x and y); the ring's distance from the post
     (26-34 mm) and direction (±40° around the post's -x side); the expert's grasp point (anywhere
     within ±20° of the rim point away from the post, plus 0.4 mm of noise, for which it corrects),
@@ -94,7 +108,6 @@ class RingOverPost(Task):
 
     def expert(self, rng: np.random.Generator) -> WaypointExpert:
         psm = self.world.psm
-        post = self.post_position()
         centre = self.object_position()
         nominal, _ = self.grasp_point()
         away = nominal[:2] - centre[:2]
@@ -102,20 +115,19 @@ class RingOverPost(Task):
         radial = np.array([np.cos(angle), np.sin(angle)])
         rim = np.array([*(centre[:2] + RING_RADIUS * radial), nominal[2]])
         rim[:2] += rng.normal(0.0, 0.0004, 2)
-        offset = rim[:2] - centre[:2]  # where the ring's centre sits relative to the jaw
+        offset = rim[:2] - centre[:2]  # where the jaw sits relative to the ring's centre
         tangent = np.array([-radial[1], radial[0]])
         rotation = top_down_grasp_rotation(tangent, psm.measured_cp()[:3, 0])
         depth = GRASP_DEPTH + float(rng.uniform(-0.0007, 0.0007))
         speed = float(rng.uniform(0.85, 1.15))
         grasp_z = rim[2] + depth
-        over = post[:2] + offset
         return WaypointExpert(
             psm,
             [
                 Waypoint("approach", pose(rotation, rim + [0, 0, 0.02 + depth]), 1.2, 0.04 * speed),
                 Waypoint("descend", pose(rotation, [*rim[:2], grasp_z]), 1.2, 0.02 * speed),
                 Waypoint("close", pose(rotation, [*rim[:2], grasp_z]), -0.2, 0.02, dwell=3),
-                *self._placement(rotation, rim[:2], over, depth, speed),
+                *self._placement(rotation, rim[:2], offset, depth, speed),
             ],
         )
 
@@ -128,35 +140,35 @@ class RingOverPost(Task):
         psm = self.world.psm
         tip, ring = psm.measured_cp(), self.object_position()
         offset = tip[:2, 3] - ring[:2]
-        over = self.post_position()[:2] + offset
         speed = float(rng.uniform(0.85, 1.15))
         depth = float(tip[2, 3] - ring[2])
-        placement = self._placement(tip[:3, :3], tip[:2, 3], over, depth, speed)
+        placement = self._placement(tip[:3, :3], tip[:2, 3], offset, depth, speed)
         return WaypointExpert(psm, placement, start=psm.measured_js().position)
 
     def _placement(
         self,
         rotation: np.ndarray,
         grasp_xy: np.ndarray,
-        over: np.ndarray,
+        offset: np.ndarray,
         depth: float,
         speed: float,
     ) -> list[Waypoint]:
-        """From a grasp at `grasp_xy` with the tool tip `depth` above the ring's centre: lift,
-        carry the tool tip to `over` (the ring's centre over the post), hover, lower, release,
-        withdraw."""
+        """From a grasp at `grasp_xy` with the tool tip `offset` `(2,)` beside and `depth` above
+        the ring's centre: lift, carry the ring over the post (its centre `PLACE_OFFSET` from the
+        post's axis towards the jaw), hover, lower, release, withdraw."""
         post = self.post_position()
         carry_z = post[2] + POST_HEIGHT + CARRY_CLEARANCE + RING_TUBE + depth
         hover_z = carry_z - CARRY_CLEARANCE + HOVER_CLEARANCE
-        lower_z = BOARD_TOP + 0.006 + depth
+        lower_z = post[2] + POST_HEIGHT - WRIST_LENGTH + SHAFT_CLEARANCE
+        over = post[:2] + offset * (1.0 + PLACE_OFFSET / np.linalg.norm(offset))
         return [
             Waypoint("lift", pose(rotation, [*grasp_xy, carry_z]), -0.2, 0.03 * speed),
             Waypoint("carry", pose(rotation, [*over, carry_z]), -0.2, 0.03 * speed),
             Waypoint("hover", pose(rotation, [*over, hover_z]), -0.2, 0.02 * speed, dwell=3),
             Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed, dwell=2),
-            Waypoint("release", pose(rotation, [*over, lower_z]), 1.0, 0.02, dwell=3),
-            Waypoint("withdraw", pose(rotation, [*over, carry_z]), 1.0, 0.03 * speed),
-            Waypoint("rest", pose(rotation, [*over, carry_z]), 1.0, 0.03, dwell=10**6),
+            Waypoint("release", pose(rotation, [*over, lower_z]), RELEASE_JAW, 0.02, dwell=3),
+            Waypoint("withdraw", pose(rotation, [*over, carry_z]), RELEASE_JAW, 0.03 * speed),
+            Waypoint("rest", pose(rotation, [*over, carry_z]), RELEASE_JAW, 0.03, dwell=10**6),
         ]
 
     def _ring_to_post(self) -> float:

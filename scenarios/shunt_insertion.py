@@ -37,8 +37,9 @@ CARRY_CLEARANCE = 0.007
 """Height of the shunt's axis above the vessel's while carried."""
 STANDOFF = 0.004
 """Gap between the shunt's front end and the opening when lined up, before the insertion."""
-INSERT_DEPTH = 0.010
-"""How far the expert pushes the front end past the opening."""
+INSERT_DEPTH = 0.008
+"""How far the expert pushes the front end past the opening: pushed further, the wrist's clevis,
+3.5 mm behind the opening then, would touch the vessel's rim."""
 SUCCESS_DEPTH = 0.005
 RADIAL_TOLERANCE = VESSEL_INNER_RADIUS - SHUNT_RADIUS + 0.0005
 ANGLE_TOLERANCE = np.radians(15.0)

@@ -34,6 +34,8 @@ HINGE_DAMPING = 2.5e-5
 """N m s/rad of each hinge's damper: about half of critical for the links' inertia
 (`FLAP_LINK_INERTIA`), and applied explicitly at 240 Hz well under the 2 I / dt at which it would
 go unstable."""
+LOCK_TORQUE = 1.0
+"""N m a locked hinge holds with: far more than a grasp's grip can pull on it."""
 MARK_RADIUS = 0.003
 GRASP_DEPTH = 0.0045
 """How far below the jaw pivot the tab's top sits in a nominal grasp."""
@@ -109,24 +111,20 @@ class TissueRetraction(Task):
         )
 
     def lock(self) -> None:
-        """Fix every segment where it is (a fixed constraint to the world each): the flap no
-        longer moves."""
+        """Hold every hinge where it is (a position motor each, `LOCK_TORQUE`): the flap no longer
+        moves. Not by fixed constraints to the world: on top of the hinges they over-constrain
+        the flap, and the solver's error made the wrist and the fingers chatter nearby."""
         self.locked = True
         c = self.world.client
-        for link in self.hinges:
-            position, orientation = pb.getLinkState(self.flap, link, physicsClientId=c)[:2]
-            pb.createConstraint(
-                self.flap,
-                link,
-                -1,
-                -1,
-                pb.JOINT_FIXED,
-                [0.0, 0.0, 0.0],
-                [0.0, 0.0, 0.0],
-                position,
-                childFrameOrientation=orientation,
-                physicsClientId=c,
-            )
+        states = pb.getJointStates(self.flap, self.hinges, physicsClientId=c)
+        pb.setJointMotorControlArray(
+            self.flap,
+            self.hinges,
+            pb.POSITION_CONTROL,
+            targetPositions=[q for q, *_ in states],
+            forces=[LOCK_TORQUE] * FLAP_SEGMENTS,
+            physicsClientId=c,
+        )
 
     def shift(self, offset: np.ndarray) -> None:
         """Move the pad, the flap and the mark together by `offset` `(2,)` m."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import GOLDEN, pretend_native_bf16, run_twin, same_machine
+from helpers import GOLDEN, RECORD_GOLDEN, pretend_native_bf16, run_twin, same_machine
 
 from lab.data.datasets import load_demonstrations, open_dataset
 from lab.data.features import encode_dataset
@@ -382,12 +383,16 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
     assert metrics["episodes"] == 1 and metrics["seeds"][0] >= 100_000
     assert metrics["encoder"] == meta["encoder"]
     assert (tmp_path / "eval" / "episode_0.mp4").stat().st_size > 0
-    golden = json.loads((GOLDEN / "eval.json").read_text())  # as before the house move
-    assert metrics["seeds"] == golden["seeds"][:1]
-    assert metrics["per_episode"] == golden["per_episode"][:1]
+    video = hashlib.sha256((tmp_path / "eval" / "episode_0.mp4").read_bytes()).hexdigest()
+    found = {"seeds": metrics["seeds"], "per_episode": metrics["per_episode"]}
+    if os.environ.get(RECORD_GOLDEN) == "1":  # recording them again, on purpose (golden/README)
+        (GOLDEN / "eval.json").write_text(
+            json.dumps({**found, "episode_0.mp4 sha256": video}, indent=2) + "\n"
+        )
+    golden = json.loads((GOLDEN / "eval.json").read_text())
+    assert found == {key: golden[key] for key in found}
     if same_machine():  # the same frames, so the same policy actions
-        video = (tmp_path / "eval" / "episode_0.mp4").read_bytes()
-        assert hashlib.sha256(video).hexdigest() == golden["episode_0.mp4 sha256"]
+        assert video == golden["episode_0.mp4 sha256"]
     refused = twin(
         "eval",
         "policy",

@@ -12,6 +12,7 @@ import pytest
 from helpers import run_twin
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lab.data.datasets import ensure_demos
 from lab.data.recording import SIDECAR, features, record
 from lab.episode import ExpertDriver
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
@@ -133,11 +134,22 @@ def test_demo_cli_refuses_bad_names_in_one_line(tmp_path: Path) -> None:
         assert len(result.stderr.strip().splitlines()) == 1
 
 
-def test_a_recording_made_before_interpolate_jp_is_refused(demos: Path, tmp_path: Path) -> None:
-    old = tmp_path / "servo"
+@pytest.mark.parametrize(
+    ("key", "message"),
+    [
+        ("arm_command", "streamed actions with servo_jp"),  # before interpolate_jp
+        ("scene_revision", "scene revision 1 .before the contact fix"),
+    ],
+)
+def test_a_recording_made_by_an_earlier_twin_is_refused(
+    demos: Path, tmp_path: Path, key: str, message: str
+) -> None:
+    old = tmp_path / "old"
     shutil.copytree(demos, old)
     meta = json.loads((old / SIDECAR).read_text())
-    del meta["arm_command"]  # as every recording made before it was
+    del meta[key]  # as every recording made before it was
     (old / SIDECAR).write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match="streamed actions with servo_jp"):
+    with pytest.raises(ValueError, match=message):
         record("needle_pickup", old, 1)
+    with pytest.raises(ValueError, match=message):
+        ensure_demos("needle_pickup", old, 1)  # the build: refused before it encodes anything

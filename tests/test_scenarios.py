@@ -7,9 +7,10 @@ import pytest
 
 from scenarios import FAILURES, TASKS, Scenario, resolve
 from scenarios.objects import NEEDLE_RADIUS, RING_RADIUS
-from scenarios.ring_over_post import GRASP_ARC
+from scenarios.ring_over_post import GRASP_ARC, PLACE_OFFSET
 from scenarios.scenario import scenario_names
 from twin.arm import CommandError
+from twin.bullet import pb
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.registry import UnknownNameError
 
@@ -193,6 +194,11 @@ def test_blood_spreads_in_view_and_coats_the_object(task: str) -> None:
     for view, more in ((OBS_IMAGE_FIXED, 0.02), (OBS_IMAGE_WRIST, 0.2)):
         assert red_fraction(bloody[view]) > red_fraction(clean[view]) + more
     assert s.failure.coated and s.task.grasp.surface_grip == pytest.approx(0.03)
+    friction = pb.getDynamicsInfo(s.task.object, -1, physicsClientId=s.world.client)[1]
+    clean_friction = pb.getDynamicsInfo(
+        nominal.task.object, -1, physicsClientId=nominal.world.client
+    )[1]
+    assert friction == pytest.approx(0.03 * clean_friction)  # closed fingers cannot pinch it
 
 
 def red_fraction(image: np.ndarray) -> float:
@@ -230,8 +236,11 @@ def test_ring_expert_grasps_along_the_rim_and_places_for_its_own_grasp() -> None
         target = {w.name: w.pose[:3, 3] for w in expert.waypoints}
         grasp = target["close"][:2] - centre
         assert abs(np.linalg.norm(grasp) - RING_RADIUS) < 0.0015  # on the tube
-        # the ring's centre goes over the post, whichever point of the rim the jaw holds
-        np.testing.assert_allclose(target["lower"][:2] - post, grasp, atol=1e-12)
+        # the ring's centre goes over the post, `PLACE_OFFSET` towards the jaw, whichever point of
+        # the rim the jaw holds
+        lowered = target["lower"][:2] - post
+        np.testing.assert_allclose(lowered / np.linalg.norm(lowered), grasp / np.linalg.norm(grasp))
+        assert np.linalg.norm(lowered) - np.linalg.norm(grasp) == pytest.approx(PLACE_OFFSET)
         angles.append(np.angle(complex(*grasp) / away))  # from the point away from the post
     assert np.abs(angles).max() <= GRASP_ARC + 0.01 and np.ptp(angles) > 0.3
 

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from scenarios import Scenario
 from scenarios.objects import FLAP_SEGMENTS
-from scenarios.shunt_insertion import ShuntInsertion
+from scenarios.shunt_insertion import INSERT_DEPTH, ShuntInsertion
 from scenarios.tissue_retraction import TissueRetraction
 from twin.bullet import pb
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
@@ -99,7 +99,7 @@ def insert_off_axis(scenario: Scenario, seed: int, lateral: float) -> float:
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_shunt_2_mm_off_the_axis_does_not_enter_the_vessel_and_one_on_it_does(seed: int) -> None:
     scenario = Scenario("shunt_insertion")
-    assert insert_off_axis(scenario, seed, 0.0) > 0.009
+    assert insert_off_axis(scenario, seed, 0.0) > INSERT_DEPTH - 0.001
     assert scenario.evaluate()["success"]
     for lateral in (0.002, -0.002):
         assert insert_off_axis(scenario, seed, lateral) < 0.001  # stopped at the rim

@@ -38,6 +38,7 @@ from twin.constants import (
     JOINT_LOWER,
     JOINT_NAMES,
     JOINT_UPPER,
+    LINK_FRICTION,
     PHYSICS_HZ,
     TOOL_TIP_LINK,
     VELOCITY_LIMITS,
@@ -255,6 +256,10 @@ class PSM:
         )
         for joint, q in zip(self.joint_indices, self._setpoint.position, strict=True):
             pb.resetJointState(body, joint, float(q), physicsClientId=client)
+        for link, friction in LINK_FRICTION.items():
+            pb.changeDynamics(
+                body, self.link_index[link], lateralFriction=friction, physicsClientId=client
+            )
 
     # -- joint space -------------------------------------------------------------------------
     def measured_js(self) -> JointState:

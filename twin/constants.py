@@ -29,6 +29,13 @@ JAW_JOINT_NAMES: tuple[str, str] = ("jaw_left", "jaw_right")
 TOOL_TIP_LINK = "tool_tip_link"
 RCM_LINK = "rcm"
 SHAFT_LINK = "roll_link"
+FINGER_LINKS: tuple[str, str] = ("jaw_left_link", "jaw_right_link")
+LINK_FRICTION = {"roll_link": 0.0, "wrist_pitch_link": 0.0, **dict.fromkeys(FINGER_LINKS, 0.2)}
+"""Lateral friction of the instrument's links that touch the scene (PyBullet's default is 0.5):
+the shaft and the clevis, polished steel, slide without friction, and the fingers, which a grasp
+holds by a constraint, not by friction, have 0.2. With more these light links stick and slip
+against what they touch (the clevis sliding on the post, a finger on a ring it pins to the board)
+and the wrist joints chatter and never come to rest (issue 49, `docs/results/contact.md`)."""
 
 DEG = np.pi / 180.0
 

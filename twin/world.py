@@ -27,6 +27,9 @@ TRAY_HALF_EXTENTS = (0.09, 0.09, 0.002)
 """The tray's top face is the work surface, at z = 0."""
 TRAY_TEXTURE = PSM_URDF.parent.parent / "textures" / "tray_grid.png"
 """A silicone training pad with a grid, so that camera motion shows in the images."""
+TRAY_FRICTION = 0.1
+"""The tray is smooth: the jaw fingers that reach it through a foam board or pad (an offset arm)
+slide on it; with PyBullet's default they stuck and slipped, and the wrist chattered."""
 TABLE_HALF_EXTENTS = (0.6, 0.6, 0.02)
 TABLE_TOP = -2 * TRAY_HALF_EXTENTS[2]
 """The table around the tray is lower than the work surface by the tray's thickness."""
@@ -59,6 +62,7 @@ class World:
             TABLE_HALF_EXTENTS, (0.0, 0.0, TABLE_TOP - TABLE_HALF_EXTENTS[2]), (0.42, 0.44, 0.47)
         )
         self.tray = self._box(TRAY_HALF_EXTENTS, (0.0, 0.0, -0.002), (1.0, 1.0, 1.0))
+        pb.changeDynamics(self.tray, -1, lateralFriction=TRAY_FRICTION, physicsClientId=c)
         texture = pb.loadTexture(str(TRAY_TEXTURE), physicsClientId=c)
         pb.changeVisualShape(self.tray, -1, textureUniqueId=texture, physicsClientId=c)
         self.world_from_rcm = np.eye(4)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from lab.data.features import encode_dataset
-from lab.data.recording import SIDECAR, record, recording_meta, restore
+from lab.data.recording import SIDECAR, check_recorded_twin, record, recording_meta, restore
 from lab.durations import SECONDS_PER_DEMONSTRATION
 from lab.pool import default_workers
 from lab.stored import reading
@@ -28,8 +28,12 @@ def open_dataset(root: Path):  # type: ignore[no-untyped-def]
 def ensure_demos(task: str, root: Path, episodes: int, action_noise: float = 0.0) -> int:
     """Record nominal expert demonstrations into `root` until it holds `episodes`, with
     executed-action noise `action_noise` (metres; a folder holds one noise only); returns how
-    many it holds."""
-    have = len(recording_meta(root)["seeds"]) if (root / SIDECAR).exists() else 0
+    many it holds. A folder recorded by another twin (`check_recorded_twin`) is refused."""
+    have = 0
+    if (root / SIDECAR).exists():
+        meta = recording_meta(root)
+        check_recorded_twin(meta, str(root))  # before anything is encoded or appended
+        have = len(meta["seeds"])
     if have < episodes:
         workers = default_workers()
         noise = f" with {action_noise * 1000:g} mm executed-action noise" if action_noise else ""

@@ -32,7 +32,7 @@ from lab.episode import Driver, ExpertDriver, FrameKeeper, rollout
 from lab.pool import map_items
 from lab.stored import read_json, write_json
 from scenarios.action_noise import ActionNoise
-from scenarios.scenario import ARM_COMMAND, Scenario
+from scenarios.scenario import ARM_COMMAND, SCENE_REVISION, Scenario
 from twin.constants import (
     ACTION,
     CONTROL_PERIOD,
@@ -115,7 +115,7 @@ class Recorder:
                     f"{self.root} holds episodes of {self.meta['scenario']!r}; cannot append "
                     f"{scenario_name!r} (another task)"
                 )
-            check_arm_command(self.meta, str(self.root))
+            check_recorded_twin(self.meta, str(self.root))
             if recorded_action_noise(self.meta) != action_noise:
                 raise ValueError(
                     f"{self.root} was recorded with action noise "
@@ -135,6 +135,7 @@ class Recorder:
                 "task": instruction,
                 "action_noise": action_noise,
                 "arm_command": ARM_COMMAND,
+                "scene_revision": SCENE_REVISION,
                 "seeds": [],
             }
             self.dataset = _lerobot().create(
@@ -256,21 +257,31 @@ def recorded_action_noise(meta: dict) -> float:
     return float(meta.get("action_noise", 0.0))
 
 
-def recorded_arm_command(meta: dict) -> str:
-    """How the arm was commanded in the recording (or training) `meta` describes: the twin's
-    `scenarios.scenario.ARM_COMMAND` of the time (`servo_jp` before it was recorded)."""
-    return str(meta.get("arm_command", "servo_jp"))
+def recorded_twin(meta: dict) -> dict:
+    """The arm command and the scene revision a recording's (or training's) `meta` names, to
+    keep with what is trained on it (`servo_jp` and 1 before they were recorded)."""
+    return {
+        "arm_command": str(meta.get("arm_command", "servo_jp")),
+        "scene_revision": int(meta.get("scene_revision", 1)),
+    }
 
 
-def check_arm_command(meta: dict, what: str) -> None:
+def check_recorded_twin(meta: dict, what: str) -> None:
     """Refuse `what` (a recording, a policy, a monitor) made while the twin commanded the arm
-    otherwise than now: its motion is not what the twin does any more."""
-    made = recorded_arm_command(meta)
-    if made != ARM_COMMAND:
+    otherwise or had other scenes than now (`ARM_COMMAND`, `SCENE_REVISION`): its motion is not
+    what the twin does any more."""
+    made = recorded_twin(meta)
+    again = "delete it to rebuild, or record or train into a new folder"
+    if made["arm_command"] != ARM_COMMAND:
         raise ValueError(
-            f"{what} was made when the twin streamed actions with {made} (the arm at rest at "
-            f"every control boundary); the twin now uses {ARM_COMMAND}: delete it to rebuild, "
-            "or record or train into a new folder"
+            f"{what} was made when the twin streamed actions with {made['arm_command']} (the arm "
+            f"at rest at every control boundary); the twin now uses {ARM_COMMAND}: {again}"
+        )
+    if made["scene_revision"] != SCENE_REVISION:
+        raise ValueError(
+            f"{what} was made with the twin's scene revision {made['scene_revision']} (before "
+            f"the contact fix: the instrument chattered against the scene); the twin is at "
+            f"revision {SCENE_REVISION}: {again}"
         )
 
 

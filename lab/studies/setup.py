@@ -11,7 +11,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from lab.data.recording import check_arm_command
+from lab.data.recording import check_recorded_twin
 from lab.defaults import REFERENCE_EPISODES, REFERENCE_SEEDS, SUCCESS_ATTEMPTS
 from lab.episode import Driver, make_driver
 from lab.paths import monitor_dir as default_monitor_dir
@@ -217,11 +217,11 @@ def check_current(
     policy: PolicyEnsemble | None, policy_dir: Path | None, monitor_dir: Path
 ) -> None:
     """Refuse a policy (its every training) or a monitor trained on demonstrations the twin
-    recorded with another arm command (`lab.data.recording.check_arm_command`)."""
+    recorded with another arm command or scene revision (`lab.data.recording`)."""
     if policy is not None:
         for member in policy.members:
-            check_arm_command(member.meta, str(policy_dir))
-    check_arm_command(read_json(monitor_dir / "monitor.json", RETRAIN_MONITOR), str(monitor_dir))
+            check_recorded_twin(member.meta, str(policy_dir))
+    check_recorded_twin(read_json(monitor_dir / "monitor.json", RETRAIN_MONITOR), str(monitor_dir))
 
 
 @dataclass(frozen=True)

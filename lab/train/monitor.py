@@ -13,9 +13,9 @@ import numpy as np
 from lab.data.datasets import demo_actions, ensure_demos, open_dataset
 from lab.data.features import encode_dataset
 from lab.data.recording import (
-    check_arm_command,
+    check_recorded_twin,
     recorded_action_noise,
-    recorded_arm_command,
+    recorded_twin,
     recording_meta,
 )
 from lab.paths import monitor_demos, monitor_dir
@@ -69,7 +69,7 @@ def train_monitor_run(
     demos = demos or monitor_demos(task)
     ensure_demos(task, demos, episodes)
     recorded = recording_meta(demos)
-    check_arm_command(recorded, str(demos))
+    check_recorded_twin(recorded, str(demos))
     noise = recorded_action_noise(recorded)
     if noise > 0.0:
         raise ValueError(
@@ -92,7 +92,7 @@ def train_monitor_run(
     meta = {
         "task": task,
         "demonstrations": str(demos),
-        "arm_command": recorded_arm_command(recorded),
+        **recorded_twin(recorded),
         "frames": len(data.actions),
         "train": asdict(train),
         "training_seconds": round(time.time() - start, 1),

@@ -12,9 +12,9 @@ import numpy as np
 
 from lab.data.datasets import ensure_demos, load_demonstrations
 from lab.data.recording import (
-    check_arm_command,
+    check_recorded_twin,
     recorded_action_noise,
-    recorded_arm_command,
+    recorded_twin,
     recording_meta,
 )
 from lab.defaults import policy_action_noise, policy_members, with_task_defaults
@@ -75,7 +75,7 @@ def train_policy_run(
         )
     demos = demos or policy_demos(task)
     count = ensure_demos(task, demos, episodes, policy_action_noise(task))
-    check_arm_command(recording_meta(demos), str(demos))
+    check_recorded_twin(recording_meta(demos), str(demos))
     data = load_demonstrations(demos, encoder)
     out.mkdir(parents=True, exist_ok=True)
     config = with_task_defaults(task, config)
@@ -89,7 +89,7 @@ def train_policy_run(
         "size": asdict(size),
     }
     recorded = recording_meta(demos)
-    meta["arm_command"] = recorded_arm_command(recorded)
+    meta.update(recorded_twin(recorded))
     noise = recorded_action_noise(recorded)
     if noise > 0.0:
         meta["demonstrations_action_noise"] = noise

@@ -137,6 +137,9 @@
       <origin xyz="0.0045 0 0" rpy="0 1.5707963268 0"/>
       <geometry><cylinder radius="0.0036" length="0.0091"/></geometry>
     </collision>
+    <collision>
+      <geometry><cylinder radius="0.0015" length="0.0086"/></geometry>
+    </collision>
   </link>
 
   <!-- Step 6: wrist yaw. T6 = RotX(-pi/2) TransX(0.0091) RotZ(q6 - pi/2). The jaw pivot. -->
