@@ -93,10 +93,6 @@ class ContactLog:
         """Physics steps per instrument link in unintended contact."""
         return Counter(link for step in self.contacts for link in {c[0] for c in step})
 
-    def first_contact(self) -> int | None:
-        """The first physics step with an unintended contact (None: none)."""
-        return next((i for i, step in enumerate(self.contacts) if step), None)
-
     def chatter(self) -> np.ndarray:
         """`(N, 6)` bool: whether each joint chatters in the window ending at each physics step."""
         return chatter(np.array(self.velocity), np.array(self.setpoint))

@@ -14,9 +14,9 @@ import argparse
 import numpy as np
 
 from lab.run.motion import rest_index
-from scenarios.contact import chatter
+from scenarios.contact import CLEARANCE_LINKS, chatter
 from twin.bullet import pb
-from twin.constants import HOME_JOINTS, JOINT_NAMES, LINK_FRICTION, SUBSTEPS
+from twin.constants import HOME_JOINTS, JOINT_NAMES, SUBSTEPS
 from twin.world import World
 
 FRICTIONS = {"0.5 (PyBullet's default)": (0.5, False), "0.05, friction anchor": (0.05, True)}
@@ -25,7 +25,6 @@ PRESSES = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (0, 0.5), (1, 0.5)]
 """(joint: yaw 0 or pitch 1, direction and share of the press) of each try."""
 POST_RADIUS = 0.002
 CLEVIS_LINK = "wrist_pitch_link"
-SHAFT_AND_CLEVIS = [link for link, friction in LINK_FRICTION.items() if friction == 0.0]
 GAP = 0.0005
 """The post is placed this far (m) from the clevis, in the direction the press moves it."""
 
@@ -42,7 +41,7 @@ def press(friction: float, anchor: bool, joint: int, share: float, depth: float)
     """Chattering joints and whether the arm rests in the last second of one press."""
     world = World(0)
     psm, c = world.psm, world.client
-    for link in SHAFT_AND_CLEVIS:
+    for link in CLEARANCE_LINKS:  # the shaft and the clevis
         pb.changeDynamics(
             psm.body,
             psm.link_index[link],

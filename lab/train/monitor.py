@@ -13,7 +13,6 @@ import numpy as np
 from lab.data.datasets import demo_actions, ensure_demos, open_dataset
 from lab.data.features import encode_dataset
 from lab.data.recording import (
-    check_recorded_twin,
     recorded_action_noise,
     recorded_twin,
     recording_meta,
@@ -69,7 +68,6 @@ def train_monitor_run(
     demos = demos or monitor_demos(task)
     ensure_demos(task, demos, episodes)
     recorded = recording_meta(demos)
-    check_recorded_twin(recorded, str(demos))
     noise = recorded_action_noise(recorded)
     if noise > 0.0:
         raise ValueError(

@@ -12,7 +12,6 @@ import numpy as np
 
 from lab.data.datasets import ensure_demos, load_demonstrations
 from lab.data.recording import (
-    check_recorded_twin,
     recorded_action_noise,
     recorded_twin,
     recording_meta,
@@ -75,7 +74,6 @@ def train_policy_run(
         )
     demos = demos or policy_demos(task)
     count = ensure_demos(task, demos, episodes, policy_action_noise(task))
-    check_recorded_twin(recording_meta(demos), str(demos))
     data = load_demonstrations(demos, encoder)
     out.mkdir(parents=True, exist_ok=True)
     config = with_task_defaults(task, config)
