@@ -30,12 +30,16 @@ class Waypoint:
     jaw: float
     speed: float
     dwell: int = 0
+    guarded: bool = False
+    """Descending towards `pose`, stop at the first touch (`WaypointExpert`'s `touching`)."""
 
 
 IK_ITERATIONS = 30
 """Enough from the previous step's solution (a few mm away); an unreachable pose fails fast."""
 ANGULAR_SPEED = 1.5
 """rad/s of the tool's orientation change between waypoints."""
+BACK_OFF = 0.002
+"""After a touch the expert goes no lower than this (m) above where it touched."""
 
 
 def top_down_grasp_rotation(tangent: np.ndarray, reference_x: np.ndarray) -> np.ndarray:
@@ -64,7 +68,10 @@ class WaypointExpert:
     """Follows waypoints from the arm's current setpoint (or from the joint positions `start`);
     `action()` gives the next 7-D joint target (6 joints, jaw). Holds its last reachable command
     when IK fails. With `then`, once the waypoints are done it plans the rest from what it
-    perceives at that moment (`then()`, called once; e.g. an object's pose in the jaws)."""
+    perceives at that moment (`then()`, called once; e.g. an object's pose in the jaws). With
+    `touching` (True while the instrument touches what it should not), a guarded waypoint stops
+    descending at the first touch: from then on the tool tip stays `BACK_OFF` above that height,
+    as a surgeon lifts off what the instrument met instead of pressing on."""
 
     def __init__(
         self,
@@ -72,10 +79,13 @@ class WaypointExpert:
         waypoints: list[Waypoint],
         start: np.ndarray | None = None,
         then: Callable[[], list[Waypoint]] | None = None,
+        touching: Callable[[], bool] | None = None,
     ) -> None:
         self.psm = psm
         self.waypoints = waypoints
         self._then = then
+        self._touching = touching
+        self._floor = -np.inf
         self.index = 0
         self._dwell = 0
         self._q = (psm.setpoint_js().position if start is None else np.asarray(start)).copy()
@@ -101,6 +111,9 @@ class WaypointExpert:
             self._then = None
         if not self.finished:
             wp = self.waypoints[self.index]
+            if wp.guarded and self._touching is not None and self._floor == -np.inf:
+                if self._touching():
+                    self._floor = float(self._pose[2, 3]) + BACK_OFF
             reached = self._advance(wp)
             if reached:
                 if self._dwell >= wp.dwell:
@@ -112,7 +125,9 @@ class WaypointExpert:
 
     def _advance(self, wp: Waypoint) -> bool:
         """Move the commanded pose one control period towards `wp`; True once there."""
-        delta = wp.pose[:3, 3] - self._pose[:3, 3]
+        goal = wp.pose[:3, 3].copy()
+        goal[2] = max(goal[2], self._floor)
+        delta = goal - self._pose[:3, 3]
         distance = float(np.linalg.norm(delta))
         step = wp.speed * CONTROL_PERIOD
         rotations = Rotation.from_matrix(np.stack([self._pose[:3, :3], wp.pose[:3, :3]]))

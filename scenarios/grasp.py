@@ -6,8 +6,9 @@ the grip is lost.
   maximum force is the grip: `NOMINAL_GRIP` scaled by how deep the object sits in the jaws
   (`depth_factor`), by a factor of this grasp (`grip_scale`, a slippage; a new grasp starts again
   from 1) and by one of the object's surface (`surface_grip`, a blood coating; kept).
-- While held, collisions between the fingers and the object are off (the constraint carries the
-  load), so the jaws can close fully without fighting the solver.
+- While held, collisions between the object and the jaws (the fingers and the clevis they turn
+  in, `HOLDING_LINKS`) are off: the constraint carries the load, so the jaws can close fully,
+  and an object pushed in the jaws (onto a post's top) does not fight the solver at the clevis.
 - **Broken** when the jaw, no longer commanded closed, opens past `OPEN_ABOVE`, or when the
   object has slid more than `SLIP_DISTANCE` from where it was gripped because the grip could not
   carry the load. A new grasp needs the jaw commanded open again first: an object that slipped
@@ -24,6 +25,9 @@ from scipy.spatial.transform import Rotation
 from twin.arm import PSM, link_pose
 from twin.bullet import pb
 from twin.constants import FINGER_LINKS
+
+HOLDING_LINKS = (*FINGER_LINKS, "wrist_pitch_link")
+"""The instrument's links that do not collide with the object it holds."""
 
 CLOSE_BELOW = 0.25
 OPEN_ABOVE = 0.35
@@ -60,6 +64,7 @@ class Grasp:
     def __init__(self, psm: PSM, body: int, link: int = -1) -> None:
         self.psm, self.body, self.link, self.client = psm, body, link, psm.client
         self._fingers = tuple(psm.link_index[name] for name in FINGER_LINKS)
+        self._holding = tuple(psm.link_index[name] for name in HOLDING_LINKS)
         self._anchor_link = psm.link_index["tool_tip_link"]
         self.constraint: int | None = None
         self.depth = 0.0
@@ -150,9 +155,9 @@ class Grasp:
         self.depth = float(np.dot(contact - tip[:3, 3], tip[:3, 2]))
         self.grip_scale = 1.0
         self._attach()
-        for finger in self._fingers:
+        for link in self._holding:
             pb.setCollisionFilterPair(
-                self.psm.body, self.body, finger, self.link, 0, physicsClientId=self.client
+                self.psm.body, self.body, link, self.link, 0, physicsClientId=self.client
             )
         self.events.append(GraspEvent(step, "made"))
 
@@ -197,13 +202,9 @@ class Grasp:
         pb.removeConstraint(self.constraint, physicsClientId=self.client)
         self.constraint = None
         self._armed = False
-        for finger in self._fingers:
+        for link in self._holding:
+            collide = self.fingers_collide or link not in self._fingers
             pb.setCollisionFilterPair(
-                self.psm.body,
-                self.body,
-                finger,
-                self.link,
-                int(self.fingers_collide),
-                physicsClientId=self.client,
+                self.psm.body, self.body, link, self.link, int(collide), physicsClientId=self.client
             )
         self.events.append(GraspEvent(step, kind))

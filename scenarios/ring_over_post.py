@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenarios.base import TASKS, Task
+from scenarios.contact import unintended_contacts
 from scenarios.expert import Waypoint, WaypointExpert, pose, top_down_grasp_rotation
 from scenarios.objects import (
     BOARD_HALF_EXTENTS,
@@ -125,10 +126,13 @@ class RingOverPost(Task):
             psm,
             [
                 Waypoint("approach", pose(rotation, rim + [0, 0, 0.02 + depth]), 1.2, 0.04 * speed),
-                Waypoint("descend", pose(rotation, [*rim[:2], grasp_z]), 1.2, 0.02 * speed),
+                Waypoint(
+                    "descend", pose(rotation, [*rim[:2], grasp_z]), 1.2, 0.02 * speed, guarded=True
+                ),
                 Waypoint("close", pose(rotation, [*rim[:2], grasp_z]), -0.2, 0.02, dwell=3),
                 *self._placement(rotation, rim[:2], offset, depth, speed),
             ],
+            touching=self._touching,
         )
 
     def expert_from_here(self, rng: np.random.Generator) -> WaypointExpert:
@@ -143,7 +147,9 @@ class RingOverPost(Task):
         speed = float(rng.uniform(0.85, 1.15))
         depth = float(tip[2, 3] - ring[2])
         placement = self._placement(tip[:3, :3], tip[:2, 3], offset, depth, speed)
-        return WaypointExpert(psm, placement, start=psm.measured_js().position)
+        return WaypointExpert(
+            psm, placement, start=psm.measured_js().position, touching=self._touching
+        )
 
     def _placement(
         self,
@@ -165,11 +171,18 @@ class RingOverPost(Task):
             Waypoint("lift", pose(rotation, [*grasp_xy, carry_z]), -0.2, 0.03 * speed),
             Waypoint("carry", pose(rotation, [*over, carry_z]), -0.2, 0.03 * speed),
             Waypoint("hover", pose(rotation, [*over, hover_z]), -0.2, 0.02 * speed, dwell=3),
-            Waypoint("lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed, dwell=2),
+            Waypoint(
+                "lower", pose(rotation, [*over, lower_z]), -0.2, 0.02 * speed, 2, guarded=True
+            ),
             Waypoint("release", pose(rotation, [*over, lower_z]), RELEASE_JAW, 0.02, dwell=3),
             Waypoint("withdraw", pose(rotation, [*over, carry_z]), RELEASE_JAW, 0.03 * speed),
             Waypoint("rest", pose(rotation, [*over, carry_z]), RELEASE_JAW, 0.03, dwell=10**6),
         ]
+
+    def _touching(self) -> bool:
+        """Whether the instrument touches anything but the ring with its fingers (the post
+        where it should not be)."""
+        return bool(unintended_contacts(self))
 
     def _ring_to_post(self) -> float:
         return float(np.linalg.norm(self.goal_offset()[:2]))

@@ -23,10 +23,10 @@ ARM_COMMAND = "interpolate_jp"
 """How `Scenario.step` sends an action to the arm: interpolated over the control period, so the
 arm moves on between steps. Recordings and what is trained on them name it; before it was
 `servo_jp`, which left the arm at rest at every control boundary."""
-SCENE_REVISION = 2
+SCENE_REVISION = 3
 """The revision of the scenes and their contact model that recordings, and what is trained on
-them, name: 2 since the contact fix of 2026-12-22 (the instrument kept clear of the scene and
-sliding where it touches; before, it chattered against the post and the tray)."""
+them, name; a recording of another revision is refused (`docs/results/contact.md` tells what
+each changed)."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv with a Python 3.12 found on this machine and install dvrk-twin into it (editable,
-# with the dev tools). Safe to rerun: it only (re)installs when pyproject.toml changed.
+# with the dev tools and the ROS 2 extra, so that the tests run the ROS 2 path too). Safe to
+# rerun: it only (re)installs when pyproject.toml or this script changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=.venv
@@ -47,10 +48,10 @@ build_pybullet_with_numpy() {
   $venv/bin/python -m pip install -q "numpy<2.3" setuptools wheel
   $venv/bin/python -m pip install -q --no-build-isolation --no-cache-dir --force-reinstall --no-deps "pybullet>=3.2.6"
 }
-if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ]; then
+if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ] || [ "$0" -nt $stamp ]; then
   build_pybullet_with_numpy
   echo "installing dvrk-twin and its dependencies into $venv (first time: about 3-5 minutes) ..."
-  $venv/bin/python -m pip install --progress-bar on -q -e ".[dev]"
+  $venv/bin/python -m pip install --progress-bar on -q -e ".[dev,ros2]"
   build_pybullet_with_numpy  # again, should the install have changed numpy
   pybullet_has_numpy || { echo "error: PyBullet was built without numpy" >&2; exit 1; }
   touch $stamp

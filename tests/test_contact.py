@@ -79,11 +79,19 @@ def test_expert_episodes_flagged_before_the_fix_run_clean(name: str, seed: int) 
 # Failure-mode episodes whose wrist chattered, with no contact of the instrument at all, while a
 # locked flap was held by fixed constraints that over-constrained it (the audit of 2026-12-22
 # flagged needle intrusion seeds 1, 8, 12 and 15).
-CHATTERED = [("tissue_retraction/needle_intrusion", 12), ("tissue_retraction/needle_intrusion", 1)]
+# And ring post misalignment, the ring lowered onto the moved post's top: seed 7's wrist yaw
+# chattered with the fingers and clevis pressed on it, seed 8's roll with the held ring pushed
+# into the clevis (the expert now backs off at the touch; a held object passes the clevis).
+CHATTERED = [
+    ("tissue_retraction/needle_intrusion", 12),
+    ("tissue_retraction/needle_intrusion", 1),
+    ("ring_over_post/post_misalignment", 7),
+    ("ring_over_post/post_misalignment", 8),
+]
 
 
 @pytest.mark.parametrize(("name", "seed"), CHATTERED)
-def test_failure_episodes_that_chattered_with_the_flap_locked_do_not(name: str, seed: int) -> None:
+def test_failure_episodes_that_chattered_do_not(name: str, seed: int) -> None:
     log, success = audited(name, seed)
     assert log.chattering_joints() == []
     assert not success  # the failure still fails the task

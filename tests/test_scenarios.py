@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from scenarios import FAILURES, TASKS, Scenario, resolve
+from scenarios.expert import BACK_OFF, Waypoint, WaypointExpert, pose
 from scenarios.objects import NEEDLE_RADIUS, RING_RADIUS
 from scenarios.ring_over_post import GRASP_ARC, PLACE_OFFSET
 from scenarios.scenario import scenario_names
@@ -261,3 +262,33 @@ def test_needle_expert_misjudging_the_heading_aims_where_the_turned_middle_would
         closing = {w.name: w.pose for w in expert.waypoints}["close"]
         assert np.linalg.norm(closing[:2, 3] - point[:2]) < 0.002  # the expert's +-0.4 mm aim
         assert abs(closing[:3, 1] @ turned) < 1e-9  # the jaws close across the turned tangent
+
+
+def test_a_guarded_descent_backs_off_at_the_touch_and_stays_above_it() -> None:
+    scenario = Scenario("ring_over_post/nominal")
+    try:
+        psm = scenario.reset(0).psm
+        start = psm.measured_cp()
+        low = pose(start[:3, :3], start[:3, 3] - [0.0, 0.0, 0.01])
+        calls = []
+
+        def touching() -> bool:
+            calls.append(1)
+            return len(calls) > 5  # the sixth guarded step touches
+
+        expert = WaypointExpert(
+            psm,
+            [Waypoint("lower", low, 0.0, 0.005, guarded=True), Waypoint("stay", low, 0.0, 0.005)],
+            touching=touching,
+        )
+        heights = [float((psm.world_from_rcm @ psm.kinematics.fk(expert.action()[:6]))[2, 3])]
+        heights += [
+            float((psm.world_from_rcm @ psm.kinematics.fk(expert.action()[:6]))[2, 3])
+            for _ in range(40)
+        ]
+        touched = heights[4]  # where the commanded tip was when the touch was seen
+        assert heights[-1] == pytest.approx(touched + BACK_OFF, abs=1e-6)
+        assert min(heights[5:]) >= touched - 1e-9
+        assert expert.finished
+    finally:
+        scenario.close()

@@ -18,16 +18,18 @@ from helpers import run_twin
 from lab.defaults import PAPER_LATENCY
 
 COMMON = ["--task", "ring_over_post", "--policy", "expert", "--encoder", "dinov2_tiny"]
+THRESHOLD = ["--threshold", "episode"]
+"""The threshold kind `ring_watch` sets, named by every watch (the default is `progress`)."""
 
 
 def watch(cwd: Path, out: Path, intervention: str, *extra: str) -> dict:
     """`twin watch` on the seed-0 ring drop served in this process (loopback, lockstep)."""
     link = ["--transport", "loopback", "--serve", "ring_drop", "--clock", "lockstep"]
-    link += ["--threshold", "episode"]  # the one `ring_watch` sets
     result = run_twin(
         "watch",
         *COMMON,
         *link,
+        *THRESHOLD,
         "--intervene",
         intervention,
         "--out",
@@ -47,8 +49,8 @@ def scores(out: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def ring_watch(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float, int]:
     """A tiny ring-over-post monitor calibrated on the expert, whose wrist threshold is then set
-    to the largest score before the drop's onset in a watch without intervention (so that the
-    alarm is the first score above it, after the onset where one rises above it); the folder,
+    midway between the largest score before the drop's onset in a watch without intervention and
+    the first score after the onset above that (so that the alarm is that step's); the folder,
     the threshold and the step the alarm must come at."""
     from lab.data.recording import record
 
@@ -68,8 +70,10 @@ def ring_watch(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float, i
         (int(r["step"]), float(r["wm-nc_wrist"])) for r in scores(cwd / "none") if r["wm-nc_wrist"]
     ]
     before = max(v for s, v in values if s < onset)
-    after = [s for s, v in values if s >= onset and v > before]
-    threshold = before if after else sorted(v for _, v in values)[len(values) // 2]
+    after = [v for s, v in values if s >= onset and v > before]
+    # midway to the first score above it: the watch over ROS 2 (another process) scores within
+    # float32 rounding of the loopback's (1e-7 relative), which must not move the alarm
+    threshold = (before + after[0]) / 2 if after else sorted(v for _, v in values)[len(values) // 2]
     expected = next(s for s, v in values if v > threshold)
     (path,) = cwd.glob("artifacts/monitor/ring_over_post/*/thresholds_expert.json")
     calibration_file = json.loads(path.read_text())
@@ -161,7 +165,8 @@ def test_watch_pauses_the_served_ring_drop_over_ros2(ring_watch: tuple[Path, flo
     try:
         out = cwd / "ros2"
         watched = subprocess.run(
-            [sys.executable, "-m", "lab.cli", "watch", *COMMON, *link, "--out", str(out), "--json"],
+            [sys.executable, "-m", "lab.cli", "watch", *COMMON, *link, *THRESHOLD]
+            + ["--out", str(out), "--json"],
             cwd=cwd,
             env=env,
             capture_output=True,

@@ -161,17 +161,20 @@ def annotate(obs, scorer, score, limits, supervisor, shown, delivered=None) -> n
 
 
 def _mark_rest(frames: list[np.ndarray], rest_step: int | None) -> list[np.ndarray]:
-    """The frames from the control step the arm came to rest marked `AT REST`."""
+    """The frames from the control step the arm came to rest marked `AT REST`, on a green tab
+    under the alarm banner's right end."""
     if rest_step is None:
         return frames
     marked = []
     for k, frame in enumerate(frames):
         if k >= rest_step:
             frame = frame.copy()
+            width = frame.shape[1]
+            cv2.rectangle(frame, (width - 80, 22), (width, 42), (0, 140, 0), -1)
             cv2.putText(
                 frame,
                 "AT REST",
-                (frame.shape[1] - 90, 16),
+                (width - 74, 37),
                 cv2.FONT_HERSHEY_SIMPLEX,
                 0.5,
                 (255, 255, 255),
