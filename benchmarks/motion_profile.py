@@ -16,14 +16,15 @@ import argparse
 import numpy as np
 from machine import describe
 
+from intervene.motion import MotionLog, derivative
 from lab.episode import ExpertDriver, Frame, Hook, rollout
-from lab.run.motion import MotionLog, derivative
 from scenarios import Scenario
 from scenarios.base import TASKS
 from twin.constants import (
     ACCELERATION_LIMITS,
     CONTROL_PERIOD,
     JERK_LIMITS,
+    PHYSICS_HZ,
     SUBSTEPS,
     VELOCITY_LIMITS,
 )
@@ -41,7 +42,7 @@ class Motion(Hook):
 
     def reset(self, scenario: Scenario) -> None:
         assert scenario.world is not None
-        psm, log = scenario.world.psm, MotionLog()
+        psm, log = scenario.world.psm, MotionLog(PHYSICS_HZ)
         scenario.world.substep_hooks.append(lambda _step: log.record(psm))
         self.logs.append(log)
         self.commanded.append([])
@@ -67,8 +68,8 @@ def profile(task: str, episodes: int) -> dict[str, float]:
             moving = np.abs(wanted) > MOVING * VELOCITY_LIMITS
             ratios.extend(at_boundary[moving] / wanted[moving])
         velocity.append(np.abs(measured) / VELOCITY_LIMITS)
-        acceleration.append(np.abs(derivative(measured)) / ACCELERATION_LIMITS)
-        jerk.append(np.abs(derivative(measured, 2)) / JERK_LIMITS)
+        acceleration.append(np.abs(derivative(measured, 1, PHYSICS_HZ)) / ACCELERATION_LIMITS)
+        jerk.append(np.abs(derivative(measured, 2, PHYSICS_HZ)) / JERK_LIMITS)
     fractions = {
         name: np.concatenate(values).max(axis=1)
         for name, values in (("velocity", velocity), ("acceleration", acceleration), ("jerk", jerk))

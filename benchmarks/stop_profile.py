@@ -2,7 +2,7 @@
 the scripted expert drives until `--delay` steps after the failure's onset (for nominal episodes,
 a false alarm at a step drawn from the seed), the verdict lands `--latency` seconds into that
 control period, and the intervention brings the arm to rest. The stop is measured at 240 Hz by
-the run record's code (`lab.run.motion.stop_metrics`).
+the run record's code (`intervene.motion.stop_metrics`).
 
     .venv/bin/python benchmarks/stop_profile.py [--seeds 10] [--delay 3] [--plot stops.png]
 
@@ -24,8 +24,8 @@ from machine import describe
 
 from intervene.guard import guarded
 from intervene.interventions import MotionSettings, intervention_kind
+from intervene.motion import MotionLog, stop_metrics
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
-from lab.run.motion import MotionLog, stop_metrics
 from lab.run.supervised import PSM_LIMITS, InterventionTick, physics_steps
 from scenarios import Scenario
 from scenarios.base import TASKS
@@ -49,7 +49,7 @@ def stop(scenario: Scenario, intervention: str, latency: float) -> dict:
     """Deliver an alarm `latency` s into the next control period and stop with `intervention`;
     the stop's measures (`stop_metrics`)."""
     assert scenario.world is not None
-    psm, log = scenario.world.psm, MotionLog()
+    psm, log = scenario.world.psm, MotionLog(PHYSICS_HZ)
     scenario.world.substep_hooks.append(lambda _step: log.record(psm))
     kind = intervention_kind(intervention)
     assert kind.motion is not None, f"{intervention} does not stop the arm"

@@ -2,7 +2,7 @@
 before it reaches the arm, and a controller that raises, returns a non-finite value or commands
 beyond the PSM's limits is replaced by the built-in `Pause` from its last good setpoint.
 
-The limits are checked as `lab.run.motion.stop_metrics` reads a stop: the setpoint's position
+The limits are checked as `intervene.motion.stop_metrics` reads a stop: the setpoint's position
 within the joint limits, its velocity within the velocity limits and, for a motion that promises
 it (`InterventionKind.jerk_limited`), the finite differences of the velocity within the
 acceleration and jerk limits, at the controller's tick period.

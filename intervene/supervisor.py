@@ -5,16 +5,15 @@
 
 The interventions are registered in `intervene.interventions`. With `none` the monitor's alarm is
 recorded and the policy keeps control (the state stays ALARM). Every transition is logged with its
-control step and reason. The watchdog turns a failing component (an exception, a NaN output, or a
-step slower than its latency budget) into an alarm, which under `none` engages
-`WATCHDOG_FALLBACK`, also after the monitor's alarm: a component that failed or fell behind never
-keeps the arm.
+control step and reason. The watchdog turns a failing component (an exception or a NaN output;
+a monitor verdict later than its budget, `intervene.supervision`) into an alarm, which under
+`none` engages `WATCHDOG_FALLBACK`, also after the monitor's alarm: a component that failed or
+fell behind never keeps the arm.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -102,8 +101,6 @@ class Supervisor:
     """Decides, step by step, whether the policy, an intervention or the operator drives."""
 
     intervention: str = "pause"
-    latency_budget: float = 0.1
-    """Seconds a supervised call may take (default: one control period)."""
     mode: Mode = Mode.NOMINAL
     transitions: list[Transition] = field(default_factory=list)
     alarm_step: int | None = None
@@ -111,8 +108,6 @@ class Supervisor:
 
     def __post_init__(self) -> None:
         self.kind = intervention_kind(self.intervention)
-        if self.latency_budget <= 0:
-            raise ValueError("latency_budget must be > 0 s")
 
     def _go(self, step: int, target: Mode, reason: str) -> None:
         if target not in _ALLOWED[self.mode]:
@@ -153,23 +148,15 @@ class Supervisor:
         return self.mode in (Mode.NOMINAL, Mode.ALARM)
 
     def watch(self, step: int, name: str, call: Callable[[], Any]) -> Any:
-        """Run a supervised `call`; on an exception, a non-finite result or a call slower than
-        the budget, raise the alarm (reason `watchdog: ...`) and return None."""
-        start = time.perf_counter()
+        """Run a supervised `call`; on an exception or a non-finite result raise the alarm
+        (reason `watchdog: ...`) and return None."""
         try:
             result = call()
         except Exception as error:  # noqa: BLE001  (any failure of a supervised part pauses)
             self.report(step, True, f"{WATCHDOG}{name} raised {type(error).__name__}: {error}")
             return None
-        elapsed = time.perf_counter() - start
         if not _finite(result):
             self.report(step, True, f"{WATCHDOG}{name} returned a non-finite value")
-            return None
-        if elapsed > self.latency_budget:
-            budget = self.latency_budget * 1e3
-            self.report(
-                step, True, f"{WATCHDOG}{name} took {elapsed * 1e3:.0f} ms > {budget:.0f} ms"
-            )
             return None
         return result
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -176,11 +175,10 @@ def test_under_none_a_watchdog_fault_after_the_alarm_engages_the_pause() -> None
     [
         (lambda: 1 / 0, "raised ZeroDivisionError"),
         (lambda: np.array([1.0, math.nan]), "non-finite"),
-        (lambda: time.sleep(0.05), "took"),
     ],
 )
-def test_the_watchdog_pauses_on_failure_nan_or_slowness(call, reason: str) -> None:  # type: ignore[no-untyped-def]
-    supervisor = Supervisor("pause", latency_budget=0.02)
+def test_the_watchdog_pauses_on_failure_or_nan(call, reason: str) -> None:  # type: ignore[no-untyped-def]
+    supervisor = Supervisor("pause")
     assert supervisor.watch(3, "monitor", call) is None
     assert supervisor.mode is Mode.INTERVENING and reason in (supervisor.alarm_reason or "")
     assert supervisor.alarm_reason.startswith("watchdog: monitor")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lab.run.motion import REST_STEPS, MotionLog, rest_index, stop_metrics
+from intervene.motion import MotionLog, rest_index, rest_samples, stop_metrics
 from lab.run.supervised import PSM_LIMITS
 from twin.constants import PHYSICS_HZ
 
@@ -13,7 +13,7 @@ from twin.constants import PHYSICS_HZ
 def braking_log(speed: float, deceleration: float, hold: int = 60) -> MotionLog:
     """A log of the yaw joint braking at `deceleration` from `speed` (rad/s), then at rest; the
     tool tip moving 0.1 m per rad along x."""
-    log = MotionLog()
+    log = MotionLog(PHYSICS_HZ)
     q, v = 0.0, speed
     for _ in range(int(speed / deceleration * PHYSICS_HZ) + hold):
         v = max(0.0, v - deceleration / PHYSICS_HZ)
@@ -32,8 +32,8 @@ def test_rest_is_the_first_of_enough_still_physics_steps() -> None:
     velocity = np.zeros((100, 6))
     velocity[:30, 0] = 0.5
     velocity[40, 2] = 2e-4  # a twitch of the insertion joint breaks the first still run
-    assert rest_index(velocity) == 41
-    assert rest_index(velocity[: 41 + REST_STEPS - 1]) is None
+    assert rest_index(velocity, PHYSICS_HZ) == 41
+    assert rest_index(velocity[: 41 + rest_samples(PHYSICS_HZ) - 1], PHYSICS_HZ) is None
 
 
 def test_a_braking_stop_is_measured_from_the_delivery() -> None:

@@ -2,7 +2,7 @@
 given friction of the shaft and the clevis (`twin.constants.LINK_FRICTION`)? The arm at home,
 a 4 mm post beside the wrist; the arm yaws or pitches the clevis into it by `--press` and holds
 that setpoint for 1 s. Per friction and press: the chattering joints (`scenarios.contact`) and
-whether the arm is at rest at the end (`lab.run.motion.rest_index`).
+whether the arm is at rest at the end (`intervene.motion.rest_index`).
 
     .venv/bin/python benchmarks/probes/wrist_press.py [--press 0.004]
 """
@@ -13,10 +13,10 @@ import argparse
 
 import numpy as np
 
-from lab.run.motion import rest_index
+from intervene.motion import rest_index
 from scenarios.contact import CLEARANCE_LINKS, chatter
 from twin.bullet import pb
-from twin.constants import HOME_JOINTS, JOINT_NAMES, SUBSTEPS
+from twin.constants import HOME_JOINTS, JOINT_NAMES, PHYSICS_HZ, SUBSTEPS
 from twin.world import World
 
 FRICTIONS = {"0.5 (PyBullet's default)": (0.5, False), "0.05, friction anchor": (0.05, True)}
@@ -89,7 +89,7 @@ def press(friction: float, anchor: bool, joint: int, share: float, depth: float)
     held = np.array(velocity[start:])
     found = chatter(np.array(velocity), np.array(setpoint))[start:].any(axis=0)
     joints = [JOINT_NAMES[i] for i in np.flatnonzero(found)]
-    rest = rest_index(held[-2 * SUBSTEPS :])
+    rest = rest_index(held[-2 * SUBSTEPS :], PHYSICS_HZ)
     pressed = float(np.mean(touching[start:]))
     return joints, rest is not None, float(np.abs(held[-SUBSTEPS:]).max()), pressed
 

@@ -12,6 +12,7 @@ to stop on. The action of step t is read off the arm as its setpoint when frame 
 (the policy's goal for the period, reached by then), so step t is scored one control period
 later than in `twin run`, which knows the goal as it is sent.
 
+The supervision core (`intervene.supervision`) runs on the arm's clock, its message stamps.
 Clock `real`: the verdict acts when computed and its latency is measured (the watchdog alarms
 when it exceeds the budget). Clock `lockstep` (the served twin waits for `twin/step`, sent at
 the end of every tick): the verdict lands `latency` simulated seconds after the frame, as in
@@ -33,14 +34,16 @@ from bridge.arm import CrtkArm, StaleState
 from bridge.messages import Empty, Image, JointState, Message, String
 from bridge.topics import STATE_PERIOD, STEP, SUPERVISOR
 from bridge.transport import Transport
-from intervene.controllers import Hold, Intervention, JointSample
+from intervene.controllers import Hold, JointSample
+from intervene.guard import GuardedIntervention
 from intervene.interventions import MotionSettings
-from intervene.supervisor import WATCHDOG, FrozenViews, Mode, Supervisor
+from intervene.motion import MotionLog
+from intervene.supervision import Supervision
+from intervene.supervisor import WATCHDOG, FrozenViews, Mode
 from lab.hardware.config import WatchConfig
 from lab.run.config import RunParts
-from lab.run.motion import MotionLog, settled
-from lab.run.record import annotate
-from lab.run.supervised import PSM_LIMITS, RunRecord, score_step
+from lab.run.record import RunRecord, annotate
+from lab.run.supervised import PSM_LIMITS, score_step
 from monitor.calibration import JOINT_VIEW
 from twin.constants import (
     CAMERA_NAMES,
@@ -65,15 +68,6 @@ IMAGE_TIMEOUT = 0.5
 
 
 @dataclass
-class Pending:
-    """A verdict of scored step `step` that acts once the arm's clock reaches `due` (s)."""
-
-    step: int
-    due: float
-    reason: str
-
-
-@dataclass
 class WatchState:
     """Where the watch is: frames seen, the last images' stamp, the previous frame's tokens and
     their encoding time, the engaged motion, and the arm-clock times (s) of events."""
@@ -82,7 +76,7 @@ class WatchState:
     image_stamp: float = -math.inf
     last_image: float = 0.0
     previous: tuple | None = None
-    motion: Intervention | None = None
+    motion: GuardedIntervention | None = None
     sample: JointSample | None = None
     """The motion's latest state, streamed at every tick."""
     sample_time: float = 0.0
@@ -94,11 +88,9 @@ class WatchState:
     """Whether `sample` is the motion's last (at rest)."""
     held: bool = False
     """Whether the watch sent `hold` on a fault."""
-    motion_ended: float | None = None
     final: float | None = None
     delivered: float | None = None
     ended: str | None = None
-    pending: list[Pending] = field(default_factory=list)
     frozen: FrozenViews = field(default_factory=FrozenViews)
     limits: dict[str, float] = field(default_factory=dict)
     progress: float | None = None
@@ -111,7 +103,11 @@ class Watcher:
     def __init__(self, config: WatchConfig, parts: RunParts, transport: Transport) -> None:
         self.config, self.parts, self.transport = config, parts, transport
         self.shown = (*CAMERA_NAMES, JOINT_VIEW) if parts.monitor.normalisations else CAMERA_NAMES
-        self.supervisor = Supervisor(config.intervene, latency_budget=math.inf)
+        settings = MotionSettings(config.retract_distance)
+        self.supervision = Supervision(
+            config.intervene, config.latency_budget, PSM_LIMITS, settings
+        )
+        self.supervisor = self.supervision.supervisor
         self.record = RunRecord(log=MotionLog(rate=1.0 / STATE_PERIOD))
         self.state = WatchState()
         self.run = config.run_config()
@@ -215,22 +211,21 @@ class Watcher:
         self._frame(now, action)
         if self.supervisor.policy_in_control and now - state.last_image > IMAGE_TIMEOUT:
             self._alarm(now, f"{WATCHDOG}no camera images for {IMAGE_TIMEOUT * 1e3:.0f} ms")
-        state.pending = [p for p in state.pending if self.supervisor.hears(p.reason)]
-        due = [p for p in state.pending if p.due <= now + 1e-9]
-        if due:
-            first = min(due, key=lambda p: p.due)
-            self._alarm(now, first.reason, first.step)
+        self._deliver(now)
         self._control(now, setpoint)
         self._end(now)
 
-    def _alarm(self, now: float, reason: str, step: int | None = None) -> None:
-        supervisor = self.supervisor
-        if not supervisor.hears(reason):
+    def _alarm(self, now: float, reason: str) -> None:
+        """The watchdog's alarm of `reason`, acting now."""
+        self.supervision.alarm(self.state.frames, now, reason)
+        self._deliver(now)
+
+    def _deliver(self, now: float) -> None:
+        """Deliver the first queued verdict due by now (`Supervision.deliver`)."""
+        if self.supervision.deliver(now) is None:
             return
-        self.state.pending.clear()
-        supervisor.report(self.state.frames if step is None else step, True, reason)
         self.state.delivered = now if self.state.delivered is None else self.state.delivered
-        self.record.heard(len(self.record.log) - 1, supervisor.mode)
+        self.record.heard(len(self.record.log) - 1, self.supervisor.mode)
 
     def _fault(self, now: float, reason: str) -> None:
         """The arm's state is stale: alarm and `hold` at once (a motion engaged later starts
@@ -286,16 +281,10 @@ class Watcher:
     def _row(self, now: float, score: dict[str, float | None]) -> None:
         """`scores.csv`'s row of the step before this frame's, as `twin run` writes it."""
         state, config = self.state, self.config
-        self.record.rows.append(
-            {
-                "step": state.frames - 1,
-                "arm_time_s": round(now, 4),
-                "mode": self.supervisor.mode.value,
-                **{f"{config.scorer}_{v}": score[v] for v in self.shown},
-                **{f"threshold_{v}": state.limits.get(v) for v in self.shown},
-                "progress": state.progress,
-                "latency_s": state.latency,
-            }
+        scores = (config.scorer, score, state.limits)
+        mode = self.supervisor.mode
+        self.record.add_row(
+            state.frames - 1, mode, scores, self.shown, state.progress, state.latency, now
         )
 
     def _score(self, now: float, seen: float, action: np.ndarray, tokens, encode: float):  # type: ignore[no-untyped-def]
@@ -310,33 +299,24 @@ class Watcher:
         measured = config.latency == "measured"
         state.latency = compute if measured else float(config.latency)
         state.limits, state.progress = scored.limits, scored.progress
-        step, budget = state.frames - 1, config.latency_budget
-        if budget is not None and state.latency > budget:
-            late, allowed = state.latency * 1e3, budget * 1e3
-            reason = f"{WATCHDOG}monitor verdict after {late:.0f} ms > {allowed:.0f} ms"
-            state.pending.append(Pending(step, now if measured else seen + budget, reason))
-        elif scored.reason is not None:
-            due = now if measured else seen + state.latency
-            state.pending.append(Pending(step, due, scored.reason))
+        ready = now if measured else None
+        self.supervision.verdict(state.frames - 1, seen, state.latency, scored.reason, ready)
         return scored.score
 
     def _control(self, now: float, setpoint: JointState) -> None:
         """Once engaged: the intervention's next setpoint (or `hold`); its final state once the
-        motion is over and the arm settled (`lab.run.motion.settled`)."""
+        motion is over and the arm settled (`intervene.motion.settled`)."""
         state, supervisor = self.state, self.supervisor
         if supervisor.mode is not Mode.INTERVENING:
             return
         if state.motion is None:
-            kind = supervisor.kind
-            assert kind.motion is not None, f"{kind.name} has no motion"
-            settings = MotionSettings(self.config.retract_distance)
-            state.motion = kind.motion(PSM_LIMITS, STATE_PERIOD, settings)
+            state.motion = self.supervision.engage(STATE_PERIOD)
             zero = np.zeros_like(setpoint.velocity)
             velocity = zero if state.held else setpoint.velocity  # held: at rest, whatever came
             state.sample = JointSample(setpoint.position, velocity, zero)
             state.sample_time = now
-        if isinstance(state.motion, Hold):
-            if state.motion_ended is None:
+        if isinstance(state.motion.controller, Hold):
+            if self.supervision.motion_ended is None:
                 self.arm.hold()  # the dVRK's own: keep the setpoint at once
             done = True
         else:  # stream the motion's latest state by the arm's clock, with the time it is for
@@ -350,11 +330,7 @@ class Watcher:
             stamp = (self.start or 0.0) + state.sample_time
             self.arm.servo_jp(state.sample.position, state.sample.velocity, stamp)
             done = state.rested
-        if not done:
-            return
-        state.motion_ended = now if state.motion_ended is None else state.motion_ended
-        if settled(self.record.log, now - state.motion_ended):
-            supervisor.finished(state.frames)
+        if done and self.supervision.settle(self.record.log, state.frames, now):
             self.arm.hold()
             self.record.settled = len(self.record.log)
             state.final = now

@@ -27,10 +27,10 @@ import numpy as np
 from intervene.handoff import OPERATORS
 from lab.episode import Driver, Frame, Tick, rollout
 from lab.run.record import metrics_of, write_run
-from lab.run.supervised import Scored, SupervisedDriver, Verdict, run_episode, verdict_of
+from lab.run.supervised import Scored, SupervisedDriver, run_episode, verdict_of
 from lab.studies.rollouts import Rollout
 from scenarios import Scenario, resolve
-from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, SUBSTEPS
+from twin.constants import CAMERA_NAMES, CONTROL_PERIOD, OBS_IMAGE_FIXED
 
 if TYPE_CHECKING:
     from lab.run.config import RunConfig, RunParts
@@ -80,7 +80,7 @@ class BranchDriver(SupervisedDriver):
     def _check_views(self, frame: Frame) -> None:
         frozen = self.stored.frozen_views
         if frozen is not None and frozen[0] == frame.step:
-            self.pending.append(Verdict(frame.step, frame.step * SUBSTEPS, frozen[1]))
+            self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, frozen[1])
 
 
 def why_not_exact(config: RunConfig, stored: Rollout) -> str | None:

@@ -6,22 +6,22 @@
 
 Times are simulated seconds from the episode's start; the alarm acts when it is delivered (its
 scored step plus the monitor's latency), and the stop is measured at physics resolution
-(`lab.run.motion`) from the delivery to rest.
+(`intervene.motion`) from the delivery to rest.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from intervene.interventions import InterventionKind
+from intervene.motion import MotionLog, derivative, stop_metrics
 from intervene.supervisor import Mode, Supervisor
-from lab.run.motion import derivative, stop_metrics
 from lab.stored import write_json
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
@@ -30,12 +30,64 @@ from twin.video import side_by_side, write_mp4
 
 if TYPE_CHECKING:
     from lab.run.config import RunConfig, RunParts
-    from lab.run.supervised import RunRecord, SupervisedDriver
+    from lab.run.supervised import SupervisedDriver
 
 MOTOR_NOTE = (
     "hold keeps the last setpoint at once: the stop is the twin's position motor braking (gain "
     "0.6 per physics step, capped at the velocity limits), not the dVRK's PID"
 )
+
+
+@dataclass
+class RunRecord:
+    """What a run keeps: `rows` (step, mode, scores, latency) for `scores.csv`, the annotated
+    `frames` for the video, every physics step's motion (`log`), the physics step at which the
+    alarm was delivered and the one the intervention took the arm at, and the monitor's compute
+    times (s)."""
+
+    rows: list[dict] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+    log: MotionLog = field(default_factory=lambda: MotionLog(PHYSICS_HZ))
+    delivery: int | None = None
+    takeover: int | None = None
+    """The alarm's delivery, or later: a watchdog's fault after the monitor's alarm under `none`."""
+    settled: int | None = None
+    """The physics step the intervention's final state was entered (its motion over, the arm at
+    rest or waited for)."""
+    compute: list[float] = field(default_factory=list)
+
+    def add_row(
+        self,
+        step: int,
+        mode: Mode,
+        scores: tuple[str, dict[str, float | None], dict[str, float]],
+        shown: tuple[str, ...],
+        progress: float | None,
+        latency: float | None,
+        arm_time: float | None = None,
+    ) -> None:
+        """`scores.csv`'s row of control step `step`: its time on the arm's clock where a
+        watch has one (s), the supervisor's mode, `scores` (the scorer's name, its score and
+        threshold per view) for every shown view, the progress and the monitor's latency (s)."""
+        scorer, score, limits = scores
+        clock = {} if arm_time is None else {"arm_time_s": round(arm_time, 4)}
+        self.rows.append(
+            {
+                "step": step,
+                **clock,
+                "mode": mode.value,
+                **{f"{scorer}_{v}": score[v] for v in shown},
+                **{f"threshold_{v}": limits.get(v) for v in shown},
+                "progress": progress,
+                "latency_s": latency,
+            }
+        )
+
+    def heard(self, at: int, mode: Mode) -> None:
+        """The supervisor heard an alarm at log sample `at` and is now in `mode`."""
+        self.delivery = at if self.delivery is None else self.delivery
+        if mode is Mode.INTERVENING and self.takeover is None:
+            self.takeover = at
 
 
 def _seconds(value: float | None, digits: int = 4) -> float | None:
@@ -93,7 +145,7 @@ def metrics_of(
 
 
 def stop_of(kind: InterventionKind, record: RunRecord, note: str | None = None) -> dict | None:
-    """The stop's metrics (`lab.run.motion.stop_metrics`) from the intervention's take-over (the
+    """The stop's metrics (`intervene.motion.stop_metrics`) from the intervention's take-over (the
     alarm's delivery, or a later watchdog fault's under `none`), up to the operator's take-over
     for a hand-off, and whether the motion kept the jerk limit (with `note` where it did not);
     None without an engaged motion (`twin run`, `twin watch`)."""

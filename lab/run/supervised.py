@@ -2,21 +2,20 @@
 step, and on an alarm the registered intervention (`intervene.interventions`) and, for a hand-off,
 the operator (`intervene.handoff`). It is `lab.episode.rollout` with a `SupervisedDriver`.
 
-The monitor's verdict on step t is delivered after its compute latency, in simulated time at
-physics resolution (`RunConfig.latency`): the policy drives until the physics step at which an
-alarm lands, and the intervention takes over from that step, from the interpolator's position
-and velocity. The watchdog turns a verdict later than `RunConfig.latency_budget` (one control
-period by default) into an alarm at the budget's end, as a real arm's supervisor would: it
-stops the arm when the monitor falls behind. The intervention's final state (paused, retracted,
-handed off) is entered once its motion is over and the arm is at rest, so that an operator takes
-over a resting arm. Every physics step is logged (`lab.run.motion`).
+The supervision core (`intervene.supervision`) runs on simulated time, counted in physics
+steps: the monitor's verdict on step t is delivered after its compute latency
+(`RunConfig.latency`) at the physics step it lands on, the policy drives until then, and the
+intervention takes over from that step, from the interpolator's position and velocity. A verdict
+later than `RunConfig.latency_budget` is the watchdog's alarm at the budget's end. The
+intervention's final state (paused, retracted, handed off) is entered once its motion is over and
+the arm is at rest. Every physics step is logged (`intervene.motion`).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -28,12 +27,12 @@ from intervene.controllers import JointLimits, JointSample
 from intervene.guard import GuardedIntervention, guarded
 from intervene.handoff import Operator, make_operator
 from intervene.interventions import MotionSettings, intervention_kind
-from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews, Mode, Supervisor
+from intervene.supervision import Supervision
+from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews, Mode
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
-from lab.run.motion import MotionLog, settled
-from lab.run.record import annotate, metrics_of, write_run
+from lab.run.record import RunRecord, annotate, metrics_of, write_run
 from monitor.calibration import JOINT_VIEW
 from monitor.online import MonitorStep
 from scenarios import Scenario
@@ -90,41 +89,6 @@ def physics_steps(seconds: float) -> int:
     return math.ceil(seconds * PHYSICS_HZ - 1e-9)
 
 
-@dataclass(frozen=True)
-class Verdict:
-    """An alarm (the monitor's, or the watchdog's) scored at control step `step`, delivered at
-    physics step `delivery` (counted from the episode's start)."""
-
-    step: int
-    delivery: int
-    reason: str
-
-
-@dataclass
-class RunRecord:
-    """What a run keeps: `rows` (step, mode, scores, latency) for `scores.csv`, the annotated
-    `frames` for the video, every physics step's motion (`log`), the physics step at which the
-    alarm was delivered and the one the intervention took the arm at, and the monitor's compute
-    times (s)."""
-
-    rows: list[dict] = field(default_factory=list)
-    frames: list[np.ndarray] = field(default_factory=list)
-    log: MotionLog = field(default_factory=MotionLog)
-    delivery: int | None = None
-    takeover: int | None = None
-    """The alarm's delivery, or later: a watchdog's fault after the monitor's alarm under `none`."""
-    settled: int | None = None
-    """The physics step the intervention's final state was entered (its motion over, the arm at
-    rest or waited for)."""
-    compute: list[float] = field(default_factory=list)
-
-    def heard(self, at: int, mode: Mode) -> None:
-        """The supervisor heard an alarm at log sample `at` and is now in `mode`."""
-        self.delivery = at if self.delivery is None else self.delivery
-        if mode is Mode.INTERVENING and self.takeover is None:
-            self.takeover = at
-
-
 class SupervisedDriver(Driver):
     """Drives with the parts' driver while the supervisor lets it, the monitor scoring every
     step; the intervention, the hold and the operator after an alarm is delivered."""
@@ -141,13 +105,16 @@ class SupervisedDriver(Driver):
         self.psm = scenario.world.psm
         self.parts.driver.reset(scenario)
         self.parts.monitor.reset()
-        self.supervisor = Supervisor(self.config.intervene, latency_budget=math.inf)
+        config = self.config
+        settings = MotionSettings(config.retract_distance)
+        self.supervision = Supervision(
+            config.intervene, config.latency_budget, PSM_LIMITS, settings
+        )
+        self.supervisor = self.supervision.supervisor
         self.record = RunRecord()
         scenario.world.substep_hooks.append(lambda _step: self.record.log.record(self.psm))
-        self.pending: list[Verdict] = []
         self.frozen = FrozenViews()
         self.intervention: InterventionTick | None = None
-        self.motion_ended: int | None = None
         self.operator: Operator | None = None
         self.operator_fault: str | None = None
         self.fallback: InterventionTick | None = None
@@ -224,40 +191,30 @@ class SupervisedDriver(Driver):
         views = [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
         reason = self.frozen.update(views, observation[OBS_STATE][:6])
         if reason is not None:
-            self.pending.append(Verdict(frame.step, frame.step * SUBSTEPS, reason))
+            self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, reason)
 
     def _takeover(self) -> InterventionTick:
-        if self.intervention is None:
-            kind = self.supervisor.kind  # the run's, or the watchdog's fallback under none
-            settings = MotionSettings(self.config.retract_distance)
-            motion = guarded(kind, PSM_LIMITS, 1.0 / PHYSICS_HZ, settings)
+        if self.intervention is None:  # the run's, or the watchdog's fallback under none
+            motion = self.supervision.engage(1.0 / PHYSICS_HZ)
             self.intervention = InterventionTick(self.psm, motion)
         self.ticked = True
         return self.intervention
 
     def _settle(self, step: int) -> None:
-        """The intervention's motion is over: enter its final state once it has settled
-        (`lab.run.motion.settled`)."""
-        self.motion_ended = step if self.motion_ended is None else self.motion_ended
-        if settled(self.record.log, (step - self.motion_ended) * CONTROL_PERIOD):
-            self.supervisor.finished(step)
+        """The intervention's motion is over: enter its final state once it has settled."""
+        if self.supervision.settle(self.record.log, step, step * CONTROL_PERIOD):
             self.record.settled = len(self.record.log)
             self.psm.hold()
 
     def _deliver(self, step: int, start: int) -> int | None:
-        """Deliver the first pending verdict that lands in this period (physics steps `start` to
+        """Deliver the first queued verdict that lands in this period (physics steps `start` to
         `start + SUBSTEPS`): the supervisor hears the alarm; returns the physics step of the
         period it landed at, or None."""
-        supervisor = self.supervisor
-        self.pending = [v for v in self.pending if supervisor.hears(v.reason)]
-        due = [v for v in self.pending if v.delivery < start + SUBSTEPS]
-        if not due:
+        verdict = self.supervision.deliver((start + SUBSTEPS - 1) / PHYSICS_HZ)
+        if verdict is None:
             return None
-        verdict = min(due, key=lambda v: v.delivery)
-        self.pending.clear()
-        supervisor.report(verdict.step, True, verdict.reason)
-        at = max(verdict.delivery, start)
-        self.record.heard(at, supervisor.mode)
+        at = max(physics_steps(verdict.due), start)
+        self.record.heard(at, self.supervisor.mode)
         return at - start
 
     def after(self, scenario: Scenario, frame: Frame) -> None:
@@ -269,16 +226,9 @@ class SupervisedDriver(Driver):
         if self.score is None:  # the monitor keeps watching while an intervention drives
             self.score = self._monitor_step(frame)
         score = self.score
-        self.record.rows.append(
-            {
-                "step": frame.step,
-                "mode": self.supervisor.mode.value,
-                **{f"{self.config.scorer}_{v}": score[v] for v in self.shown},
-                **{f"threshold_{v}": self.limits.get(v) for v in self.shown},
-                "progress": self.progress,
-                "latency_s": self.latency,
-            }
-        )
+        scores = (self.config.scorer, score, self.limits)
+        mode = self.supervisor.mode
+        self.record.add_row(frame.step, mode, scores, self.shown, self.progress, self.latency)
         if not self.keep_frames:
             return
         self.record.frames.append(
@@ -316,15 +266,8 @@ class SupervisedDriver(Driver):
             self.record.compute.append(compute)
         measured = config.latency == "measured"
         self.latency = compute if measured and compute is not None else float(config.latency)
-        budget = config.latency_budget
-        start = frame.step * SUBSTEPS
-        if budget is not None and self.latency > budget:
-            late, allowed = self.latency * 1e3, budget * 1e3
-            reason = f"{WATCHDOG}monitor verdict after {late:.0f} ms > {allowed:.0f} ms"
-            self.pending.append(Verdict(frame.step, start + physics_steps(budget), reason))
-        elif scored.reason is not None:
-            delivery = start + physics_steps(self.latency)
-            self.pending.append(Verdict(frame.step, delivery, scored.reason))
+        seen = frame.step * CONTROL_PERIOD  # the verdict lands in simulated time, measured or not
+        self.supervision.verdict(frame.step, seen, self.latency, scored.reason)
         self.limits, self.progress = scored.limits, scored.progress
         return scored.score
 
@@ -363,15 +306,14 @@ def score_step(parts: RunParts, config, shown, tokens, action: np.ndarray) -> Sc
 
 def verdict_of(result: MonitorStep, config, shown, compute: float | None) -> Scored:  # type: ignore[no-untyped-def]
     """The verdict of `config.scorer` on `config.view` in the monitor's `result`: the
-    watchdog's when any score is non-finite, else the alarm when the score is above its
-    threshold."""
+    watchdog's when any score is non-finite, else the monitor's alarm (`MonitorStep.alarms`)."""
     values = [v for by_view in result.scores.values() for v in by_view.values()]
     if any(v is not None and not math.isfinite(v) for v in values):
         failed = f"{WATCHDOG}monitor returned a non-finite value"
         return Scored(dict.fromkeys(shown), {}, None, compute, failed)
     score, limits = result.scores[config.scorer], result.limits[config.scorer]
     value, limit = score[config.view], limits[config.view]
-    above = value is not None and value > limit
+    above = result.alarms[config.scorer][config.view]
     reason = f"{config.scorer} {config.view} score {value:.3g} > {limit:.3g}" if above else None
     return Scored(score, limits, result.progress, compute, reason)
 

@@ -1,7 +1,7 @@
-"""The arm's motion at physics resolution (240 Hz): a log of every physics step, and what it says
-of a stop: when the arm came to rest, how far the tool tip travelled and how fast it braked, how
-far the arm lagged its setpoint, and whether the commanded and measured motion kept the PSM's
-limits."""
+"""The arm's motion as sampled (every physics step of the twin, every state message of an arm over
+the bridge): a log, and what it says of a stop: when the arm came to rest, how far the tool tip
+travelled and how fast it braked, how far the arm lagged its setpoint, and whether the commanded
+and measured motion kept the PSM's limits. It needs only the arm protocol (`intervene.arm`)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from intervene.controllers import JointLimits
-from twin.constants import PHYSICS_HZ, SUBSTEPS
 
 REST_SPEED = np.array([1e-3, 1e-3, 1e-4, 1e-3, 1e-3, 1e-3])
 """A joint is at rest below this measured speed (rad/s; insertion m/s)."""
-REST_STEPS = SUBSTEPS
-"""The arm is at rest once every joint has been for this many consecutive physics steps (one
-control period; a log at another rate counts the same time, `rest_samples`)."""
+REST_TIME = 0.1
+"""The arm is at rest once every joint has been for this long (s: one control period), in
+consecutive samples (`rest_samples`)."""
 TOLERANCE = 1e-6
 """Relative slack of a limit check (floating-point rounding)."""
 SETTLE_LIMIT = 1.0
@@ -27,12 +26,12 @@ INSERTION = 2
 
 @dataclass
 class MotionLog:
-    """Every physics step since the episode's start: the tool tip's world position `(N, 3)`, the
-    measured joint positions and velocities and the setpoint's, each `(N, 6)`. `record(psm)`
-    after every physics step (a world substep hook); `rate` (Hz) of another log: a client's
-    that samples an arm over the bridge at its state rate (`lab.hardware.watch`)."""
+    """Every sample since the episode's start, at `rate` Hz: the tool tip's world position
+    `(N, 3)`, the measured joint positions and velocities and the setpoint's, each `(N, 6)`.
+    `record(psm)` takes a sample: after every physics step of the twin (a world substep hook),
+    or at every state message of an arm over the bridge (`lab.hardware.watch`)."""
 
-    rate: float = PHYSICS_HZ
+    rate: float
     tip: list[np.ndarray] = field(default_factory=list)
     position: list[np.ndarray] = field(default_factory=list)
     velocity: list[np.ndarray] = field(default_factory=list)
@@ -58,7 +57,7 @@ class MotionLog:
         }
 
 
-def derivative(x: np.ndarray, order: int = 1, rate: float = PHYSICS_HZ) -> np.ndarray:
+def derivative(x: np.ndarray, order: int, rate: float) -> np.ndarray:
     """The `order`-th finite difference of samples `(N, ...)` at `rate` Hz, per second."""
     for _ in range(order):
         x = np.diff(x, axis=0) * rate
@@ -66,13 +65,13 @@ def derivative(x: np.ndarray, order: int = 1, rate: float = PHYSICS_HZ) -> np.nd
 
 
 def rest_samples(rate: float) -> int:
-    """`REST_STEPS` physics steps' time in samples at `rate` Hz."""
-    return max(1, round(REST_STEPS * rate / PHYSICS_HZ))
+    """`REST_TIME` in samples at `rate` Hz."""
+    return max(1, round(REST_TIME * rate))
 
 
-def rest_index(velocity: np.ndarray, rate: float = PHYSICS_HZ) -> int | None:
+def rest_index(velocity: np.ndarray, rate: float) -> int | None:
     """The first sample of `velocity` `(N, 6)` at `rate` Hz from which every joint stays below
-    `REST_SPEED` for `REST_STEPS` physics steps' time; None if the arm never rests that long."""
+    `REST_SPEED` for `REST_TIME`; None if the arm never rests that long."""
     still = np.all(np.abs(velocity) < REST_SPEED, axis=1)
     need, run = rest_samples(rate), 0
     for i, at_rest in enumerate(still):
@@ -83,8 +82,7 @@ def rest_index(velocity: np.ndarray, rate: float = PHYSICS_HZ) -> int | None:
 
 
 def at_rest(log: MotionLog) -> bool:
-    """Whether every joint has been below `REST_SPEED` for the last `REST_STEPS` physics steps'
-    time."""
+    """Whether every joint has been below `REST_SPEED` for the last `REST_TIME`."""
     need = rest_samples(log.rate)
     recent = np.array(log.velocity[-need:])
     return len(log) >= need and rest_index(recent, log.rate) == 0
@@ -93,8 +91,9 @@ def at_rest(log: MotionLog) -> bool:
 def settled(log: MotionLog, waited: float) -> bool:
     """Whether an intervention whose motion ended `waited` s ago may enter its final state: the
     arm is at rest (`at_rest`), or `SETTLE_LIMIT` s have passed, so that an operator takes over
-    a resting arm."""
-    return at_rest(log) or waited >= SETTLE_LIMIT
+    a resting arm (`waited` counted in control periods or from stamps: a nanosecond's rounding
+    does not matter)."""
+    return at_rest(log) or waited >= SETTLE_LIMIT - 1e-9
 
 
 def _peak(values: np.ndarray, limits: np.ndarray) -> float:
