@@ -21,8 +21,8 @@ from monitor.world_model import FlowWorldModel, WorldModelConfig
 
 @dataclass(frozen=True)
 class MonitorTrainConfig:
-    """Steps, batch sizes and learning rates of the four stages (sized for about 15 minutes on a
-    2-core CPU in all)."""
+    """Steps, batch sizes and learning rates of the four stages (sized for a 2-core CPU; the
+    build's durations: docs/results/build.md)."""
 
     vae_steps: int = 800
     world_model_steps: int = 1500

@@ -60,8 +60,8 @@ class PolicySize:
     """ACT's temporal ensembling (None: execute chunks open loop, `chunk_size` steps each)."""
     token_pool: int = 2
     """Encoder tokens per view: 16x16 patches merged in `token_pool` blocks. 1 keeps one token
-    per patch (514 encoder tokens; about 5 s per training step of 16 on the 2-core CPU); the
-    default 2 keeps 64 per view (130 tokens), which makes a 30-minute training budget possible."""
+    per patch (514 encoder tokens); the default 2 keeps 64 per view (130 tokens), a fraction of
+    the training cost (docs/results/speed.md)."""
     token_merge: str = "mean"
     """How a block of patches becomes one token: `stack` concatenates the patches' channels
     (pixel-unshuffle; the 1x1 projection then sees which patch of the block holds what), `mean`

@@ -37,8 +37,8 @@ class TrainConfig:
     (docs/results/policy.md)."""
     bf16: bool = field(default_factory=native_bf16)
     """Forward pass under CPU bf16 autocast (weights and optimiser stay fp32). By default only
-    on a CPU with native bf16: 1.7x faster steps on AMX cores, 2.4-3x slower where torch emulates
-    it (`benchmarks/policy_training_speed.py`)."""
+    on a CPU with native bf16 (where torch emulates it, it is slower: measured by
+    `benchmarks/policy_training_speed.py`)."""
 
     def __post_init__(self) -> None:
         noise = self.state_noise

@@ -21,8 +21,8 @@ from twin.world import World
 NOMINAL = "nominal"
 ARM_COMMAND = "interpolate_jp"
 """How `Scenario.step` sends an action to the arm: interpolated over the control period, so the
-arm moves on between steps. Recordings and what is trained on them name it; before it was
-`servo_jp`, which left the arm at rest at every control boundary."""
+arm moves on between steps. Recordings and what is trained on them name it, and one made with
+another command is refused."""
 SCENE_REVISION = 3
 """The revision of the scenes and their contact model that recordings, and what is trained on
 them, name; a recording of another revision is refused (`docs/results/contact.md` tells what

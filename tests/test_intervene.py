@@ -81,13 +81,24 @@ def assert_within_limits(samples: list[JointSample]) -> None:
     assert np.all(np.abs(jerk) <= JERK_LIMITS * (1 + 1e-3))
 
 
-@settings(max_examples=10_000, deadline=None)
-@given(vectors, vectors, vectors)
-def test_pause_stops_within_every_limit_and_ends_at_rest(p, v, a) -> None:  # type: ignore[no-untyped-def]
+def pause_stops_within_every_limit_and_ends_at_rest(p, v, a) -> None:  # type: ignore[no-untyped-def]
     samples = run(Pause(LIMITS, DT), stoppable_state(p, v, a))
     assert_within_limits(samples)
     np.testing.assert_allclose(samples[-1].velocity, 0.0, atol=1e-9)
     np.testing.assert_allclose(samples[-1].acceleration, 0.0, atol=1e-9)
+
+
+@settings(max_examples=1_000, deadline=None)
+@given(vectors, vectors, vectors)
+def test_pause_stops_within_every_limit_and_ends_at_rest(p, v, a) -> None:  # type: ignore[no-untyped-def]
+    pause_stops_within_every_limit_and_ends_at_rest(p, v, a)
+
+
+@pytest.mark.slow
+@settings(max_examples=10_000, deadline=None)
+@given(vectors, vectors, vectors)
+def test_pause_stops_within_every_limit_from_ten_thousand_states(p, v, a) -> None:  # type: ignore[no-untyped-def]
+    pause_stops_within_every_limit_and_ends_at_rest(p, v, a)
 
 
 @settings(max_examples=25, deadline=None)

@@ -35,7 +35,7 @@ LINK_FRICTION = {"roll_link": 0.0, "wrist_pitch_link": 0.0, **dict.fromkeys(FING
 the shaft and the clevis, polished steel, slide without friction, and the fingers, which a grasp
 holds by a constraint, not by friction, have 0.2. With more these light links stick and slip
 against what they touch (the clevis sliding on the post, a finger on a ring it pins to the board)
-and the wrist joints chatter and never come to rest (issue 49, `docs/results/contact.md`)."""
+and the wrist joints chatter and never come to rest (`docs/results/contact.md`)."""
 
 DEG = np.pi / 180.0
 

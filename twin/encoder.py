@@ -88,9 +88,8 @@ def amx_tiles() -> bool:
 
 def default_encoder(device: torch.device) -> str:
     """The encoder used where none is named: `dinov2_vits14_int8` on a CPU without AMX tiles
-    (1.3-1.6x faster than fp32 on an AVX2 CPU; 1.2-1.5x faster than bf16 on a Zen 4 CPU with
-    AVX512-BF16 and VNNI; mean per-patch cosine > 0.999 to fp32: docs/results/speed.md),
-    `dinov2_vits14` on CUDA and on a CPU with AMX (where it runs in bf16)."""
+    (the faster there, with features close to fp32's: docs/results/speed.md), `dinov2_vits14` on
+    CUDA and on a CPU with AMX (where it runs in bf16)."""
     if device.type == "cpu" and not amx_tiles():
         return "dinov2_vits14_int8"
     return "dinov2_vits14"
