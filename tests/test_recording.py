@@ -138,7 +138,7 @@ def test_demo_cli_refuses_bad_names_in_one_line(tmp_path: Path) -> None:
     ("key", "message"),
     [
         ("arm_command", "streamed actions with servo_jp"),  # before interpolate_jp
-        ("scene_revision", "scene revision 1 .before the contact fix"),
+        ("scene_revision", "scene revision 1 .an older contact model.*at revision 3"),
     ],
 )
 def test_a_recording_made_by_an_earlier_twin_is_refused(

@@ -279,9 +279,9 @@ def check_recorded_twin(meta: dict, what: str) -> None:
         )
     if made["scene_revision"] != SCENE_REVISION:
         raise ValueError(
-            f"{what} was made with the twin's scene revision {made['scene_revision']} (before "
-            f"the contact fix: the instrument chattered against the scene); the twin is at "
-            f"revision {SCENE_REVISION}: {again}"
+            f"{what} was made with the twin's scene revision {made['scene_revision']} (an older "
+            f"contact model, docs/results/contact.md); the twin is at revision {SCENE_REVISION}: "
+            f"{again}"
         )
 
 

@@ -281,10 +281,16 @@ class Watcher:
     def _row(self, now: float, score: dict[str, float | None]) -> None:
         """`scores.csv`'s row of the step before this frame's, as `twin run` writes it."""
         state, config = self.state, self.config
-        scores = (config.scorer, score, state.limits)
-        mode = self.supervisor.mode
         self.record.add_row(
-            state.frames - 1, mode, scores, self.shown, state.progress, state.latency, now
+            state.frames - 1,
+            self.supervisor.mode,
+            config.scorer,
+            score,
+            state.limits,
+            self.shown,
+            state.progress,
+            state.latency,
+            arm_time=now,
         )
 
     def _score(self, now: float, seen: float, action: np.ndarray, tokens, encode: float):  # type: ignore[no-untyped-def]

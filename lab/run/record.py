@@ -60,16 +60,17 @@ class RunRecord:
         self,
         step: int,
         mode: Mode,
-        scores: tuple[str, dict[str, float | None], dict[str, float]],
+        scorer: str,
+        score: dict[str, float | None],
+        limits: dict[str, float],
         shown: tuple[str, ...],
         progress: float | None,
         latency: float | None,
         arm_time: float | None = None,
     ) -> None:
         """`scores.csv`'s row of control step `step`: its time on the arm's clock where a
-        watch has one (s), the supervisor's mode, `scores` (the scorer's name, its score and
-        threshold per view) for every shown view, the progress and the monitor's latency (s)."""
-        scorer, score, limits = scores
+        watch has one (s), the supervisor's mode, `scorer`'s score and threshold for every shown
+        view, the progress and the monitor's latency (s)."""
         clock = {} if arm_time is None else {"arm_time_s": round(arm_time, 4)}
         self.rows.append(
             {

@@ -226,9 +226,16 @@ class SupervisedDriver(Driver):
         if self.score is None:  # the monitor keeps watching while an intervention drives
             self.score = self._monitor_step(frame)
         score = self.score
-        scores = (self.config.scorer, score, self.limits)
-        mode = self.supervisor.mode
-        self.record.add_row(frame.step, mode, scores, self.shown, self.progress, self.latency)
+        self.record.add_row(
+            frame.step,
+            self.supervisor.mode,
+            self.config.scorer,
+            score,
+            self.limits,
+            self.shown,
+            self.progress,
+            self.latency,
+        )
         if not self.keep_frames:
             return
         self.record.frames.append(
