@@ -15,7 +15,7 @@ run: setup
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy twin scenarios policy monitor intervene bridge lab benchmarks
+	$(BIN)/mypy registry twin scenarios policy monitor intervene bridge lab benchmarks
 	$(BIN)/lint-imports
 
 test: lint

@@ -21,8 +21,9 @@ from intervene.guard import guarded
 from intervene.handoff import make_operator
 from intervene.interventions import MotionSettings, intervention_kind
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+from lab.closed_loop.record import PSM_LIMITS
+from lab.closed_loop.supervised import InterventionTick
 from lab.defaults import HANDOFF_EXTRA_STEPS
-from lab.run.supervised import PSM_LIMITS, InterventionTick
 from scenarios import FAILURES, Scenario
 from scenarios.base import TASKS
 from scenarios.scenario import failure_names

@@ -27,11 +27,11 @@ from machine import describe
 from tqdm import tqdm
 
 from lab.defaults import ALPHA, CALIBRATION_EPISODES
+from lab.rollouts.progress import monitor_demo_latents
+from lab.rollouts.setup import StudySetup
+from lab.rollouts.store import Rollout
+from lab.rollouts.study import StudyRollouts
 from lab.studies.ablation import rescored_peaks
-from lab.studies.calibration import monitor_demo_latents
-from lab.studies.offline import StudyRollouts
-from lab.studies.rollouts import Rollout
-from lab.studies.setup import StudySetup
 from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.train import MonitorTrainConfig, train_world_model
@@ -68,7 +68,9 @@ def main() -> None:
         parser.error(f"--steps must increase, from above the saved model's {done}")
     study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     train = MonitorTrainConfig(**meta["train"])
-    latents, actions, episodes = monitor_demo_latents(setup)
+    latents, actions, episodes = monitor_demo_latents(
+        setup.monitor_dir, setup.encoder, setup.models.vaes
+    )
     modes = list(study.failures)
     rollouts = [*study.calibration, *study.held_out, *study.failed]
     n_cal, n_held = len(study.calibration), len(study.held_out)

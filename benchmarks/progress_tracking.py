@@ -16,8 +16,8 @@ import numpy as np
 from machine import describe
 
 from lab.paths import RUNS, monitor_dir, slug
-from lab.studies.calibration import load_progress
-from lab.studies.rollouts import Rollout
+from lab.rollouts.progress import load_progress
+from lab.rollouts.store import Rollout
 from monitor.progress import progress_features, time_in_task
 from twin.device import resolve_device
 from twin.encoder import Encoder, default_encoder

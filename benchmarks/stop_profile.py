@@ -25,8 +25,9 @@ from machine import describe
 from intervene.guard import guarded
 from intervene.interventions import MotionSettings, intervention_kind
 from intervene.motion import MotionLog, stop_metrics
+from lab.closed_loop.record import PSM_LIMITS
+from lab.closed_loop.supervised import InterventionTick, physics_steps
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
-from lab.run.supervised import PSM_LIMITS, InterventionTick, physics_steps
 from scenarios import Scenario
 from scenarios.base import TASKS
 from scenarios.scenario import failure_names

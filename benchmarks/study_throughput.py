@@ -1,6 +1,6 @@
 """Study rollouts per hour on this machine: every scorer stepped at every control step (the
 `OnlineMonitor`, as study rollouts ran until issue 33) against the rollout's latents kept and all
-scorers run on the whole rollout in batches once it is over (`lab.studies.rollouts.study_rollout`).
+scorers run on the whole rollout in batches once it is over (`lab.rollouts.store.study_rollout`).
 
     .venv/bin/python benchmarks/study_throughput.py [--task ring_over_post] [--rollouts 6]
         [--policy act|expert] [--monitor DIR] [--before-encoder dinov2_vits14]
@@ -28,7 +28,7 @@ from machine import add_device_option, describe
 
 from lab.episode import Driver, ExpertDriver, Frame, Hook, PolicyDriver, rollout
 from lab.paths import monitor_dir
-from lab.studies.rollouts import rollout_scores, study_rollout
+from lab.rollouts.store import rollout_scores, study_rollout
 from monitor.artifacts import load_models
 from monitor.online import OnlineMonitor
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig

@@ -12,10 +12,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from registry import Registry
+
 
 class Operator(Protocol):
     """A hand-off operator. A class may say `sees_images = False` when its `act` never reads the
-    observation's images (a branched study then renders none for it, `lab.run.branch`)."""
+    observation's images (a branched study then renders none for it, `lab.closed_loop.branch`)."""
 
     def take_over(self) -> None:
         """Called once, when control passes to the operator (the arm is at rest)."""
@@ -25,22 +27,12 @@ class Operator(Protocol):
         ...
 
 
-OPERATORS: dict[str, Callable[..., Operator]] = {}
+OPERATORS: Registry[Callable[..., Operator]] = Registry("operator")
 
 
 def register_operator(name: str) -> Callable[[Callable[..., Operator]], Callable[..., Operator]]:
-    def add(factory: Callable[..., Operator]) -> Callable[..., Operator]:
-        if name in OPERATORS:
-            raise ValueError(f"duplicate operator name {name!r}")
-        OPERATORS[name] = factory
-        return factory
-
-    return add
+    return OPERATORS.register(name)
 
 
 def make_operator(name: str, **context: Any) -> Operator:
-    if name not in OPERATORS:
-        raise ValueError(
-            f"unknown operator {name!r}; valid: {', '.join(sorted(OPERATORS)) or 'none registered'}"
-        )
-    return OPERATORS[name](**context)
+    return OPERATORS.get(name)(**context)

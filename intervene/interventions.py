@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from intervene.controllers import Hold, Intervention, JointLimits, Pause, Retract
+from registry import Registry
 
 
 @dataclass(frozen=True)
@@ -35,20 +36,15 @@ class InterventionKind:
     """Whether the motion keeps the jerk limit (`hold` stops as the motors brake)."""
 
 
-INTERVENTIONS: dict[str, InterventionKind] = {}
+INTERVENTIONS: Registry[InterventionKind] = Registry("intervention")
 
 
 def register_intervention(kind: InterventionKind) -> InterventionKind:
-    if kind.name in INTERVENTIONS:
-        raise ValueError(f"duplicate intervention name {kind.name!r}")
-    INTERVENTIONS[kind.name] = kind
-    return kind
+    return INTERVENTIONS.add(kind.name, kind)
 
 
 def intervention_kind(name: str) -> InterventionKind:
-    if name not in INTERVENTIONS:
-        raise ValueError(f"unknown intervention {name!r}; valid: {', '.join(INTERVENTIONS)}")
-    return INTERVENTIONS[name]
+    return INTERVENTIONS.get(name)
 
 
 def _pause(limits: JointLimits, dt: float, settings: MotionSettings) -> Intervention:

@@ -29,7 +29,7 @@ class MotionLog:
     """Every sample since the episode's start, at `rate` Hz: the tool tip's world position
     `(N, 3)`, the measured joint positions and velocities and the setpoint's, each `(N, 6)`.
     `record(psm)` takes a sample: after every physics step of the twin (a world substep hook),
-    or at every state message of an arm over the bridge (`lab.hardware.watch`)."""
+    or at every state message of an arm over the bridge (`lab.crtk.watch`)."""
 
     rate: float
     tip: list[np.ndarray] = field(default_factory=list)

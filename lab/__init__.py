@@ -6,17 +6,24 @@
     defaults.py    default numbers: demonstrations, seed ranges, N = 19, alpha, task recipes
     paths.py       default folders and the keys that name what is in them
     durations.py   the rough durations a build announces
-    pool.py        process pools that keep results in order
-    data/          recording demonstrations, datasets, feature caches
-    train/         training the policy and the monitor, and what `twin run` builds first
+    pool.py        process pools that keep results in order (cluster.py: Ray's; worker.py: the
+                   state each worker holds)
     evaluate.py    `twin eval policy`
-    studies/       study rollouts, calibration, the offline and online studies, ablations
-    run/           `twin run`: the supervised episode and its run record; an episode branched
-                   from a stored study rollout
-    hardware/      `twin serve` (the twin as a dVRK over CRTK topics) and `twin watch` (the
-                   monitor and supervisor beside any CRTK arm)
     operators.py   the scripted-expert hand-off operator
     sim.py         `twin sim`
     tables.py      result tables as markdown and CSV
+    data/          recording demonstrations, datasets, feature caches
+    rollouts/      stored study rollouts, the study setup, the progress model and the
+                   normalisations, `twin calibrate`
+    train/         training the policy and the monitor, and what `twin run` builds first
+    closed_loop/   `twin run`: the supervised closed-loop episode and its run record; an episode
+                   branched from a stored study rollout
+    studies/       the offline and online studies, ablations, comparisons
+    crtk/          `twin serve` (the twin as a dVRK over CRTK topics) and `twin watch` (the
+                   monitor and supervisor beside any CRTK arm)
     cli/           the `twin` command line
+
+A package imports only the packages before it in this order: data, rollouts, train, closed_loop,
+then studies and crtk (neither imports the other), then cli; the modules import none of the
+packages (the import-linter contracts of `pyproject.toml`, checked by `make lint`).
 """

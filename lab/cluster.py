@@ -19,6 +19,8 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future
 from typing import Any
 
+from lab.worker import start_worker
+
 CLUSTER_ENV = "RAY_ADDRESS"
 """Ray's own variable: when it is set, the commands with `--workers` use that cluster."""
 
@@ -49,15 +51,13 @@ def cluster_cpus() -> int:
 
 
 class _Actor:
-    """One worker: the state `build(*args)` in `lab.pool`, as in a local worker process. A state
+    """One worker: the state `build(*args)` (`lab.worker`), as in a local worker process. A state
     that cannot be built (a damaged file, say) is raised by every call, as its own exception
     (Ray's task error is an instance of its class), not as a dead actor's."""
 
     def __init__(
         self, build: Callable[..., Any], args: tuple[Any, ...], threads: int, cwd: str
     ) -> None:
-        from lab.pool import start_worker
-
         os.chdir(cwd)  # the relative paths of data/, artifacts/ and runs/ mean what they mean here
         self._failed: Exception | None = None
         try:

@@ -1,10 +1,10 @@
 """The one episode loop: who drives (`Driver`: the ACT policy or the scripted expert) chooses the
 next command, the scenario executes it, and hooks see every step.
 
-Recording, evaluation, calibration, the studies and `twin run` all roll out through `rollout`;
-they differ only in the hooks that keep what they need (frames, latents and scores) and, for
-`twin run`, in a driver that supervises another (`lab.run.supervised`). This is the only module
-of `lab` that calls `Scenario.step`.
+Recording, evaluation, calibration, the studies and `twin run` all roll out through `rollout`; they
+differ only in the hooks that keep what they need (frames, latents and scores) and, for `twin run`,
+in a driver that supervises another (`lab.closed_loop.supervised`). This is the only module of `lab`
+that calls `Scenario.step`.
 
 Every episode runs on one torch thread by default: more threads change floating-point rounding,
 which the closed loop amplifies, so the same seed would not replay the same episode
@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from registry import Registry
 from scenarios import Scenario
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.device import torch_threads
@@ -30,9 +31,6 @@ if TYPE_CHECKING:
     from policy.dino_act import LoadedPolicy, PolicyEnsemble
     from scenarios.action_noise import ActionNoise
     from twin.encoder import Encoder
-
-DRIVERS = ("act", "expert")
-"""Who drives: the DINOv2-ACT policy or the task's scripted expert (`--policy`)."""
 
 
 @dataclass
@@ -66,7 +64,7 @@ class Handover:
 
 class Driver:
     """Chooses the command of every step; `limit` says how many steps the episode runs. A driver
-    that supervises another (`lab.run.supervised`) also hears when each period is over."""
+    that supervises another (`lab.closed_loop.supervised`) also hears when each period is over."""
 
     def reset(self, scenario: Scenario) -> None:
         """A new episode starts (the scenario is reset)."""
@@ -123,15 +121,22 @@ class PolicyDriver(Driver):
         return self.policy.select_action(tokens[0], tokens[1], frame.observation[OBS_STATE])
 
 
-def make_driver(name: str, policy: PolicyEnsemble | None) -> Driver:
-    """The driver `act` (the loaded `policy`) or `expert`."""
-    if name not in DRIVERS:
-        raise ValueError(f"unknown policy {name!r}; valid: {', '.join(DRIVERS)}")
-    if name == "expert":
-        return ExpertDriver()
+def _policy_driver(policy: PolicyEnsemble | None) -> Driver:
     if policy is None:
         raise ValueError("the policy 'act' needs a trained policy")
     return PolicyDriver(policy)
+
+
+DRIVERS: Registry[Callable[[PolicyEnsemble | None], Driver]] = Registry("policy")
+"""Who drives (`--policy`): each name's driver from the loaded policy (None where it needs none)."""
+DRIVERS.add("act", _policy_driver)
+DRIVERS.add("expert", lambda policy: ExpertDriver())
+
+
+def make_driver(name: str, policy: PolicyEnsemble | None) -> Driver:
+    """The driver `name` (`DRIVERS`): `act` drives the loaded `policy`, `expert` the task's
+    scripted expert."""
+    return DRIVERS.get(name)(policy)
 
 
 class FrameKeeper(Hook):

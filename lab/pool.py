@@ -19,6 +19,8 @@ from functools import partial
 from itertools import islice
 from typing import Any
 
+from lab.worker import call_state, start_worker
+
 _cluster: str | None = None
 """The Ray address the rollouts' pools run on (`use_cluster`; `""`: Ray's default), or None:
 local processes."""
@@ -60,27 +62,6 @@ class ThreadsWhenDone:
             self.switched = True
 
 
-_state: Any = None
-"""In a worker process: what `build` made when it started."""
-
-
-def start_worker(build: Callable[..., Any], args: tuple[Any, ...], threads: int) -> None:
-    """In a new worker (a process or a Ray actor): torch on `threads` threads, the plug-ins, and
-    the state `build(*args)`."""
-    import torch
-
-    from lab.plugins import load_plugins
-
-    global _state
-    torch.set_num_threads(threads)
-    load_plugins()  # a spawned worker knows the plug-ins' tasks and modes too
-    _state = build(*args)
-
-
-def _call(task: Callable[[Any, Any], Any], item: Any) -> Any:
-    return task(_state, item)
-
-
 def worker_pool(
     workers: int, build: Callable[..., Any], args: tuple[Any, ...] = (), threads: int = 1
 ) -> ProcessPoolExecutor:
@@ -108,7 +89,7 @@ def submit[Item, Result](
     pool: Executor, task: Callable[[Any, Item], Result], item: Item
 ) -> Future[Result]:
     """`task(state, item)` in one of the pool's workers (`task` module-level)."""
-    return pool.submit(partial(_call, task), item)
+    return pool.submit(partial(call_state, task), item)
 
 
 def in_order[Item, Result](

@@ -10,6 +10,8 @@ from collections.abc import Callable
 
 import torch
 
+from registry import Registry
+
 Field = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
@@ -29,11 +31,12 @@ def _rk4(field: Field, x: torch.Tensor, tau: torch.Tensor, h: float) -> torch.Te
     return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-SOLVERS: dict[str, Callable[[Field, torch.Tensor, torch.Tensor, float], torch.Tensor]] = {
-    "euler": _euler,
-    "midpoint": _midpoint,
-    "rk4": _rk4,
-}
+SOLVERS: Registry[Callable[[Field, torch.Tensor, torch.Tensor, float], torch.Tensor]] = Registry(
+    "ODE solver"
+)
+SOLVERS.add("euler", _euler)
+SOLVERS.add("midpoint", _midpoint)
+SOLVERS.add("rk4", _rk4)
 
 
 def integrate(
@@ -41,11 +44,9 @@ def integrate(
 ) -> torch.Tensor:
     """Integrate `dx/dtau = field(x, tau)` from `tau = start` to `end` in `steps` equal steps.
     `x` is `(B, ...)`; `field` gets `tau` as a `(B,)` tensor."""
-    if method not in SOLVERS:
-        raise ValueError(f"unknown ODE solver {method!r}; valid: {', '.join(SOLVERS)}")
+    step = SOLVERS.get(method)
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    step = SOLVERS[method]
     h = (end - start) / steps
     for i in range(steps):
         tau = torch.full((x.shape[0],), start + i * h, dtype=x.dtype, device=x.device)

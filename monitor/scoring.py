@@ -25,6 +25,7 @@ from monitor.ode import integrate
 from monitor.rnd import RND
 from monitor.vae import FeatureVAE
 from monitor.world_model import FlowWorldModel
+from registry import Registry
 
 
 @dataclass(frozen=True)
@@ -110,24 +111,21 @@ class Scorer(ABC):
         """`score` on windows already on the models' device."""
 
 
-SCORERS: dict[str, type[Scorer]] = {}
+SCORERS: Registry[type[Scorer]] = Registry("scorer")
 
 
 def register(name: str) -> Callable[[type[Scorer]], type[Scorer]]:
+    """A class decorator: the scorer class under `name` (its `name` too)."""
+
     def add(cls: type[Scorer]) -> type[Scorer]:
-        if name in SCORERS:
-            raise ValueError(f"duplicate scorer name {name!r}")
         cls.name = name
-        SCORERS[name] = cls
-        return cls
+        return SCORERS.add(name, cls)
 
     return add
 
 
 def make_scorer(name: str, models: MonitorModels, solver: SolverConfig | None = None) -> Scorer:
-    if name not in SCORERS:
-        raise ValueError(f"unknown scorer {name!r}; valid: {', '.join(SCORERS)}")
-    return SCORERS[name](models, solver or SolverConfig())
+    return SCORERS.get(name)(models, solver or SolverConfig())
 
 
 def _squared_norm(x: torch.Tensor) -> torch.Tensor:

@@ -12,12 +12,12 @@ from typing import ClassVar
 
 import numpy as np
 
+from registry import Registry
 from scenarios.expert import WaypointExpert
 from scenarios.grasp import Grasp
 from twin.arm import link_pose
 from twin.bullet import pb
 from twin.constants import FINGER_LINKS
-from twin.registry import Registry
 from twin.world import World
 
 

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from registry import UnknownNameError
 from scenarios.base import FAILURES, TASKS, FailureMode, Task
 from scenarios.expert import WaypointExpert
 from twin.arm import CommandError
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
-from twin.registry import UnknownNameError
 from twin.world import World
 
 NOMINAL = "nominal"

@@ -80,7 +80,7 @@ def expert_setup(  # type: ignore[no-untyped-def]
     one reference rollout (as the fixture's calibration)."""
     import shutil
 
-    from lab.studies.setup import StudySetup
+    from lab.rollouts.setup import StudySetup
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)

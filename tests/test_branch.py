@@ -1,6 +1,6 @@
-"""Branching an intervention from a stored study rollout (`lab.run.branch`): the branched episode's
-`metrics.json` equals a whole `twin run` of the same config, bit for bit (timings aside), for
-every built-in intervention, and under another threshold kind or latency."""
+"""Branching an intervention from a stored study rollout (`lab.closed_loop.branch`): the branched
+episode's `metrics.json` equals a whole `twin run` of the same config, bit for bit (timings aside),
+for every built-in intervention, and under another threshold kind or latency."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 from helpers import MACHINE_KEYS
 
-from lab.run.branch import branch_episode
-from lab.run.config import RunConfig, build_parts
-from lab.run.supervised import run_episode
-from lab.studies.rollouts import Rollout, study_rollout
+from lab.closed_loop.branch import branch_episode
+from lab.closed_loop.config import RunConfig, build_parts
+from lab.closed_loop.supervised import run_episode
+from lab.rollouts.store import Rollout, study_rollout
 from scenarios import Scenario
 
 INTERVENTIONS = ("none", "pause", "hold", "retract", "handoff")
@@ -37,7 +37,7 @@ def monitored(tmp_path: Path, tiny_monitored: Path, monkeypatch: pytest.MonkeyPa
 def stored_rollout(config: RunConfig, folder: Path) -> Rollout:
     """The study rollout of the config's scenario and seed, saved and read back as a study
     keeps it."""
-    from lab.studies.setup import StudySetup
+    from lab.rollouts.setup import StudySetup
 
     key = (config.scenario, config.seed)
     if key in STORED:
@@ -124,7 +124,7 @@ def test_a_branch_that_cannot_be_exact_runs_whole_and_says_why(monitored: Path) 
 
 
 def test_without_an_alarm_every_intervention_is_the_unaided_episode(monitored: Path) -> None:
-    from lab.run.branch import same_episode
+    from lab.closed_loop.branch import same_episode
 
     base = RunConfig(
         "needle_pickup/needle_drop",

@@ -21,8 +21,8 @@ from bridge.messages import (
 from bridge.topics import CAMERA_TOPICS, PSM_TOPICS, STATE_PERIOD, STEP, topic
 from bridge.transport import Loopback, make_transport
 from intervene.arm import Arm
+from lab.crtk.serve import ServedTwin
 from lab.episode import ExpertDriver, rollout
-from lab.hardware.serve import ServedTwin
 from scenarios import Scenario
 from twin.constants import JOINT_NAMES, PHYSICS_HZ
 

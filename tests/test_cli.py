@@ -118,17 +118,17 @@ def test_run_json_keeps_the_first_builds_messages_off_stdout(
 ) -> None:
     import json
 
-    import lab.run.config
-    import lab.run.supervised
+    import lab.closed_loop.config
+    import lab.closed_loop.supervised
     from lab.cli import main
 
     def build_parts(config: object) -> object:  # stands in for a first build: it announces
         print("recording 200 demonstrations ...")
         return SimpleNamespace(encoder=SimpleNamespace(use_threads=lambda threads: 1))
 
-    monkeypatch.setattr(lab.run.config, "build_parts", build_parts)
+    monkeypatch.setattr(lab.closed_loop.config, "build_parts", build_parts)
     monkeypatch.setattr(
-        lab.run.supervised, "run_episode", lambda config, parts, out: {"detected": True}
+        lab.closed_loop.supervised, "run_episode", lambda config, parts, out: {"detected": True}
     )
     out = str(tmp_path / "run")
     code = main(["run", "--scenario", "ring_drop", "--intervene", "pause", "--json", "--out", out])

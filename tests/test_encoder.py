@@ -11,6 +11,7 @@ from helpers import pretend_native_bf16
 from safetensors.torch import save_file
 
 from lab.durations import rough_minutes
+from registry import UnknownNameError
 from twin.encoder import (
     ENCODERS,
     WEIGHTS_ENV,
@@ -20,7 +21,6 @@ from twin.encoder import (
     check_identity,
     native_bf16,
 )
-from twin.registry import UnknownNameError
 
 
 def test_the_default_is_vit_small_patch14_dinov2_returning_16x16x384() -> None:
@@ -210,7 +210,7 @@ def test_the_default_encoder_is_int8_on_a_cpu_without_amx(
     assert module.default_encoder(torch.device("cuda:0")) == "dinov2_vits14"  # int8 is CPU only
     monkeypatch.setattr(module, "amx_tiles", lambda: True)
     assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14"  # bf16 is faster there
-    from lab.run.config import RunConfig
+    from lab.closed_loop.config import RunConfig
 
     assert RunConfig("needle_pickup").encoder == "dinov2_vits14"
     assert RunConfig("needle_pickup", encoder="dinov2_tiny").encoder == "dinov2_tiny"

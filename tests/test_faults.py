@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 
 from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews
+from lab.closed_loop.config import RunConfig, RunParts, build_parts
+from lab.closed_loop.supervised import run_episode
 from lab.episode import Driver, Frame
-from lab.run.config import RunConfig, RunParts, build_parts
-from lab.run.supervised import run_episode
 from monitor.online import MonitorStep
 from scenarios import Scenario
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST

@@ -20,7 +20,7 @@ from intervene.interventions import (
     MotionSettings,
     register_intervention,
 )
-from lab.run.supervised import PSM_LIMITS
+from lab.closed_loop.record import PSM_LIMITS
 from lab.studies.online_tables import summary_row
 from twin.constants import PHYSICS_HZ
 
@@ -151,8 +151,8 @@ def monitored(tmp_path: Path, tiny_monitored: Path, monkeypatch: pytest.MonkeyPa
 def test_a_run_under_a_faulty_plugin_intervention_says_so(
     monitored: Path,
 ) -> None:
-    from lab.run.config import RunConfig, build_parts
-    from lab.run.supervised import run_episode
+    from lab.closed_loop.config import RunConfig, build_parts
+    from lab.closed_loop.supervised import run_episode
 
     if "faulty_stop" not in INTERVENTIONS:
         register_intervention(
@@ -180,9 +180,9 @@ def test_a_failing_operator_is_paused_and_named(
     monitored: Path,
 ) -> None:
     from intervene.handoff import OPERATORS, register_operator
+    from lab.closed_loop.config import RunConfig, build_parts
+    from lab.closed_loop.supervised import run_episode
     from lab.operators import ScriptedExpertOperator
-    from lab.run.config import RunConfig, build_parts
-    from lab.run.supervised import run_episode
 
     if "failing_surgeon" not in OPERATORS:
 

@@ -8,8 +8,9 @@ import pytest
 
 from intervene.controllers import Pause
 from intervene.handoff import make_operator
+from lab.closed_loop.record import PSM_LIMITS
+from lab.closed_loop.supervised import InterventionTick
 from lab.defaults import HANDOFF_EXTRA_STEPS
-from lab.run.supervised import PSM_LIMITS, InterventionTick
 from scenarios import FAILURES, Scenario
 from twin.constants import PHYSICS_HZ, VELOCITY_LIMITS
 

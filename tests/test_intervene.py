@@ -202,7 +202,7 @@ def test_the_watchdog_passes_good_results_through() -> None:
 
 
 def test_bad_names_are_clear_errors() -> None:
-    with pytest.raises(ValueError, match="valid: none, pause, hold, retract, handoff"):
+    with pytest.raises(ValueError, match="valid: handoff, hold, none, pause, retract"):
         Supervisor("freeze")
     with pytest.raises(ValueError, match="unknown operator"):
         make_operator("nobody")
@@ -227,4 +227,4 @@ def test_operators_are_swappable() -> None:
         with pytest.raises(ValueError, match="duplicate"):
             register_operator("test-constant")(Constant)
     finally:
-        OPERATORS.pop("test-constant")
+        OPERATORS.remove("test-constant")

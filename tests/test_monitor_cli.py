@@ -133,7 +133,7 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
 def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_setup) -> None:  # type: ignore[no-untyped-def]
     from dataclasses import replace
 
-    from lab.studies.rollouts import Rollout
+    from lab.rollouts.store import Rollout
 
     setup = expert_setup
     with replace(setup, root=tmp_path / "workers1", workers=1) as one:
@@ -157,7 +157,7 @@ def test_rollouts_in_two_processes_equal_rollouts_in_one(tmp_path: Path, expert_
 
 def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: Path) -> None:
     from lab.paths import thresholds_path
-    from lab.studies.calibration import stale_thresholds
+    from lab.rollouts.calibration import stale_thresholds
     from monitor.artifacts import WEIGHTS
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
@@ -183,8 +183,9 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
 
 def test_the_progress_model_is_kept_with_its_monitor(expert_setup) -> None:  # type: ignore[no-untyped-def]
     from dataclasses import replace
+    from functools import partial
 
-    from lab.studies.calibration import PROGRESS_FILE, progress_model
+    from lab.rollouts.progress import PROGRESS_FILE, progress_model
     from monitor.progress import ProgressModel
 
     setup = expert_setup
@@ -193,9 +194,10 @@ def test_the_progress_model_is_kept_with_its_monitor(expert_setup) -> None:  # t
     assert len(fitted.progress) == 60 and fitted.progress.min() == 0 and fitted.progress.max() == 1
     marked = replace(fitted, progress=fitted.progress * 0.5)
     marked.save(path, **meta)
-    np.testing.assert_array_equal(progress_model(setup).progress, marked.progress)  # read back
+    fit = partial(progress_model, setup.monitor_dir, setup.encoder, setup.models.vaes)
+    np.testing.assert_array_equal(fit().progress, marked.progress)  # read back
     marked.save(path, monitor="0" * 12)  # another monitor's
-    np.testing.assert_array_equal(progress_model(setup).progress, fitted.progress)  # fitted again
+    np.testing.assert_array_equal(fit().progress, fitted.progress)  # fitted again
     (rollout,), _ = setup.collect("nominal", 0, 1, True, 1)  # the demonstration's seed
     assert rollout.progress is not None
     assert np.corrcoef(rollout.progress, np.arange(len(rollout.progress)))[0, 1] > 0.9
@@ -207,7 +209,7 @@ def test_the_progress_model_is_kept_with_its_monitor(expert_setup) -> None:  # t
 def test_time_to_detection_counts_from_the_onset() -> None:
     from dataclasses import replace
 
-    from lab.studies.rollouts import Rollout
+    from lab.rollouts.store import Rollout
 
     scores = np.array([np.nan, 5.0, 1.0, 1.0, 3.0, 4.0])  # an early alarm at step 1
     rollout = Rollout("s", 0, False, 2, {}, np.zeros((6, 7)), {"wm-nc": {"wrist": scores}})
@@ -218,8 +220,9 @@ def test_time_to_detection_counts_from_the_onset() -> None:
 
 
 def test_table_counts_each_set_against_its_threshold(tmp_path: Path, tiny_encoder: Encoder) -> None:
-    from lab.studies.offline import StudyRollouts, write_table
-    from lab.studies.rollouts import Rollout
+    from lab.rollouts.store import Rollout
+    from lab.rollouts.study import StudyRollouts
+    from lab.studies.offline import write_table
     from monitor.scoring import SCORERS
 
     def rollout(seed: int, success: bool, onset: int, peak: float) -> Rollout:

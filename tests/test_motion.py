@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from intervene.motion import MotionLog, rest_index, rest_samples, stop_metrics
-from lab.run.supervised import PSM_LIMITS
+from lab.closed_loop.record import PSM_LIMITS
 from twin.constants import PHYSICS_HZ
 
 

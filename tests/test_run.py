@@ -14,7 +14,7 @@ import pytest
 import torch
 from helpers import assert_golden, run_twin
 
-from lab.studies.rollouts import Rollout
+from lab.rollouts.store import Rollout
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from registry import UnknownNameError
 from scenarios import FAILURES, TASKS, Scenario, resolve
 from scenarios.expert import BACK_OFF, Waypoint, WaypointExpert, pose
 from scenarios.objects import NEEDLE_RADIUS, RING_RADIUS
@@ -13,7 +14,6 @@ from scenarios.scenario import scenario_names
 from twin.arm import CommandError
 from twin.bullet import pb
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
-from twin.registry import UnknownNameError
 
 
 def test_names_resolve_qualified_unique_and_nominal() -> None:

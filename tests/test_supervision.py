@@ -10,7 +10,8 @@ from intervene.controllers import Pause
 from intervene.motion import MotionLog
 from intervene.supervision import Supervision
 from intervene.supervisor import Mode
-from lab.run.supervised import PSM_LIMITS, physics_steps
+from lab.closed_loop.record import PSM_LIMITS
+from lab.closed_loop.supervised import physics_steps
 from twin.constants import CONTROL_PERIOD, PHYSICS_HZ, SUBSTEPS
 
 LATENCY = 1 / 13.98

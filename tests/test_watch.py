@@ -198,9 +198,9 @@ def test_a_real_clock_watch_stops_a_silent_arm_and_a_stale_one(
     from bridge.messages import Empty, Header, JointState, PoseStamped, String
     from bridge.transport import Loopback
     from intervene.supervisor import Mode
-    from lab.hardware.config import WatchConfig
-    from lab.hardware.watch import Watcher
-    from lab.run.config import build_parts
+    from lab.closed_loop.config import build_parts
+    from lab.crtk.config import WatchConfig
+    from lab.crtk.watch import Watcher
 
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)

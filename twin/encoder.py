@@ -34,9 +34,9 @@ import timm
 import torch
 from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
 
+from registry import Registry
 from twin.constants import IMAGE_SIZE
 from twin.device import resolve_device, torch_threads
-from twin.registry import Registry
 
 WEIGHTS_ENV = "DVRK_TWIN_ENCODER_WEIGHTS"
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -24,8 +24,8 @@ import platform
 import numpy as np
 from stored_study import open_stored_study, stored_study_parser
 
-from lab.studies.calibration import thresholds_from
-from lab.studies.rollouts import Rollout
+from lab.rollouts.calibration import thresholds_from
+from lab.rollouts.store import Rollout
 from lab.tables import markdown_table
 from twin.constants import CAMERA_NAMES
 

@@ -26,7 +26,7 @@ import torch
 from tqdm import tqdm
 
 from lab.paths import monitor_dir
-from lab.studies.rollouts import Rollout
+from lab.rollouts.store import Rollout
 from monitor.artifacts import load_models
 from monitor.ode import integrate
 from monitor.scoring import WMPE, MonitorModels, SolverConfig, Window, windows

@@ -28,9 +28,9 @@ import torch
 from stored_study import open_stored_study, stored_study_parser
 from tqdm import tqdm
 
-from lab.studies.calibration import monitor_demo_latents
-from lab.studies.rollouts import Rollout
-from lab.studies.setup import StudySetup
+from lab.rollouts.progress import monitor_demo_latents
+from lab.rollouts.setup import StudySetup
+from lab.rollouts.store import Rollout
 from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.scoring import SolverConfig, batch_scores, make_scorer
@@ -40,7 +40,9 @@ from twin.constants import CAMERA_NAMES
 def step_medians(setup: StudySetup, scorer: str, demos: int) -> dict[str, np.ndarray]:
     """Per view, the median score of every control step `(T,)` over the first `demos`
     demonstrations (NaN where no window is full yet)."""
-    latents, actions, episodes = monitor_demo_latents(setup)
+    latents, actions, episodes = monitor_demo_latents(
+        setup.monitor_dir, setup.encoder, setup.models.vaes
+    )
     score = make_scorer(scorer, setup.models, SolverConfig())
     chosen = np.unique(episodes)[:demos]
     traces: dict[str, list[np.ndarray]] = {v: [] for v in CAMERA_NAMES}

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from lab.defaults import ALPHA, CALIBRATION_EPISODES
 from lab.episode import DRIVERS
-from lab.studies.offline import StudyRollouts
-from lab.studies.setup import StudySetup
+from lab.rollouts.setup import StudySetup
+from lab.rollouts.study import StudyRollouts
 from monitor.scoring import SCORERS
 from twin.encoder import ENCODERS, Encoder
 

@@ -165,7 +165,7 @@ def train_monitor(args: argparse.Namespace) -> int:
 
 
 def _study_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    from lab.studies.setup import StudySetup
+    from lab.rollouts.setup import StudySetup
 
     setup = StudySetup.build(args.task, _encoder(args), args.policy, args.policy_dir, args.monitor)
     setup.workers = args.workers or setup.workers
@@ -175,7 +175,7 @@ def _study_setup(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    from lab.studies.calibration import calibrate_run
+    from lab.rollouts.calibration import calibrate_run
 
     with _study_setup(args) as setup:
         out = calibrate_run(setup, args.episodes, args.alpha, setup.reference)
@@ -215,7 +215,7 @@ def study_offline(args: argparse.Namespace) -> int:
 
 
 def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-untyped-def]
-    from lab.run.config import RunConfig
+    from lab.closed_loop.config import RunConfig
 
     return RunConfig(
         policy=args.policy,
@@ -229,10 +229,10 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
 
 
 def run(args: argparse.Namespace) -> int:
+    from lab.closed_loop.config import build_parts
+    from lab.closed_loop.record import summary
+    from lab.closed_loop.supervised import run_episode
     from lab.paths import run_dir
-    from lab.run.config import build_parts
-    from lab.run.record import summary
-    from lab.run.supervised import run_episode
 
     config = _run_config(
         args,

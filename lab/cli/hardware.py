@@ -1,5 +1,5 @@
 """`twin serve` and `twin watch`: the twin served as a dVRK PSM over CRTK topics, and the monitor
-with the supervisor beside any CRTK arm (`lab.hardware`)."""
+with the supervisor beside any CRTK arm (`lab.crtk`)."""
 
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ from lab.cli.values import (
     scenario_name,
     task_name,
 )
+from lab.crtk.config import CLOCKS
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
-from lab.hardware.config import CLOCKS
 from twin.constants import CONTROL_PERIOD
 
 Command = Callable[..., argparse.ArgumentParser]
@@ -200,8 +200,8 @@ def _serve_needs_loopback(args: argparse.Namespace) -> str | None:
 
 def serve_twin(args: argparse.Namespace) -> int:
     from bridge.transport import make_transport
-    from lab.hardware.config import ServeConfig
-    from lab.hardware.serve import serve_episode
+    from lab.crtk.config import ServeConfig
+    from lab.crtk.serve import serve_episode
 
     if args.transport == "loopback":
         args.usage_error("--transport loopback reaches only this process: use twin watch --serve")
@@ -230,10 +230,10 @@ def watch_arm(args: argparse.Namespace) -> int:
 
     from bridge.transport import make_transport
     from lab.cli.commands import report
-    from lab.hardware.config import ServeConfig, WatchConfig
-    from lab.hardware.session import summary, watch
+    from lab.closed_loop.config import build_parts
+    from lab.crtk.config import ServeConfig, WatchConfig
+    from lab.crtk.session import summary, watch
     from lab.paths import run_dir
-    from lab.run.config import build_parts
 
     weights = str(args.encoder_weights) if args.encoder_weights else None
     config = WatchConfig(

@@ -108,7 +108,7 @@ OPERATOR_CHOICES = RegistryChoices(_operators)
 POLICY_CHOICES = ("act", "expert")
 """`lab.episode.DRIVERS` (not imported: it loads the simulator)."""
 VIEW_CHOICES = ("wrist", "fixed", "both")
-"""`lab.run.config.VIEW_CHOICES` (not imported: it loads torch)."""
+"""`lab.closed_loop.config.VIEW_CHOICES` (not imported: it loads torch)."""
 SIZE_CHOICES = ("default", "tiny")
 
 

@@ -11,6 +11,10 @@ import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from registry import Registry
 
 
 @contextlib.contextmanager
@@ -74,17 +78,21 @@ def output_folder(text: str) -> Path:
     return path
 
 
+def _registered(text: str, registry: Registry[Any]) -> list[str]:
+    """Comma-separated names of `registry`, refused at the first unknown one (or none given) with
+    the registry's message."""
+    names = _names(text)
+    for name in names or [text]:
+        if name not in registry:
+            raise argparse.ArgumentTypeError(str(registry.unknown(name)))
+    return names
+
+
 def intervention_list(text: str) -> list[str]:
     """Comma-separated registered interventions (`twin study online --intervene`): their names."""
     from intervene.interventions import INTERVENTIONS
 
-    names = _names(text)
-    unknown = [name for name in names if name not in INTERVENTIONS]
-    if unknown or not names:
-        valid = ", ".join(INTERVENTIONS)
-        wrong = ", ".join(unknown) if unknown else repr(text)
-        raise argparse.ArgumentTypeError(f"unknown intervention(s) {wrong}; valid: {valid}")
-    return names
+    return _registered(text, INTERVENTIONS)
 
 
 def operator_list(text: str) -> list[str]:
@@ -92,13 +100,7 @@ def operator_list(text: str) -> list[str]:
     from intervene.handoff import OPERATORS
     from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 
-    names = _names(text)
-    unknown = [name for name in names if name not in OPERATORS]
-    if unknown or not names:
-        valid = ", ".join(sorted(OPERATORS))
-        wrong = ", ".join(unknown) if unknown else repr(text)
-        raise argparse.ArgumentTypeError(f"unknown operator(s) {wrong}; valid: {valid}")
-    return names
+    return _registered(text, OPERATORS)
 
 
 def mode_list(text: str) -> list[str]:

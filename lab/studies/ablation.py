@@ -10,11 +10,12 @@ import numpy as np
 from tqdm import tqdm
 
 from lab.defaults import ALPHA
+from lab.rollouts.progress import monitor_demo_latents
+from lab.rollouts.setup import RETRAIN_MONITOR, StudySetup
+from lab.rollouts.store import Rollout, rollout_scores
+from lab.rollouts.study import StudyRollouts
 from lab.stored import read_json
-from lab.studies.calibration import monitor_demo_latents
-from lab.studies.offline import StudyRollouts, results_folder
-from lab.studies.rollouts import Rollout, rollout_scores
-from lab.studies.setup import RETRAIN_MONITOR, StudySetup
+from lab.studies.offline import results_folder
 from lab.tables import write_tables
 from monitor.calibration import conformal_threshold
 from monitor.scoring import MonitorModels
@@ -26,7 +27,7 @@ ABLATIONS = ("action", "horizon")
 
 def rescored_peaks(models: MonitorModels, rollout: Rollout, scorer: str) -> dict[str, float]:
     """Peak score per view of a stored rollout, scored again with `models`
-    (`lab.studies.rollouts.rollout_scores`) without simulating it again."""
+    (`lab.rollouts.store.rollout_scores`) without simulating it again."""
     scores = rollout_scores(models, rollout.latents, rollout.actions, [scorer])[scorer]
     return {v: float(np.nanmax(scores[v])) for v in CAMERA_NAMES}
 
@@ -55,7 +56,9 @@ def ablation_run(
     study = StudyRollouts.gather(setup, per_mode, nominal, calibration, modes)
     cal, held, failed = study.calibration, study.held_out, study.failed
     models = setup.models
-    latents, actions, episodes = monitor_demo_latents(setup)
+    latents, actions, episodes = monitor_demo_latents(
+        setup.monitor_dir, setup.encoder, setup.models.vaes
+    )
     base = models.world_model.config
     variants = (
         [replace(base, conditioning=m) for m in CONDITIONING_MODES]

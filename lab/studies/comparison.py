@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lab.studies.calibration import MONITOR_VIEWS, thresholds_from
+from lab.rollouts.calibration import MONITOR_VIEWS, thresholds_from
 from lab.tables import write_tables
 from monitor.calibration import conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS
@@ -18,7 +18,7 @@ from monitor.scoring import SCORERS
 from twin.encoder import Encoder
 
 if TYPE_CHECKING:
-    from lab.studies.offline import StudyRollouts
+    from lab.rollouts.study import StudyRollouts
 
 SPLITS = 1000
 """Random calibration / held-out splits of the study's successes for the false-alarm spread."""

@@ -1,90 +1,28 @@
 """`twin study offline`: the paper's Table I and its Fig. 3 analog for one task, from a study's
-stored rollouts (`lab.studies.setup`): calibration successes, held-out successes and the failed
+stored rollouts (`lab.rollouts.setup`): calibration successes, held-out successes and the failed
 rollouts of every failure mode, each scored by every scorer on every view."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from lab.defaults import (
     ALPHA,
-    CALIBRATION_SEEDS,
-    FAILURE_ATTEMPTS,
-    FAILURE_SEEDS,
-    MODE_SEED_STRIDE,
-    NOMINAL_SEEDS,
-    SUCCESS_ATTEMPTS,
 )
-from lab.studies.calibration import MONITOR_VIEWS, thresholds_from
+from lab.rollouts.calibration import MONITOR_VIEWS, thresholds_from
+from lab.rollouts.setup import StudySetup
+from lab.rollouts.store import Rollout
+from lab.rollouts.study import StudyRollouts
 from lab.studies.comparison import write_comparison
-from lab.studies.rollouts import Rollout
-from lab.studies.setup import StudySetup
 from lab.tables import write_tables
 from monitor.evaluation import auroc, rate_upper_bound
 from monitor.normalise import THRESHOLD_KINDS
 from monitor.scoring import SCORERS
 from scenarios.base import FAILURES
-from scenarios.scenario import failure_names
 from twin.constants import CONTROL_PERIOD
 from twin.encoder import Encoder
-
-
-@dataclass
-class StudyRollouts:
-    """A study's rollouts: calibration and held-out successes, the failed rollouts per failure
-    mode with how many were run, how many nominal seeds the calibration set took, and the
-    held-out nominal seeds the controller (policy or expert) failed on its own (none injected)."""
-
-    calibration: list[Rollout]
-    held_out: list[Rollout]
-    failures: dict[str, tuple[list[Rollout], int]]
-    calibration_tried: int
-    nominal_failed: list[Rollout]
-
-    @property
-    def held_out_tried(self) -> int:
-        """How many held-out nominal seeds were run for the held-out successes."""
-        return len(self.held_out) + len(self.nominal_failed)
-
-    @property
-    def failed(self) -> list[Rollout]:
-        return [r for rollouts, _ in self.failures.values() for r in rollouts]
-
-    @staticmethod
-    def gather(
-        setup: StudySetup,
-        per_mode: int,
-        nominal: int,
-        calibration: int,
-        modes: list[str] | None = None,
-    ) -> StudyRollouts:
-        """The saved rollouts of the study (the failure modes `modes`, None: all), running those
-        that are missing."""
-        cal, cal_tried = setup.successes(CALIBRATION_SEEDS, calibration)
-        held, held_failed = setup.collect(
-            "nominal", NOMINAL_SEEDS, nominal, True, SUCCESS_ATTEMPTS * nominal
-        )
-        failures = {}
-        for k, mode in enumerate(failure_names(setup.task)):  # k, so the seeds, fixed per mode
-            if modes is not None and mode not in modes:
-                continue
-            first = FAILURE_SEEDS + MODE_SEED_STRIDE * k
-            failed, succeeded = setup.collect(
-                mode, first, per_mode, False, FAILURE_ATTEMPTS * per_mode
-            )
-            failures[mode] = (failed, len(failed) + len(succeeded))
-        return StudyRollouts(cal, held, failures, cal_tried, held_failed)
-
-    @staticmethod
-    def stored(setup: StudySetup, per_mode: int, nominal: int, calibration: int) -> StudyRollouts:
-        """The saved rollouts of the study, for a script that only reads them: a missing one is
-        run in this process, on one core, instead of in a pool of workers."""
-        setup.workers = 1
-        with setup:
-            return StudyRollouts.gather(setup, per_mode, nominal, calibration)
 
 
 def results_folder(setup: StudySetup, modes: list[str] | None) -> Path:

@@ -1,13 +1,13 @@
 """`twin study online`: every intervention branched from the offline study's rollouts, per failure
 mode and on the nominal seeds, summarised per mode and paired on the same seeds.
 
-The episodes are the offline study's (`lab.studies.offline`, the same seeds and stored rollouts:
-the failed rollouts of each failure mode, every nominal seed tried for the held-out successes);
-missing rollouts are rolled out and stored as the offline study stores them. Each intervention is
-branched from each rollout (`lab.run.branch`): the same episode as a whole `twin run`, without
+The episodes are the offline study's (`lab.studies.offline`, the same seeds and stored rollouts: the
+failed rollouts of each failure mode, every nominal seed tried for the held-out successes); missing
+rollouts are rolled out and stored as the offline study stores them. Each intervention is branched
+from each rollout (`lab.closed_loop.branch`): the same episode as a whole `twin run`, without
 rendering, encoding or the policy before the alarm. `none` and `hold` are branched always, as the
 baselines of the paired table. A rollout's episodes are made in one worker, `none` first: when it
-raised no alarm, every intervention gives that same episode (`lab.run.branch.same_episode`).
+raised no alarm, every intervention gives that same episode (`lab.closed_loop.branch.same_episode`).
 `whole=True` runs every episode whole instead, for comparison.
 
 Episodes go to `runs/study_online/<task>/<encoder identity>/<rollout key>/<alarm>/<intervention>/
@@ -25,6 +25,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from intervene.interventions import intervention_kind
+from lab.closed_loop.branch import branch_episode, same_episode
+from lab.closed_loop.config import RunConfig, RunParts, build_parts
+from lab.closed_loop.supervised import run_episode
 from lab.defaults import (
     FAILURE_ATTEMPTS,
     FAILURE_SEEDS,
@@ -34,13 +37,10 @@ from lab.defaults import (
 )
 from lab.paths import on_device, online_study_dir, rollout_key
 from lab.pool import default_workers, map_items
-from lab.run.branch import branch_episode, same_episode
-from lab.run.config import RunConfig, RunParts, build_parts
-from lab.run.supervised import run_episode
+from lab.rollouts.setup import StudySetup
+from lab.rollouts.store import Rollout
 from lab.stored import read_json
 from lab.studies.online_tables import BASELINES, write_study_tables
-from lab.studies.rollouts import Rollout
-from lab.studies.setup import StudySetup
 from scenarios.scenario import failure_names
 
 

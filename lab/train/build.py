@@ -31,8 +31,8 @@ from lab.durations import (
 )
 from lab.paths import monitor_demos, monitor_dir, policy_demos, policy_dir, thresholds_path
 from lab.pool import ThreadsWhenDone, submit, worker_pool
-from lab.studies.calibration import calibrate_run, stale_thresholds
-from lab.studies.setup import StudySetup
+from lab.rollouts.calibration import calibrate_run, stale_thresholds
+from lab.rollouts.setup import StudySetup
 from lab.train.monitor import train_monitor_run
 from lab.train.policy import train_policy_run
 from monitor.train import MonitorTrainConfig

@@ -23,40 +23,31 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from intervene.arm import Arm
-from intervene.controllers import JointLimits, JointSample
+from intervene.controllers import JointSample
 from intervene.guard import GuardedIntervention, guarded
 from intervene.handoff import Operator, make_operator
 from intervene.interventions import MotionSettings, intervention_kind
 from intervene.supervision import Supervision
 from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews, Mode
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
+from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate, metrics_of, write_run
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout
-from lab.run.record import RunRecord, annotate, metrics_of, write_run
 from monitor.calibration import JOINT_VIEW
 from monitor.online import MonitorStep
 from scenarios import Scenario
 from twin.constants import (
-    ACCELERATION_LIMITS,
     CAMERA_NAMES,
     CONTROL_PERIOD,
-    JERK_LIMITS,
-    JOINT_LOWER,
-    JOINT_UPPER,
     OBS_IMAGE_FIXED,
     OBS_IMAGE_WRIST,
     OBS_STATE,
     PHYSICS_HZ,
     SUBSTEPS,
-    VELOCITY_LIMITS,
 )
 
 if TYPE_CHECKING:
-    from lab.run.config import RunConfig, RunParts
-
-PSM_LIMITS = JointLimits(
-    JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS
-)
+    from lab.closed_loop.config import RunConfig, RunParts
 
 
 class InterventionTick:
@@ -255,7 +246,7 @@ class SupervisedDriver(Driver):
 
     def _score(self, frame: Frame) -> Scored | None:
         """This step's verdict: the monitor on the step's tokens with `self.action` (a branch
-        gives the stored rollout's instead, `lab.run.branch`)."""
+        gives the stored rollout's instead, `lab.closed_loop.branch`)."""
         assert frame.tokens is not None
         return score_step(self.parts, self.config, self.shown, frame.tokens, self.action)
 
@@ -327,7 +318,7 @@ def verdict_of(result: MonitorStep, config, shown, compute: float | None) -> Sco
 
 def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     """Run one supervised episode (on one torch thread, as every rollout), write the run folder
-    (`lab.run.record`), return the metrics."""
+    (`lab.closed_loop.record`), return the metrics."""
     limits = parts.thresholds.get(config.scorer, {})
     if config.view not in limits:
         raise ValueError(f"no {config.scorer} threshold for the view {config.view!r}: recalibrate")
@@ -335,7 +326,9 @@ def run_episode(config: RunConfig, parts: RunParts, out: Path) -> dict:
     driver = SupervisedDriver(config, parts)
     try:
         outcome = rollout(scenario, config.seed, driver, encoder=parts.encoder)
-        metrics = metrics_of(config, parts, scenario, driver, outcome.flags)
+        metrics = metrics_of(
+            config, parts, scenario, driver.supervisor, driver.record, driver.fault, outcome.flags
+        )
         write_run(out, config, parts, metrics, driver.record, limits, driver.shown)
     finally:
         scenario.close()

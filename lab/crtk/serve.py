@@ -40,8 +40,8 @@ from bridge.messages import (
 )
 from bridge.topics import BY_NAME, CAMERA_TOPICS, PSM_TOPICS, STATE_PERIOD, STEP
 from bridge.transport import Transport
+from lab.crtk.config import ServeConfig, check_clock
 from lab.episode import Driver, Frame, Handover, Tick
-from lab.hardware.config import ServeConfig, check_clock
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, JAW_JOINT_NAMES, JOINT_NAMES, PHYSICS_HZ
 
@@ -309,7 +309,7 @@ def serve_episode(
     encoder = None
     driver: Driver = ExpertDriver()
     if config.policy != "expert":
-        from lab.run.config import RunConfig, build_parts
+        from lab.closed_loop.config import RunConfig, build_parts
 
         run = RunConfig(
             scenario=config.scenario,

@@ -1,6 +1,6 @@
 """`twin watch`: the monitor (encoder, VAE, world model, the calibrated threshold) and the
 supervisor with its interventions beside any CRTK arm and two image topics: the served twin
-(`twin serve`) or a real dVRK. It writes the run record of `twin run` (`lab.run.record`).
+(`twin serve`) or a real dVRK. It writes the run record of `twin run` (`lab.closed_loop.record`).
 
 A tick runs once per state period (100 Hz on the dVRK: on every `measured_js` with clock
 `real`; in lockstep once all of a period's messages, and the images of its control step, are
@@ -40,10 +40,10 @@ from intervene.interventions import MotionSettings
 from intervene.motion import MotionLog
 from intervene.supervision import Supervision
 from intervene.supervisor import WATCHDOG, FrozenViews, Mode
-from lab.hardware.config import WatchConfig
-from lab.run.config import RunParts
-from lab.run.record import RunRecord, annotate
-from lab.run.supervised import PSM_LIMITS, score_step
+from lab.closed_loop.config import RunParts
+from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate
+from lab.closed_loop.supervised import score_step
+from lab.crtk.config import WatchConfig
 from monitor.calibration import JOINT_VIEW
 from twin.constants import (
     CAMERA_NAMES,

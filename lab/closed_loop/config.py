@@ -65,13 +65,11 @@ class RunConfig:
         if self.threshold not in THRESHOLD_KINDS:
             valid = ", ".join(THRESHOLD_KINDS)
             raise ValueError(f"unknown threshold {self.threshold!r}; valid: {valid}")
-        if self.scorer not in SCORERS:
-            raise ValueError(f"unknown scorer {self.scorer!r}; valid: {', '.join(SCORERS)}")
+        SCORERS.get(self.scorer)
         measured = self.latency == "measured"
         if not measured and not (isinstance(self.latency, float | int) and self.latency >= 0):
             raise ValueError(f"latency must be seconds >= 0 or 'measured', not {self.latency!r}")
-        if self.policy not in DRIVERS:
-            raise ValueError(f"unknown policy {self.policy!r}; valid: {', '.join(DRIVERS)}")
+        DRIVERS.get(self.policy)
 
 
 @dataclass
@@ -91,9 +89,10 @@ class RunParts:
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (`lab.train.build`)."""
+    from lab.rollouts.calibration import RECALIBRATE
+    from lab.rollouts.progress import load_progress
+    from lab.rollouts.setup import check_current
     from lab.stored import read_json
-    from lab.studies.calibration import RECALIBRATE, load_progress
-    from lab.studies.setup import check_current
     from lab.train.build import build_missing
     from monitor.artifacts import load_models
     from monitor.normalise import Normalisation

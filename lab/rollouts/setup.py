@@ -18,8 +18,9 @@ from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import on_device, require_built, rollout_key, study_dir
 from lab.paths import policy_dir as default_policy_dir
 from lab.pool import default_workers, in_order, rollout_pool
+from lab.rollouts.progress import fit_normalisations, progress_model
+from lab.rollouts.store import Rollout, study_rollout
 from lab.stored import read_json
-from lab.studies.rollouts import Rollout, study_rollout
 from monitor.artifacts import load_models
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel
@@ -58,19 +59,15 @@ class StudySetup:
 
     @property
     def progress(self) -> ProgressModel:
-        """The monitor's progress model (`lab.studies.calibration.progress_model`)."""
-        from lab.studies.calibration import progress_model
-
+        """The monitor's progress model (`lab.rollouts.progress.progress_model`)."""
         if self._progress is None:
-            self._progress = progress_model(self)
+            self._progress = progress_model(self.monitor_dir, self.encoder, self.models.vaes)
         return self._progress
 
     def normalisations(self) -> dict[str, dict[str, Normalisation]]:
         """`{kind: {scorer: Normalisation}}` fitted on `reference` successes from
-        `REFERENCE_SEEDS` (`lab.studies.calibration.fit_normalisations`), rolled out (and stored)
+        `REFERENCE_SEEDS` (`lab.rollouts.progress.fit_normalisations`), rolled out (and stored)
         on first need."""
-        from lab.studies.calibration import fit_normalisations
-
         if self._normalisations is None:
             reference, _ = self.successes(REFERENCE_SEEDS, self.reference, normalise=False)
             self._normalisations = fit_normalisations(reference)

@@ -19,18 +19,32 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from intervene.controllers import JointLimits
 from intervene.interventions import InterventionKind
 from intervene.motion import MotionLog, derivative, stop_metrics
 from intervene.supervisor import Mode, Supervisor
 from lab.stored import write_json
 from monitor.calibration import JOINT_VIEW
 from scenarios import Scenario
-from twin.constants import CAMERA_NAMES, CONTROL_PERIOD, PHYSICS_HZ
+from twin.constants import (
+    ACCELERATION_LIMITS,
+    CAMERA_NAMES,
+    CONTROL_PERIOD,
+    JERK_LIMITS,
+    JOINT_LOWER,
+    JOINT_UPPER,
+    PHYSICS_HZ,
+    VELOCITY_LIMITS,
+)
 from twin.video import side_by_side, write_mp4
 
 if TYPE_CHECKING:
-    from lab.run.config import RunConfig, RunParts
-    from lab.run.supervised import SupervisedDriver
+    from lab.closed_loop.config import RunConfig, RunParts
+
+PSM_LIMITS = JointLimits(
+    JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS
+)
+"""The PSM's joint limits, which every intervention keeps and every stop is measured against."""
 
 MOTOR_NOTE = (
     "hold keeps the last setpoint at once: the stop is the twin's position motor braking (gain "
@@ -99,12 +113,14 @@ def metrics_of(
     config: RunConfig,
     parts: RunParts,
     scenario: Scenario,
-    driver: SupervisedDriver,
+    supervisor: Supervisor,
+    record: RunRecord,
+    fault: str | None,
     flags: dict[str, bool],
 ) -> dict:
-    """`metrics.json` of a finished run."""
+    """`metrics.json` of a finished run: its `supervisor`, `record` and the intervention's `fault`
+    (None if it had none)."""
     assert scenario.world is not None
-    supervisor, record = driver.supervisor, driver.record
     kind = supervisor.kind  # what acted: the run's intervention, or the watchdog's fallback
     onset = scenario.failure_onset
     alarm = supervisor.alarm_step
@@ -137,7 +153,7 @@ def metrics_of(
         else _seconds(consequence * CONTROL_PERIOD - delivered),
         "stop": stop,
         "goals_clipped_to_joint_limits": scenario.world.psm.clipped_goals,
-        "intervention_fault": driver.fault,
+        "intervention_fault": fault,
         "task_success": bool(flags["success"]),
         "recovered": bool(flags["success"]) if kind.hand_off and alarm is not None else None,
         **supervision(supervisor, record.compute),
@@ -150,8 +166,6 @@ def stop_of(kind: InterventionKind, record: RunRecord, note: str | None = None) 
     alarm's delivery, or a later watchdog fault's under `none`), up to the operator's take-over
     for a hand-off, and whether the motion kept the jerk limit (with `note` where it did not);
     None without an engaged motion (`twin run`, `twin watch`)."""
-    from lab.run.supervised import PSM_LIMITS
-
     if record.takeover is None or kind.motion is None:
         return None
     end = record.settled if kind.hand_off else None

@@ -1,7 +1,6 @@
 """`twin calibrate`: conformal thresholds from successful rollouts, per threshold kind (`episode`,
 `progress`), with how scores are normalised for each (fitted on reference successes, disjoint from
-the calibration's: `monitor.normalise`), kept beside the monitor; and the progress model
-(`monitor.progress`, fitted on the monitor's demonstrations), kept in the monitor's folder.
+the calibration's: `lab.rollouts.progress`), kept beside the monitor.
 
 `thresholds_<policy>.json` records the key of the rollouts it was calibrated on, so thresholds of
 weights that were retrained since are recognised as stale (`stale_thresholds`).
@@ -9,34 +8,26 @@ weights that were retrained since are recognised as stale (`stale_thresholds`).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-import numpy as np
-import torch
-
-from lab.data.datasets import demo_actions, open_dataset
-from lab.data.features import encode_dataset
 from lab.defaults import (
     ALPHA,
     CALIBRATION_SEEDS,
     REFERENCE_EPISODES,
     REFERENCE_SEEDS,
 )
-from lab.paths import file_digest, rollout_key, thresholds_path
-from lab.stored import read_json, reading, write_json
-from lab.studies.rollouts import Rollout
-from lab.studies.setup import StudySetup
-from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
+from lab.paths import rollout_key, thresholds_path
+from lab.rollouts.progress import PROGRESS_FILE
+from lab.rollouts.setup import StudySetup
+from lab.rollouts.store import Rollout
+from lab.stored import read_json, write_json
 from monitor.calibration import JOINT_VIEW, conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS, Normalisation
-from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import SCORERS
 from twin.constants import CAMERA_NAMES
 
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
 """The views a threshold is calibrated for: each camera and both together."""
-PROGRESS_FILE = "progress.npz"
 
 
 RECALIBRATE = "delete it to calibrate again (`twin calibrate`; `twin run` does it on first use)"
@@ -53,58 +44,6 @@ def thresholds_from(
             for v in MONITOR_VIEWS
         }
         for s in SCORERS
-    }
-
-
-def monitor_demo_latents(
-    setup: StudySetup,
-) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
-    """The demonstrations the setup's monitor was trained on, through its frozen VAEs: latents
-    `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of every frame `(N,)`."""
-    from monitor.train import demo_latents
-
-    meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
-    dataset = open_dataset(Path(meta["demonstrations"]))
-    cache = encode_dataset(dataset, setup.encoder)
-    actions, episodes = demo_actions(dataset)
-    features = {v: np.asarray(x) for v, x in cache.views.items()}
-    latents = demo_latents(setup.models.vaes, features)
-    return latents, torch.from_numpy(actions), episodes
-
-
-def progress_model(setup: StudySetup) -> ProgressModel:
-    """The progress model of the setup's monitor, fitted on the demonstrations it was trained on
-    (their latents through its frozen VAEs and their actions); kept in the monitor's folder as
-    `progress.npz` with the monitor weights' digest, fitted again when the weights differ."""
-    path = setup.monitor_dir / PROGRESS_FILE
-    digest = file_digest(setup.monitor_dir / MONITOR_WEIGHTS)
-    if path.exists():
-        model, meta = load_progress(setup.monitor_dir)
-        if meta.get("monitor") == digest:
-            return model
-    latents, actions, episodes = monitor_demo_latents(setup)
-    features = progress_features({v: z.numpy() for v, z in latents.items()}, actions.numpy())
-    model = ProgressModel.fit([features[episodes == e] for e in np.unique(episodes)])
-    model.save(path, monitor=digest)
-    return model
-
-
-def load_progress(monitor_dir: Path) -> tuple[ProgressModel, dict[str, str]]:
-    """The progress model kept in `monitor_dir` and its meta, refused in one line if damaged."""
-    path = monitor_dir / PROGRESS_FILE
-    with reading(path, "delete it to fit the progress model again (`twin calibrate`)"):
-        return ProgressModel.load(path)
-
-
-def fit_normalisations(reference: list[Rollout]) -> dict[str, dict[str, Normalisation]]:
-    """`{kind: {scorer: Normalisation}}` from reference successes (their `progress` set:
-    `Rollout.normalise`)."""
-    return {
-        kind: {
-            s: Normalisation.fit(kind, [(r.scores[s], r.progress) for r in reference], CAMERA_NAMES)
-            for s in SCORERS
-        }
-        for kind in THRESHOLD_KINDS
     }
 
 

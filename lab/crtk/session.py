@@ -1,5 +1,5 @@
 """A `twin watch` session: watch until the arm is done (or serve the twin in this process first),
-then write the run record of `twin run` (`lab.run.record`) and print its summary."""
+then write the run record of `twin run` (`lab.closed_loop.record`) and print its summary."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ from pathlib import Path
 
 from bridge.topics import STATE_PERIOD
 from bridge.transport import Transport
-from lab.hardware.config import ServeConfig, WatchConfig
-from lab.hardware.serve import serve_episode
-from lab.hardware.watch import ALIVE_TIMEOUT, SILENT, Watcher
-from lab.run.config import RunParts
-from lab.run.record import stop_of, supervision, write_run
+from lab.closed_loop.config import RunParts
+from lab.closed_loop.record import stop_of, supervision, write_run
+from lab.crtk.config import ServeConfig, WatchConfig
+from lab.crtk.serve import serve_episode
+from lab.crtk.watch import ALIVE_TIMEOUT, SILENT, Watcher
 from lab.stored import write_json
 from twin.constants import CONTROL_PERIOD
 
@@ -50,8 +50,8 @@ def watch(
 def write_watch(
     out: Path, config: WatchConfig, parts: RunParts, metrics: dict, watcher: Watcher
 ) -> None:
-    """The run folder of `twin run` (`lab.run.record.write_run`); without a frame, the config
-    and the metrics alone."""
+    """The run folder of `twin run` (`lab.closed_loop.record.write_run`); without a frame, the
+    config and the metrics alone."""
     limits = parts.thresholds.get(config.scorer, {})
     if watcher.record.rows:
         write_run(out, config, parts, metrics, watcher.record, limits, watcher.shown)

@@ -2,7 +2,7 @@
 scorer's per-step scores computed on the whole rollout afterwards, kept as `.npz` (latents,
 actions, per-step scores, outcome, the watchdog's camera check), so that scoring it again with
 another scorer or threshold never re-simulates, and an intervention can branch from it
-(`lab.run.branch`)."""
+(`lab.closed_loop.branch`)."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE, THRESHOLD
 from twin.constants import CONTROL_PERIOD
 
 if TYPE_CHECKING:
-    from lab.run.config import RunConfig
+    from lab.closed_loop.config import RunConfig
 
 CLOCKS = ("real", "lockstep")
 """`real`: paced by the wall clock; `lockstep`: the served twin waits for the watch's
@@ -46,7 +46,7 @@ class ServeConfig:
 class WatchConfig:
     """Everything that decides a watch; saved as `config.json`. `policy` names whose calibrated
     thresholds apply (the driver on the arm); `duration` ends the watch after so many seconds of
-    the arm's clock (None: when the arm is disabled, or `lab.hardware.watch.AFTER` s after the
+    the arm's clock (None: when the arm is disabled, or `lab.crtk.watch.AFTER` s after the
     final state)."""
 
     task: str
@@ -80,7 +80,7 @@ class WatchConfig:
 
     def run_config(self) -> RunConfig:
         """The `twin run` configuration whose parts (encoder, monitor, thresholds) it loads."""
-        from lab.run.config import RunConfig  # torch: not for `twin --help` (`lab.cli`)
+        from lab.closed_loop.config import RunConfig  # torch: not for `twin --help` (`lab.cli`)
 
         return RunConfig(
             scenario=self.task,

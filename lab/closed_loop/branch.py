@@ -1,4 +1,4 @@
-"""An intervention branched from a stored study rollout (`lab.studies.rollouts`): the same
+"""An intervention branched from a stored study rollout (`lab.rollouts.store`): the same
 `twin run` episode without rendering, encoding or the policy before the alarm.
 
 Up to the alarm's delivery every intervention of a seed sees the episode the study rolled out
@@ -25,15 +25,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from intervene.handoff import OPERATORS
+from lab.closed_loop.record import metrics_of, write_run
+from lab.closed_loop.supervised import Scored, SupervisedDriver, run_episode, verdict_of
 from lab.episode import Driver, Frame, Tick, rollout
-from lab.run.record import metrics_of, write_run
-from lab.run.supervised import Scored, SupervisedDriver, run_episode, verdict_of
-from lab.studies.rollouts import Rollout
+from lab.rollouts.store import Rollout
 from scenarios import Scenario, resolve
 from twin.constants import CAMERA_NAMES, CONTROL_PERIOD, OBS_IMAGE_FIXED
 
 if TYPE_CHECKING:
-    from lab.run.config import RunConfig, RunParts
+    from lab.closed_loop.config import RunConfig, RunParts
 
 
 class Replay(Driver):
@@ -116,7 +116,9 @@ def branch_episode(
     driver = BranchDriver(config, parts, stored, video)
     try:
         outcome = rollout(scenario, config.seed, driver, images=video)
-        metrics = metrics_of(config, parts, scenario, driver, outcome.flags)
+        metrics = metrics_of(
+            config, parts, scenario, driver.supervisor, driver.record, driver.fault, outcome.flags
+        )
         metrics["branch"] = {"exact": True, "from": f"{stored.scenario} seed {stored.seed}"}
         write_run(out, config, parts, metrics, driver.record, limits, driver.shown)
     finally:
