@@ -4,6 +4,8 @@
     episode.py     the one episode loop: who drives (policy or expert), hooks that keep what
                    each caller needs
     defaults.py    default numbers: demonstrations, seed ranges, N = 19, alpha, task recipes
+    settings.py    the settings several commands share (supervision, encoder), defined once:
+                   the configs inherit them, the command line generates its options from them
     paths.py       default folders and the keys that name what is in them
     durations.py   the rough durations a build announces
     pool.py        process pools that keep results in order (cluster.py: Ray's; worker.py: the

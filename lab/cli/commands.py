@@ -12,6 +12,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from lab.settings import SupervisionSettings, settings_of
+
 
 def sim(args: argparse.Namespace) -> int:
     from lab.sim import run_sim
@@ -219,8 +221,6 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
 
     return RunConfig(
         policy=args.policy,
-        view=args.view,
-        threshold=args.threshold,
         encoder=args.encoder,
         encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
         device=args.device,
@@ -237,13 +237,9 @@ def run(args: argparse.Namespace) -> int:
     config = _run_config(
         args,
         scenario=args.scenario,
-        intervene=args.intervene,
         seed=args.seed,
-        scorer=args.scorer,
         operator=args.operator,
-        retract_distance=args.retract_distance,
-        latency=args.latency,
-        latency_budget=args.latency_budget,
+        **settings_of(args, SupervisionSettings),
     )
     # with --json stdout carries the metrics alone: the first build's announcements go to stderr
     with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
@@ -268,7 +264,13 @@ def report(as_json: bool, metrics: dict, summary: Callable[[dict], str], out: Pa
 def study_online(args: argparse.Namespace) -> int:
     from lab.studies.online import online_study
 
-    base = _run_config(args, scenario=f"{args.task}/nominal", latency=args.latency)
+    base = _run_config(
+        args,
+        scenario=f"{args.task}/nominal",
+        view=args.view,
+        threshold=args.threshold,
+        latency=args.latency,
+    )
     root = online_study(
         args.task,
         args.intervene,

@@ -12,16 +12,8 @@ from collections.abc import Callable
 from bridge.arm import TIMEOUT
 from bridge.topics import CAMERA_TOPICS
 from bridge.transport import TRANSPORTS
-from lab.cli.options import (
-    INTERVENTION_CHOICES,
-    SCORER_CHOICES,
-    VIEW_CHOICES,
-    add_encoder_options,
-    add_policy_option,
-    add_threshold_option,
-)
+from lab.cli.options import add_encoder_options, add_policy_option, add_settings
 from lab.cli.values import (
-    latency,
     non_negative_float,
     non_negative_int,
     output_folder,
@@ -29,8 +21,7 @@ from lab.cli.values import (
     task_name,
 )
 from lab.crtk.config import CLOCKS
-from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE
-from twin.constants import CONTROL_PERIOD
+from lab.settings import SupervisionSettings, settings_of
 
 Command = Callable[..., argparse.ArgumentParser]
 
@@ -111,22 +102,7 @@ def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # 
         "--task", type=task_name, required=True, help="whose monitor and thresholds watch"
     )
     add_policy_option(watch, "the arm (whose calibrated thresholds apply)")
-    watch.add_argument(
-        "--intervene",
-        choices=INTERVENTION_CHOICES,
-        default="pause",
-        help="what the arm does on the alarm",
-    )
-    watch.add_argument(
-        "--view",
-        choices=VIEW_CHOICES,
-        default="wrist",
-        help="the view whose score raises the alarm (both: the joint score)",
-    )
-    watch.add_argument(
-        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
-    )
-    add_threshold_option(watch)
+    add_settings(watch, SupervisionSettings)
     for view in ("fixed", "wrist"):
         watch.add_argument(
             f"--{view}-topic",
@@ -148,27 +124,6 @@ def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # 
         "and the served --policy as given)",
     )
     watch.add_argument("--seed", type=non_negative_int, default=0, help="the served seed")
-    watch.add_argument(
-        "--latency",
-        type=latency,
-        default=PAPER_LATENCY,
-        metavar="S|zero",
-        help="lockstep: simulated seconds from a frame to its verdict (default: the paper's)",
-    )
-    watch.add_argument(
-        "--latency-budget",
-        type=non_negative_float,
-        default=CONTROL_PERIOD,
-        metavar="S",
-        help="seconds the monitor's verdict may take before the watchdog stops the arm",
-    )
-    watch.add_argument(
-        "--retract-distance",
-        type=non_negative_float,
-        default=RETRACT_DISTANCE,
-        metavar="M",
-        help="how far --intervene retract withdraws the instrument along its shaft (m)",
-    )
     watch.add_argument(
         "--state-timeout",
         type=positive_seconds,
@@ -206,14 +161,14 @@ def serve_twin(args: argparse.Namespace) -> int:
     if args.transport == "loopback":
         args.usage_error("--transport loopback reaches only this process: use twin watch --serve")
     config = ServeConfig(
-        args.scenario,
-        args.seed,
-        args.policy,
-        args.arm,
-        args.clock,
-        args.encoder,
-        str(args.encoder_weights) if args.encoder_weights else None,
-        args.device,
+        scenario=args.scenario,
+        seed=args.seed,
+        policy=args.policy,
+        namespace=args.arm,
+        clock=args.clock,
+        encoder=args.encoder,
+        encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
+        device=args.device,
     )
     transport = make_transport(args.transport, "dvrk_twin_serve")
     try:
@@ -239,17 +194,11 @@ def watch_arm(args: argparse.Namespace) -> int:
     config = WatchConfig(
         task=args.task,
         policy=args.policy,
-        intervene=args.intervene,
-        view=args.view,
-        scorer=args.scorer,
-        threshold=args.threshold,
+        **settings_of(args, SupervisionSettings),
         namespace=args.arm,
         fixed_topic=args.fixed_topic,
         wrist_topic=args.wrist_topic,
         clock=args.clock,
-        latency=args.latency,
-        latency_budget=args.latency_budget,
-        retract_distance=args.retract_distance,
         duration=args.duration,
         state_timeout=args.state_timeout,
         encoder=args.encoder,
@@ -259,7 +208,14 @@ def watch_arm(args: argparse.Namespace) -> int:
     )
     serve = None
     if args.serve is not None:
-        serve = ServeConfig(args.serve, args.seed, args.policy, args.arm, args.clock, args.encoder)
+        serve = ServeConfig(
+            scenario=args.serve,
+            seed=args.seed,
+            policy=args.policy,
+            namespace=args.arm,
+            clock=args.clock,
+            encoder=args.encoder,
+        )
     with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
         parts = build_parts(config.run_config())
         out = args.out or run_dir(f"watch_{config.namespace}", config.intervene)

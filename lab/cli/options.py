@@ -1,27 +1,31 @@
 """The `twin` command line's parser pieces: one-line errors, choices read from the registries
-when they are first needed (so that `twin --help` does not wait for torch and PyBullet), the
-checks of options together, and the options several commands share (their argument types:
-`lab.cli.values`)."""
+when they are first needed (`lab.settings.RegistryChoices`, so that `twin --help` does not wait for
+torch and PyBullet), the checks of options together, and the options several commands share: the
+shared settings' generated from `lab.settings` (`add_settings`), the others here (their argument
+types: `lab.cli.values`)."""
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Sequence
+from dataclasses import fields
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from lab.cli.values import (
     cluster_option,
     device_option,
     existing_path,
+    latency,
     miscoverage,
     mode_list,
+    non_negative_float,
     output_folder,
     positive_int,
     task_name,
 )
-from lab.defaults import ALPHA, DEMONSTRATIONS, THRESHOLD
-from monitor.normalise import THRESHOLD_KINDS
+from lab.defaults import ALPHA, DEMONSTRATIONS
+from lab.settings import ENCODER_CHOICES, POLICY_CHOICES, RegistryChoices
 
 
 class Formatter(argparse.RawDescriptionHelpFormatter):
@@ -57,58 +61,6 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-class RegistryChoices:
-    """A registry's names as argparse `choices`, read from it when first asked."""
-
-    def __init__(self, names: Callable[[], list[str]]) -> None:
-        self._names = names
-        self._cache: list[str] | None = None
-
-    def _list(self) -> list[str]:
-        if self._cache is None:
-            self._cache = list(self._names())
-        return self._cache
-
-    def __contains__(self, name: object) -> bool:
-        return name in self._list()
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._list())
-
-
-def _encoders() -> list[str]:
-    from twin.encoder import ENCODERS
-
-    return ENCODERS.names()
-
-
-def _interventions() -> list[str]:
-    from intervene.interventions import INTERVENTIONS
-
-    return list(INTERVENTIONS)
-
-
-def _scorers() -> list[str]:
-    from monitor.scoring import SCORERS
-
-    return list(SCORERS)
-
-
-def _operators() -> list[str]:
-    from intervene.handoff import OPERATORS
-    from lab import operators  # noqa: F401  (registers the scripted-expert operator)
-
-    return sorted(OPERATORS)
-
-
-ENCODER_CHOICES = RegistryChoices(_encoders)
-INTERVENTION_CHOICES = RegistryChoices(_interventions)
-SCORER_CHOICES = RegistryChoices(_scorers)
-OPERATOR_CHOICES = RegistryChoices(_operators)
-POLICY_CHOICES = ("act", "expert")
-"""`lab.episode.DRIVERS` (not imported: it loads the simulator)."""
-VIEW_CHOICES = ("wrist", "fixed", "both")
-"""`lab.closed_loop.config.VIEW_CHOICES` (not imported: it loads torch)."""
 SIZE_CHOICES = ("default", "tiny")
 
 
@@ -288,11 +240,29 @@ def add_study_options(parser: argparse.ArgumentParser) -> None:
     add_encoder_options(parser)
 
 
-def add_threshold_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--threshold",
-        choices=THRESHOLD_KINDS,
-        default=THRESHOLD,
-        help="episode: one threshold per view on the score (the paper's); progress: on the "
-        "score divided by its nominal scale at the step's estimated progress in the task",
-    )
+SETTING_TYPES: dict[str, tuple[Callable[[str], Any], str]] = {
+    "latency": (latency, "S|zero|measured"),
+    "latency_budget": (non_negative_float, "S"),
+    "retract_distance": (non_negative_float, "M"),
+}
+"""How the command line reads a shared setting without choices (`lab.settings`): its argument
+type and metavar."""
+
+
+def add_settings(
+    parser: argparse.ArgumentParser, kind: type, names: Sequence[str] | None = None
+) -> None:
+    """An option `--name` for each field of the settings class `kind` (`lab.settings`; only
+    `names` when given), with the field's default, help and choices, or its `SETTING_TYPES`."""
+    for setting in fields(kind):
+        if names is not None and setting.name not in names:
+            continue
+        meta = setting.metadata
+        how = (
+            {"choices": meta["choices"]}
+            if meta.get("choices") is not None
+            else dict(zip(("type", "metavar"), SETTING_TYPES[setting.name], strict=True))
+        )
+        parser.add_argument(
+            f"--{setting.name.replace('_', '-')}", default=setting.default, help=meta["help"], **how
+        )

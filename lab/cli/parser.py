@@ -11,16 +11,12 @@ import twin
 from lab.cli import commands
 from lab.cli.hardware import add_hardware
 from lab.cli.options import (
-    INTERVENTION_CHOICES,
-    OPERATOR_CHOICES,
-    SCORER_CHOICES,
-    VIEW_CHOICES,
     Parser,
     add_encoder_options,
     add_modes_option,
     add_policy_option,
+    add_settings,
     add_study_options,
-    add_threshold_option,
     add_training_options,
     add_workers_option,
     alpha_allowed,
@@ -29,7 +25,6 @@ from lab.cli.values import (
     ensemble_coefficient,
     existing_path,
     intervention_list,
-    latency,
     non_negative_float,
     non_negative_int,
     operator_list,
@@ -38,8 +33,8 @@ from lab.cli.values import (
     scenario_name,
     task_name,
 )
-from lab.defaults import CALIBRATION_EPISODES, EVAL_EPISODES, PAPER_LATENCY, RETRACT_DISTANCE
-from twin.constants import CONTROL_PERIOD
+from lab.defaults import CALIBRATION_EPISODES, EVAL_EPISODES
+from lab.settings import OPERATOR_CHOICES, SupervisionSettings
 
 
 def _command(
@@ -71,53 +66,14 @@ def _add_run(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="task/failure (e.g. ring_over_post/ring_drop), a task for a nominal run, or a "
         "failure name that only one task has (ring_drop); 'twin list' names them",
     )
-    run.add_argument(
-        "--intervene",
-        choices=INTERVENTION_CHOICES,
-        default="pause",
-        help="what happens on the alarm",
-    )
     run.add_argument("--seed", type=non_negative_int, default=0, help="the episode's seed")
     add_policy_option(run, "the episode")
-    run.add_argument(
-        "--view",
-        choices=VIEW_CHOICES,
-        default="wrist",
-        help="the view whose score raises the alarm (both: the two views' joint score under one "
-        "threshold)",
-    )
-    add_threshold_option(run)
-    run.add_argument(
-        "--scorer", choices=SCORER_CHOICES, default="wm-nc", help="the failure score that alarms"
-    )
+    add_settings(run, SupervisionSettings)
     run.add_argument(
         "--operator",
         choices=OPERATOR_CHOICES,
         default="scripted_expert",
         help="who takes over after --intervene handoff",
-    )
-    run.add_argument(
-        "--retract-distance",
-        type=non_negative_float,
-        default=RETRACT_DISTANCE,
-        metavar="M",
-        help="how far --intervene retract withdraws the instrument along its shaft (m)",
-    )
-    run.add_argument(
-        "--latency",
-        type=latency,
-        default=PAPER_LATENCY,
-        metavar="S|zero|measured",
-        help="simulated seconds from an observation to the monitor's verdict on it (zero: at "
-        "once; measured: encode + latents + score as timed in this run; the default is the "
-        "paper's 1/13.98 s)",
-    )
-    run.add_argument(
-        "--latency-budget",
-        type=non_negative_float,
-        default=CONTROL_PERIOD,
-        metavar="S",
-        help="seconds the monitor's verdict may take before the watchdog raises the alarm",
     )
     run.add_argument(
         "--out",
@@ -380,17 +336,7 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         help="run every episode whole instead of branching it (to compare)",
     )
     add_policy_option(online, "the episodes")
-    online.add_argument(
-        "--view", choices=VIEW_CHOICES, default="wrist", help="the view whose score alarms"
-    )
-    add_threshold_option(online)
-    online.add_argument(
-        "--latency",
-        type=latency,
-        default=PAPER_LATENCY,
-        metavar="S|zero|measured",
-        help="simulated seconds from an observation to the monitor's verdict (as twin run)",
-    )
+    add_settings(online, SupervisionSettings, ("view", "threshold", "latency"))
     add_modes_option(online)
     add_workers_option(online, "episode")
     add_encoder_options(online)

@@ -8,67 +8,30 @@ from pathlib import Path
 
 import torch
 
-from lab.defaults import (
-    CALIBRATION_EPISODES,
-    DEMONSTRATIONS,
-    PAPER_LATENCY,
-    RETRACT_DISTANCE,
-    THRESHOLD,
-)
+from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS
 from lab.episode import DRIVERS, Driver, make_driver
-from monitor.calibration import JOINT_VIEW
-from monitor.normalise import THRESHOLD_KINDS
+from lab.settings import EncoderSettings, SupervisionSettings
 from monitor.online import OnlineMonitor
-from monitor.scoring import SCORERS, SolverConfig
-from twin.constants import CONTROL_PERIOD
+from monitor.scoring import SolverConfig
 from twin.encoder import Encoder, default_encoder
-
-VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
-"""The alarm views: one camera (the paper's wrist view by default), or both together
-(`monitor.normalise`)."""
 
 
 @dataclass(frozen=True)
-class RunConfig:
-    """Everything that decides a run; saved as `config.json` so it can be replayed."""
+class RunConfig(SupervisionSettings, EncoderSettings):
+    """Everything that decides a run (with the shared settings: `lab.settings`); saved as
+    `config.json` so it can be replayed."""
 
     scenario: str
-    intervene: str = "pause"
     seed: int = 0
     policy: str = "act"
     """Who drives: `act` (the DINOv2-ACT policy) or `expert` (the scripted expert)."""
-    view: str = "wrist"
-    scorer: str = "wm-nc"
-    threshold: str = THRESHOLD
-    """The threshold kind (`monitor.normalise.THRESHOLD_KINDS`): `episode` (the paper's) or
-    `progress` (the score divided by its nominal scale at the step's progress)."""
     operator: str = "scripted_expert"
-    retract_distance: float = RETRACT_DISTANCE
-    latency: float | str = PAPER_LATENCY
-    """Seconds from an observation to the monitor's verdict on it, in simulated time (0: at
-    once; the default is the paper's 1/13.98 s), or `measured`: encode + latents + score as
-    timed in this run."""
-    latency_budget: float | None = CONTROL_PERIOD
-    """Seconds the monitor's verdict may take before the watchdog raises the alarm (None: no
-    latency check)."""
-    encoder: str = ""
-    """The encoder's registered name (empty: the device's `twin.encoder.default_encoder`)."""
-    encoder_weights: str | None = None
-    device: str = "cpu"
-    """Where the encoder, the policy and the monitor compute (`twin.device`: `cpu`, `cuda:0`)."""
+    """Who takes over after a hand-off (`intervene.handoff.OPERATORS`)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not self.encoder:
             object.__setattr__(self, "encoder", default_encoder(torch.device(self.device)))
-        if self.view not in VIEW_CHOICES:
-            raise ValueError(f"unknown view {self.view!r}; valid: {', '.join(VIEW_CHOICES)}")
-        if self.threshold not in THRESHOLD_KINDS:
-            valid = ", ".join(THRESHOLD_KINDS)
-            raise ValueError(f"unknown threshold {self.threshold!r}; valid: {valid}")
-        SCORERS.get(self.scorer)
-        measured = self.latency == "measured"
-        if not measured and not (isinstance(self.latency, float | int) and self.latency >= 0):
-            raise ValueError(f"latency must be seconds >= 0 or 'measured', not {self.latency!r}")
         DRIVERS.get(self.policy)
 
 

@@ -8,8 +8,7 @@ from typing import TYPE_CHECKING
 
 from bridge.arm import TIMEOUT
 from bridge.topics import CAMERA_TOPICS
-from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE, THRESHOLD
-from twin.constants import CONTROL_PERIOD
+from lab.settings import EncoderSettings, SupervisionSettings, settings_of
 
 if TYPE_CHECKING:
     from lab.closed_loop.config import RunConfig
@@ -25,54 +24,42 @@ def check_clock(clock: str) -> None:
 
 
 @dataclass(frozen=True)
-class ServeConfig:
+class ServeConfig(EncoderSettings):
     """What `twin serve` serves: the scenario, its seed, who drives (`act` or `expert`), the
-    arm's namespace and the clock."""
+    arm's namespace and the clock (and the encoder the policy drives on)."""
 
     scenario: str
     seed: int = 0
     policy: str = "act"
     namespace: str = "PSM1"
     clock: str = "real"
-    encoder: str = ""
-    encoder_weights: str | None = None
-    device: str = "cpu"
 
     def __post_init__(self) -> None:
         check_clock(self.clock)
 
 
 @dataclass(frozen=True)
-class WatchConfig:
-    """Everything that decides a watch; saved as `config.json`. `policy` names whose calibrated
-    thresholds apply (the driver on the arm); `duration` ends the watch after so many seconds of
-    the arm's clock (None: when the arm is disabled, or `lab.crtk.watch.AFTER` s after the
-    final state)."""
+class WatchConfig(SupervisionSettings, EncoderSettings):
+    """Everything that decides a watch (with the shared settings: `lab.settings`; `latency`:
+    lockstep, simulated seconds from a frame to the verdict on it, `real` measures it); saved as
+    `config.json`. `policy` names whose calibrated thresholds apply (the driver on the arm);
+    `duration` ends the watch after so many seconds of the arm's clock (None: when the arm is
+    disabled, or `lab.crtk.watch.AFTER` s after the final state)."""
 
     task: str
     policy: str = "act"
-    intervene: str = "pause"
-    view: str = "wrist"
-    scorer: str = "wm-nc"
-    threshold: str = THRESHOLD
     namespace: str = "PSM1"
     fixed_topic: str = CAMERA_TOPICS["fixed"]
     wrist_topic: str = CAMERA_TOPICS["wrist"]
     clock: str = "real"
-    latency: float | str = PAPER_LATENCY
-    """Lockstep: simulated seconds from a frame to the verdict on it; `real` measures it."""
-    latency_budget: float | None = CONTROL_PERIOD
-    retract_distance: float = RETRACT_DISTANCE
     duration: float | None = None
     state_timeout: float = TIMEOUT
     """Clock `real`: seconds an arm's state message stays fresh (the dVRK client's 0.1)."""
-    encoder: str = ""
-    encoder_weights: str | None = None
-    device: str = "cpu"
     seed: int | None = None
     """The served twin's seed where known (the record's title)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         check_clock(self.clock)
         if self.clock == "real":
             object.__setattr__(self, "latency", "measured")
@@ -84,15 +71,6 @@ class WatchConfig:
 
         return RunConfig(
             scenario=self.task,
-            intervene=self.intervene,
             policy=self.policy,
-            view=self.view,
-            scorer=self.scorer,
-            threshold=self.threshold,
-            retract_distance=self.retract_distance,
-            latency=self.latency,
-            latency_budget=self.latency_budget,
-            encoder=self.encoder,
-            encoder_weights=self.encoder_weights,
-            device=self.device,
+            **settings_of(self, SupervisionSettings, EncoderSettings),
         )
