@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 from intervene.controllers import JointLimits
 from intervene.guard import GuardedIntervention, guarded
-from intervene.interventions import MotionSettings
+from intervene.interventions import MotionSettings, intervention_kind
 from intervene.motion import MotionLog, settled
-from intervene.supervisor import WATCHDOG, Supervisor
+from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, Supervisor
 
 DUE_SLACK = 1e-9
 """Seconds of rounding a verdict's due time may be late by and still count as due."""
@@ -85,6 +85,11 @@ class Supervision:
         kind = self.supervisor.kind
         assert kind.motion is not None, f"{kind.name} has no motion"
         return guarded(kind, self.limits, dt, self.settings)
+
+    def fallback(self, dt: float) -> GuardedIntervention:
+        """The watchdog's fallback (a pause from the arm's setpoint), ticked every `dt` s under
+        the guard: what takes the arm from a hand-off operator that failed."""
+        return guarded(intervention_kind(WATCHDOG_FALLBACK), self.limits, dt, MotionSettings())
 
     def settle(self, log: MotionLog, step: int, now: float) -> bool:
         """The motion is over: enter its final state at control step `step` once the arm is at

@@ -20,23 +20,17 @@ from twin.constants import CONTROL_PERIOD
 
 
 class RegistryChoices:
-    """A registry's names as `choices`, read from it when first asked (loading the registry's
-    package then, not when the parser is built)."""
+    """A registry's names as `choices`, read from it whenever asked (loading the registry's
+    package the first time, not when the parser is built; a plug-in registered later counts)."""
 
     def __init__(self, names: Callable[[], list[str]]) -> None:
         self._names = names
-        self._cache: list[str] | None = None
-
-    def _list(self) -> list[str]:
-        if self._cache is None:
-            self._cache = list(self._names())
-        return self._cache
 
     def __contains__(self, name: object) -> bool:
-        return name in self._list()
+        return name in self._names()
 
     def __iter__(self) -> Iterator[str]:
-        return iter(self._list())
+        return iter(self._names())
 
 
 def _encoders() -> list[str]:

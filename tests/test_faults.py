@@ -137,7 +137,7 @@ def run_with(monitored: Path, fault: str, intervention: str) -> dict:
     latency = 0.2 if fault == "monitor late" else 0.0
     config = RunConfig(
         "needle_pickup/needle_drop",
-        intervention,
+        intervene=intervention,
         seed=2,
         policy="expert",
         latency=latency,
@@ -187,7 +187,11 @@ def test_every_fault_under_every_intervention(
 
 def test_under_none_a_policy_fault_after_the_monitors_alarm_pauses(monitored: Path) -> None:
     config = RunConfig(
-        "needle_pickup/needle_drop", "none", seed=2, policy="expert", encoder="dinov2_tiny"
+        "needle_pickup/needle_drop",
+        intervene="none",
+        seed=2,
+        policy="expert",
+        encoder="dinov2_tiny",
     )
     with contextlib.chdir(monitored):
         parts = build_parts(config)

@@ -83,6 +83,13 @@ def test_under_none_the_alarm_is_recorded_and_a_later_watchdog_alarm_pauses() ->
     assert isinstance(motion.controller, Pause) and motion.name == "pause"
 
 
+def test_the_fallback_from_a_failed_operator_is_the_guarded_pause() -> None:
+    supervision = queued(CONTROL_PERIOD, LATENCY, "handoff")
+    fallback = supervision.fallback(1.0 / PHYSICS_HZ)
+    assert isinstance(fallback.controller, Pause) and fallback.name == "pause"
+    assert fallback.limits is PSM_LIMITS
+
+
 def log_of(speed: float) -> MotionLog:
     """A control period's log of every joint at `speed`."""
     log = MotionLog(PHYSICS_HZ)

@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from lab.cli.options import encoder_settings
 from lab.settings import SupervisionSettings, settings_of
 
 
@@ -221,9 +222,7 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
 
     return RunConfig(
         policy=args.policy,
-        encoder=args.encoder,
-        encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
-        device=args.device,
+        **encoder_settings(args),
         **given,  # type: ignore[arg-type]
     )
 

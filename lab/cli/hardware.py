@@ -12,7 +12,12 @@ from collections.abc import Callable
 from bridge.arm import TIMEOUT
 from bridge.topics import CAMERA_TOPICS
 from bridge.transport import TRANSPORTS
-from lab.cli.options import add_encoder_options, add_policy_option, add_settings
+from lab.cli.options import (
+    add_encoder_options,
+    add_policy_option,
+    add_settings,
+    encoder_settings,
+)
 from lab.cli.values import (
     non_negative_float,
     non_negative_int,
@@ -20,7 +25,7 @@ from lab.cli.values import (
     scenario_name,
     task_name,
 )
-from lab.crtk.config import CLOCKS
+from lab.crtk.config import CLOCKS, ServeConfig
 from lab.settings import SupervisionSettings, settings_of
 
 Command = Callable[..., argparse.ArgumentParser]
@@ -153,23 +158,25 @@ def _serve_needs_loopback(args: argparse.Namespace) -> str | None:
     return None
 
 
-def serve_twin(args: argparse.Namespace) -> int:
-    from bridge.transport import make_transport
-    from lab.crtk.config import ServeConfig
-    from lab.crtk.serve import serve_episode
-
-    if args.transport == "loopback":
-        args.usage_error("--transport loopback reaches only this process: use twin watch --serve")
-    config = ServeConfig(
-        scenario=args.scenario,
+def _serve_config(args: argparse.Namespace, scenario: str) -> ServeConfig:
+    """The `ServeConfig` of `scenario` with the parsed seed, policy, arm, clock and encoder."""
+    return ServeConfig(
+        scenario=scenario,
         seed=args.seed,
         policy=args.policy,
         namespace=args.arm,
         clock=args.clock,
-        encoder=args.encoder,
-        encoder_weights=str(args.encoder_weights) if args.encoder_weights else None,
-        device=args.device,
+        **encoder_settings(args),
     )
+
+
+def serve_twin(args: argparse.Namespace) -> int:
+    from bridge.transport import make_transport
+    from lab.crtk.serve import serve_episode
+
+    if args.transport == "loopback":
+        args.usage_error("--transport loopback reaches only this process: use twin watch --serve")
+    config = _serve_config(args, args.scenario)
     transport = make_transport(args.transport, "dvrk_twin_serve")
     try:
         print(f"serving {config.scenario} (seed {config.seed}) as /{config.namespace}", flush=True)
@@ -186,11 +193,10 @@ def watch_arm(args: argparse.Namespace) -> int:
     from bridge.transport import make_transport
     from lab.cli.commands import report
     from lab.closed_loop.config import build_parts
-    from lab.crtk.config import ServeConfig, WatchConfig
+    from lab.crtk.config import WatchConfig
     from lab.crtk.session import summary, watch
     from lab.paths import run_dir
 
-    weights = str(args.encoder_weights) if args.encoder_weights else None
     config = WatchConfig(
         task=args.task,
         policy=args.policy,
@@ -201,21 +207,12 @@ def watch_arm(args: argparse.Namespace) -> int:
         clock=args.clock,
         duration=args.duration,
         state_timeout=args.state_timeout,
-        encoder=args.encoder,
-        encoder_weights=weights,
-        device=args.device,
+        **encoder_settings(args),
         seed=args.seed if args.serve else None,
     )
     serve = None
     if args.serve is not None:
-        serve = ServeConfig(
-            scenario=args.serve,
-            seed=args.seed,
-            policy=args.policy,
-            namespace=args.arm,
-            clock=args.clock,
-            encoder=args.encoder,
-        )
+        serve = _serve_config(args, args.serve)
     with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
         parts = build_parts(config.run_config())
         out = args.out or run_dir(f"watch_{config.namespace}", config.intervene)

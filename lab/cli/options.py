@@ -154,6 +154,12 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def encoder_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The `lab.settings.EncoderSettings` the encoder options (`add_encoder_options`) gave."""
+    weights = str(args.encoder_weights) if args.encoder_weights else None
+    return {"encoder": args.encoder, "encoder_weights": weights, "device": args.device}
+
+
 def add_policy_option(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument(
         "--policy",

@@ -24,11 +24,11 @@ import numpy as np
 
 from intervene.arm import Arm
 from intervene.controllers import JointSample
-from intervene.guard import GuardedIntervention, guarded
+from intervene.guard import GuardedIntervention
 from intervene.handoff import Operator, make_operator
-from intervene.interventions import MotionSettings, intervention_kind
+from intervene.interventions import MotionSettings
 from intervene.supervision import Supervision
-from intervene.supervisor import WATCHDOG, WATCHDOG_FALLBACK, FrozenViews, Mode
+from intervene.supervisor import WATCHDOG, FrozenViews, Mode
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate, metrics_of, write_run
 from lab.defaults import HANDOFF_EXTRA_STEPS
@@ -163,9 +163,7 @@ class SupervisedDriver(Driver):
                 self.action = action
                 return action
             self.operator_fault = f"operator {self.config.operator} {problem}: paused"
-            pause = intervention_kind(WATCHDOG_FALLBACK)
-            motion = guarded(pause, PSM_LIMITS, 1.0 / PHYSICS_HZ, MotionSettings())
-            self.fallback = InterventionTick(self.psm, motion)
+            self.fallback = InterventionTick(self.psm, self.supervision.fallback(1.0 / PHYSICS_HZ))
         assert self.fallback is not None
         return self.fallback
 

@@ -42,6 +42,7 @@ from bridge.topics import BY_NAME, CAMERA_TOPICS, PSM_TOPICS, STATE_PERIOD, STEP
 from bridge.transport import Transport
 from lab.crtk.config import ServeConfig, check_clock
 from lab.episode import Driver, Frame, Handover, Tick
+from lab.settings import EncoderSettings, settings_of
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, JAW_JOINT_NAMES, JOINT_NAMES, PHYSICS_HZ
 
@@ -314,9 +315,7 @@ def serve_episode(
         run = RunConfig(
             scenario=config.scenario,
             policy=config.policy,
-            encoder=config.encoder,
-            encoder_weights=config.encoder_weights,
-            device=config.device,
+            **settings_of(config, EncoderSettings),
         )
         parts = build_parts(run)
         encoder, driver = parts.encoder, parts.driver
