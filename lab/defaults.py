@@ -11,9 +11,8 @@ if TYPE_CHECKING:
     from policy.train import TrainConfig
 
 DEMONSTRATIONS = 200
-"""Expert demonstrations per task. With 50 the policy could not localise the object from its views
-(it copied its own motion instead): 7 mm median grasp-point error predicted from the first frame,
-40% success on ring over post (docs/results/policy.md)."""
+"""Expert demonstrations per task: enough for the policy to localise the object from its views
+(why: docs/results/policy.md)."""
 
 CALIBRATION_EPISODES = 19
 """Successful rollouts a conformal threshold is calibrated on (the paper's N)."""
@@ -24,9 +23,7 @@ REFERENCE_EPISODES = 19
 normalised (`monitor.normalise`: the progress scale, the joint score of both views)."""
 THRESHOLD = "progress"
 """The default threshold kind (`monitor.normalise.THRESHOLD_KINDS`): the one with the higher WM-NC
-wrist FDR at FAR <= alpha on held-out rollouts of both simulated tasks (ring over post 100.0%
-against the episode threshold's 90.0%, needle pickup level at 43.3%, both with the expert driving;
-docs/results/monitor.md)."""
+wrist FDR at FAR <= alpha on held-out rollouts (docs/results/monitor.md)."""
 
 EVAL_SEEDS = 100_000
 """Evaluation seeds start here, far from the demonstration seeds (which start at 0)."""
@@ -59,22 +56,19 @@ RETRACT_DISTANCE = 0.020
 """How far `retract` withdraws the instrument along its shaft (m)."""
 
 STATE_NOISE: dict[str, float] = {"needle_pickup": 0.5, "ring_over_post": 0.1}
-"""Each task's default `TrainConfig.state_noise`, the best measured on the same 40 held-out seeds
-(docs/results/policy.md, "Why the state is noised"): needle pickup 16/40 and 15/40 with 0.5,
-7/40 without; ring over post 19/40, 15/40 and 15/40 with 0.1, 12/40 without, 10/40 with 0.5. A
-task not listed trains without noise, as lerobot's ACT does."""
+"""Each task's default `TrainConfig.state_noise`, the best measured on held-out seeds
+(docs/results/policy.md, "Why the state is noised"). A task not listed trains without noise, as
+lerobot's ACT does."""
 
 POLICY_MEMBERS: dict[str, int] = {"ring_over_post": 2}
 """Each task's default number of trainings (seeds `--seed`, `--seed` + 1, ...) that its policy
-averages (`PolicyEnsemble`; docs/results/policy.md, "Why the ring's policy is two trainings"):
-on the ring two averaged 28/40 against 19/40 and 15/40 alone; on the needle no gain, so a task
-not listed trains one policy."""
+averages (`PolicyEnsemble`; docs/results/policy.md, "Why the ring's policy is two trainings"). A
+task not listed trains one policy."""
 
 POLICY_ACTION_NOISE: dict[str, float] = {"ring_over_post": 0.0015}
 """Each task's default executed-action noise (metres, `scenarios.action_noise`) of the policy's
-demonstrations (DART; the monitor keeps clean ones; docs/results/policy.md, "DART"): on the ring
-1.5 mm gave 34/40 against 19/40 on clean demonstrations; on the needle 2 mm gave 8/40 against
-16/40, so a task not listed trains on clean demonstrations."""
+demonstrations (DART; the monitor keeps clean ones; docs/results/policy.md, "DART"). A task not
+listed trains on clean demonstrations."""
 
 
 def policy_members(task: str, members: int | None = None) -> int:

@@ -1,5 +1,5 @@
-"""The rough durations a build announces for its stages, measured on 2 cores with native bf16
-(the first build of 2026-12-14) and widened on a CPU without it (docs/results/build.md)."""
+"""The rough durations a build announces for its stages: as measured on 2 cores with native bf16,
+widened on a CPU without it (the measurements behind each number: docs/results/build.md)."""
 
 from __future__ import annotations
 
@@ -7,17 +7,14 @@ from twin.encoder import amx_tiles, native_bf16
 
 SLOWER_WITHOUT_NATIVE_BF16 = (2.0, 5.0)
 """How much longer a build's stages take on a 2-core CPU without native bf16 than the durations
-they announce: on the 2026-12-16 VM a policy training step took 2.3x as long (fp32), a batch of
-the feature cache 4.8x."""
+they announce (a policy training step in fp32, a batch of the feature cache)."""
 
 SLOWER_ENCODING_WITHOUT_AMX = 2.1
 """How much longer the bf16 encoder's stages take on a CPU with native bf16 but no AMX tiles
-(AVX512-BF16 alone) than announced: a batch of the feature cache took 2.57 s on the Zen 4 VM of
-2026-12-19, 1.2 s on the AMX VM of 2026-12-14; training there was as fast as announced."""
+(AVX512-BF16 alone) than announced; training there is as fast as announced."""
 SLOWER_INT8_ENCODING_WITHOUT_AMX = (1.7, 1.8)
-"""The same for the int8 encoder (the default there): the needle's feature cache took 25.2 min
-for 12000 frames, the ring's 40.2 min for 18000 on the Zen 4 VM of 2026-12-20, 1.68x and 1.79x
-the announced 0.075 s per frame. On a CPU without native bf16 the general widening applies."""
+"""The same for the int8 encoder (the default there). On a CPU without native bf16 the general
+widening applies."""
 
 SECONDS_PER_FRAME = 0.075
 """Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
@@ -29,8 +26,7 @@ SIDE_BY_SIDE_MINUTES = 40
 """One policy training beside the monitor's, each on one core."""
 MONITOR_TRAINING_MINUTES = 30
 CALIBRATION_MINUTES = (30, 40)
-"""19 calibration and 19 reference rollouts (15-20 min for each set, measured before the
-reference set)."""
+"""19 calibration and 19 reference rollouts."""
 
 
 def rough_minutes(

@@ -40,7 +40,7 @@ class WorldModelConfig:
     patch: int = 2
     hidden: int = 128
     depth: int = 2
-    """Two blocks keep training within minutes and WM-NC scoring near 50 ms on a 2-core CPU."""
+    """Two blocks keep training short and WM-NC scoring within a control period on a CPU."""
     heads: int = 4
     conditioning: str = "tok+mod"
     sigma: float = 1.0

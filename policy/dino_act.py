@@ -54,8 +54,8 @@ class PolicySize:
     latent_dim: int = 32
     kl_weight: float = 10.0
     dropout: float = 0.0
-    """lerobot's default is 0.1; on the CPU its random masks cost 30% of a training step, which
-    buys more steps instead (the 200 demonstrations are the regulariser)."""
+    """lerobot's default is 0.1; without it a training step is cheaper, which buys more steps
+    instead (the demonstrations are the regulariser; docs/results/policy.md)."""
     temporal_ensemble_coeff: float | None = 0.01
     """ACT's temporal ensembling (None: execute chunks open loop, `chunk_size` steps each)."""
     token_pool: int = 2

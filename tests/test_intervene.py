@@ -202,8 +202,10 @@ def test_the_watchdog_passes_good_results_through() -> None:
 
 
 def test_bad_names_are_clear_errors() -> None:
-    with pytest.raises(ValueError, match="valid: handoff, hold, none, pause, retract"):
+    with pytest.raises(ValueError, match="unknown intervention 'freeze'; valid: ") as refused:
         Supervisor("freeze")
+    valid = set(str(refused.value).split("valid: ")[1].split(", "))  # plug-ins' besides
+    assert {"none", "pause", "hold", "retract", "handoff"} <= valid
     with pytest.raises(ValueError, match="unknown operator"):
         make_operator("nobody")
 
