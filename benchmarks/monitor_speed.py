@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from machine import add_device_option, describe
 
-from lab.data.datasets import demo_actions, open_dataset
+from lab.data.datasets import executed_actions, open_dataset
 from lab.data.features import encode_dataset
 from lab.paths import monitor_demos, monitor_dir
 from monitor.artifacts import load_models
@@ -48,7 +48,7 @@ def main() -> None:
     models = load_models(folder, encoder.identity, encoder.device)
     dataset = open_dataset(monitor_demos(args.task))
     cache = encode_dataset(dataset, encoder)
-    demo_action_array, episodes = demo_actions(dataset)
+    demo_action_array, episodes = executed_actions(dataset)
     actions = torch.from_numpy(demo_action_array)
     latents = demo_latents(models.vaes, dict(cache.views))
     L, K = models.history, models.horizon

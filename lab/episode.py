@@ -37,13 +37,16 @@ if TYPE_CHECKING:
 class Frame:
     """One control step as the loop sees it: the observation (both images `(224, 224, 3)` uint8
     and the state `(7,)`; the state alone when nothing needs the images), both views' patch
-    tokens `(2, 16, 16, C)` when an encoder is given, the 7-D action the driver chose, and how
-    long observing and encoding took (`seconds["observe"]`, `seconds["encode"]`)."""
+    tokens `(2, 16, 16, C)` when an encoder is given, the 7-D action the driver chose, the 7-D
+    target the arm was sent for it (`executed`: the action moved by a demonstration's noise, else
+    the action itself; set once the hooks saw the command, None under a `Tick` or a `Handover`),
+    and how long observing and encoding took (`seconds["observe"]`, `seconds["encode"]`)."""
 
     step: int
     observation: dict[str, np.ndarray]
     tokens: torch.Tensor | None = None
     action: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    executed: np.ndarray | None = None
     seconds: dict[str, float] = field(default_factory=dict)
 
 
@@ -141,17 +144,23 @@ def make_driver(name: str, policy: PolicyEnsemble | None) -> Driver:
 
 class FrameKeeper(Hook):
     """Keeps every step's observation and action (`frames`), the action as a dataset stores it
-    (float32), which is then what the arm executes: a recording holds what the arm was sent."""
+    (float32), which is then what the arm executes, and the target the arm was sent for it
+    (`executed`, float32: the action itself, or moved by a demonstration's noise)."""
 
     def __init__(self) -> None:
         self.frames: list[tuple[dict[str, np.ndarray], np.ndarray]] = []
+        self.executed: list[np.ndarray] = []
 
     def reset(self, scenario: Scenario) -> None:
-        self.frames = []
+        self.frames, self.executed = [], []
 
     def before(self, scenario: Scenario, frame: Frame) -> None:
         frame.action = np.asarray(frame.action, dtype=np.float32)
         self.frames.append((frame.observation, frame.action))
+
+    def after(self, scenario: Scenario, frame: Frame) -> None:
+        executed = frame.action if frame.executed is None else frame.executed
+        self.executed.append(np.asarray(executed, dtype=np.float32))
 
 
 @dataclass
@@ -224,8 +233,10 @@ def _rollout(
         elif callable(command):
             scenario.step_supervised(command)
         elif episode_noise is not None:
-            scenario.step(episode_noise.executed(world.psm, frame.action))
+            frame.executed = episode_noise.executed(world.psm, frame.action)
+            scenario.step(frame.executed)
         else:
+            frame.executed = frame.action
             scenario.step(frame.action)
         driver.after(scenario, frame)
         for hook in hooks:

@@ -7,8 +7,8 @@ off its path, seen so in both views) labelled with the way back, which a policy 
 needs when its own errors take it there. The offset is an Ornstein-Uhlenbeck process per world
 axis, starting at zero.
 
-Such a recording's actions are not what the arm executed, so a world model must not learn the
-arm's dynamics from it (the monitor's training refuses it).
+Such a recording's actions are not what the arm executed, so a recording keeps what the arm was
+sent beside them, which a world model learns the arm's dynamics from (`EpisodeNoise.executed`).
 """
 
 from __future__ import annotations

@@ -1,17 +1,18 @@
 """Executed-action noise for demonstrations: the arm is moved by the seeded offset, the recording
-keeps the expert's own targets, and what must not learn from such a recording refuses it."""
+keeps the expert's own targets and what the arm was sent, and the monitor learns from the latter."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from helpers import run_twin
 
-from lab.data.datasets import open_dataset
-from lab.data.recording import SIDECAR, record
+from lab.data.datasets import executed_actions, open_dataset
+from lab.data.recording import EXECUTED, SIDECAR, record
 from scenarios.action_noise import ActionNoise
 from scenarios.scenario import Scenario
 from twin.constants import ACTION, OBS_STATE
@@ -60,12 +61,14 @@ def test_the_offset_process_has_the_stated_std_and_correlation() -> None:
     assert lag_one == pytest.approx(np.exp(-0.1 / 0.5), abs=0.02)
 
 
-def test_a_noisy_recording_keeps_the_experts_targets(tmp_path: Path) -> None:
+def test_a_noisy_recording_keeps_the_experts_targets_and_what_the_arm_was_sent(
+    tmp_path: Path,
+) -> None:
     record("needle_pickup", tmp_path / "clean", 1, seed=0)
     record("needle_pickup", tmp_path / "noisy", 1, seed=0, action_noise=0.002)
     meta = json.loads((tmp_path / "noisy" / SIDECAR).read_text())
     assert meta["action_noise"] == 0.002
-    columns = [OBS_STATE, ACTION]
+    columns = [OBS_STATE, ACTION, EXECUTED]
     clean, noisy = (
         open_dataset(tmp_path / name).hf_dataset.select_columns(columns).with_format("numpy")[:]
         for name in ("clean", "noisy")
@@ -75,14 +78,28 @@ def test_a_noisy_recording_keeps_the_experts_targets(tmp_path: Path) -> None:
     np.testing.assert_array_equal(np.stack(noisy[ACTION]), np.stack(clean[ACTION]))
     tip_moved = np.abs(np.stack(noisy[OBS_STATE]) - np.stack(clean[OBS_STATE]))[:, :3].max()
     assert tip_moved > 1e-3
+    # what the arm was sent: the moved targets with noise, the targets themselves without
+    sent, _ = _executed(0, ActionNoise(0.002), len(noisy[ACTION]))
+    np.testing.assert_array_equal(np.stack(noisy[EXECUTED]), sent)
+    np.testing.assert_array_equal(np.stack(clean[EXECUTED]), np.stack(clean[ACTION]))
     with pytest.raises(ValueError, match="recorded with action noise 0.002 m"):
         record("needle_pickup", tmp_path / "noisy", 1)
+    # the monitor learns the arm's dynamics from what it was sent, so the noisy set serves it
     result = run_twin(
         "train", "monitor", "--task", "needle_pickup", "--demos", str(tmp_path / "noisy"),
         "--episodes", "1", "--size", "tiny", "--out", str(tmp_path / "monitor"),
+        "--encoder", "dinov2_tiny",
     )  # fmt: skip
-    assert result.returncode != 0 and "Traceback" not in result.stderr
-    assert "recorded with executed-action noise (2 mm)" in result.stderr
+    assert result.returncode == 0, result.stderr[-2000:]
+    trained = json.loads((tmp_path / "monitor" / "monitor.json").read_text())
+    assert trained["action_noise"] == 0.002
+
+
+def test_a_noisy_recording_without_what_the_arm_was_sent_is_refused(tmp_path: Path) -> None:
+    (tmp_path / SIDECAR).write_text(json.dumps({"seeds": [0], "action_noise": 0.002}))
+    before = SimpleNamespace(features={ACTION: {}}, root=tmp_path)  # recorded before EXECUTED
+    with pytest.raises(ValueError, match="before the executed actions were kept"):
+        executed_actions(before)
 
 
 def test_the_noise_is_refused_when_negative(tmp_path: Path) -> None:

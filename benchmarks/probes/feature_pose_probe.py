@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch.nn.functional import avg_pool2d
 
-from lab.data.datasets import demo_actions, open_dataset
+from lab.data.datasets import executed_actions, open_dataset
 from lab.data.features import VIEW_KEYS
 from lab.data.recording import recording_meta
 from lab.paths import monitor_demos
@@ -203,7 +203,7 @@ def main() -> None:
         blur_patch_filters(encoder.vit, args.smooth_filters)
         identity += f", its patch filters blurred by {args.smooth_filters} px"
     dataset = open_dataset(root)
-    _, episodes = demo_actions(dataset)
+    _, episodes = executed_actions(dataset)
     starts = np.flatnonzero(np.r_[True, episodes[1:] != episodes[:-1]])[: args.episodes]
     seeds = [int(s) for s in recording_meta(root)["seeds"][: len(starts)]]
     poses = object_poses(args.task, seeds)

@@ -7,11 +7,20 @@ from pathlib import Path
 import numpy as np
 
 from lab.data.features import encode_dataset
-from lab.data.recording import SIDECAR, check_recorded_twin, record, recording_meta, restore
+from lab.data.recording import (
+    EXECUTED,
+    SIDECAR,
+    check_recorded_twin,
+    record,
+    recorded_action_noise,
+    recording_meta,
+    restore,
+)
 from lab.durations import SECONDS_PER_DEMONSTRATION
 from lab.pool import default_workers
 from lab.stored import reading
 from policy.train import Demonstrations
+from twin.constants import ACTION
 from twin.encoder import Encoder
 
 
@@ -46,10 +55,23 @@ def ensure_demos(task: str, root: Path, episodes: int, action_noise: float = 0.0
     return max(have, episodes)
 
 
-def demo_actions(dataset) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
-    """Actions `(N, 7)` float32 and episode indices `(N,)` of a recorded dataset."""
-    columns = dataset.hf_dataset.select_columns(["action", "episode_index"]).with_format("numpy")[:]
-    return np.asarray(columns["action"], dtype=np.float32), np.asarray(
+def executed_actions(dataset) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """What the arm was sent at every frame of a recorded dataset `(N, 7)` float32 (`EXECUTED`,
+    which a world model learns the arm's dynamics from) and the episode of every frame `(N,)`. A
+    recording without it gives its actions where it was made without executed-action noise (then
+    they are what the arm was sent) and is refused where it was made with some."""
+    column = EXECUTED
+    if EXECUTED not in dataset.features:
+        noise = recorded_action_noise(recording_meta(Path(dataset.root)))
+        if noise > 0.0:
+            raise ValueError(
+                f"{dataset.root} was recorded with {noise * 1000:g} mm executed-action noise "
+                f"before the executed actions were kept (no {EXECUTED}): its actions are not "
+                "what the arm did; record it again"
+            )
+        column = ACTION
+    columns = dataset.hf_dataset.select_columns([column, "episode_index"]).with_format("numpy")[:]
+    return np.asarray(columns[column], dtype=np.float32), np.asarray(
         columns["episode_index"]
     ).ravel()
 

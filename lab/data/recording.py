@@ -1,9 +1,11 @@
 """Recording scenario rollouts as LeRobotDataset v3 folders, with lerobot's own writer.
 
-Every frame holds both camera images (224x224 RGB, stored as images in the parquet files), the
-state (6 joints + jaw), the 7-D joint-target action, the task string, and the per-frame fields the
-studies need: the episode's `seed`, `failure_onset` (control step, -1 for none), whether the
-failure is `failure_active` at that frame, and the episode's final `success`.
+Every frame holds both camera images (224x224 RGB, stored as images in the parquet files), the state
+(6 joints + jaw), the 7-D joint-target action (the driver's: a policy's label), the 7-D target the
+arm was sent for it (`executed_action`: the action moved by the demonstrations' executed-action
+noise, else the action itself: what a world model learns the arm's dynamics from), the task string,
+and the per-frame fields the studies need: the episode's `seed`, `failure_onset` (control step, -1
+for none), whether the failure is `failure_active` at that frame, and the episode's final `success`.
 
 Episodes are buffered in memory and written whole when they end, each then made durable (its
 parquet files closed, so complete) and committed in `twin_recording.json` beside the dataset: the
@@ -46,6 +48,9 @@ from twin.constants import (
 SIDECAR = "twin_recording.json"
 FPS = round(1.0 / CONTROL_PERIOD)
 STATE_NAMES = [*JOINT_NAMES, "jaw"]
+EXECUTED = "executed_action"
+"""The feature of the target the arm was sent (not named `action...`: lerobot's policies take
+every feature so named as an action to predict)."""
 EXTRA_FIELDS = ("seed", "failure_onset", "failure_active", "success")
 KEEP_CHOICES = ("success", "failure", "all")
 
@@ -64,16 +69,19 @@ def features() -> dict[str, dict]:
         OBS_IMAGE_WRIST: dict(image),
         OBS_STATE: vector,
         ACTION: dict(vector),
+        EXECUTED: dict(vector),
         **{name: dict(scalar) for name in EXTRA_FIELDS},
     }
 
 
 @dataclass
 class Episode:
-    """A rolled-out episode: frames `(observation, action)` and its outcome."""
+    """A rolled-out episode: frames `(observation, action)`, the target executed for each, and its
+    outcome."""
 
     seed: int
     frames: list[tuple[dict[str, np.ndarray], np.ndarray]]
+    executed: list[np.ndarray]
     flags: dict[str, bool]
     failure_onset: int | None
 
@@ -84,7 +92,7 @@ def record_episode(
     """One episode of `scenario` for `seed` with every frame kept (`lab.episode.rollout`)."""
     keeper = FrameKeeper()
     outcome = rollout(scenario, seed, driver, hooks=[keeper], noise=noise)
-    return Episode(seed, keeper.frames, outcome.flags, outcome.failure_onset)
+    return Episode(seed, keeper.frames, keeper.executed, outcome.flags, outcome.failure_onset)
 
 
 @dataclass(frozen=True)
@@ -116,6 +124,7 @@ class Recorder:
                     f"{scenario_name!r} (another task)"
                 )
             check_recorded_twin(self.meta, str(self.root))
+            check_executed_actions(self.root)
             if recorded_action_noise(self.meta) != action_noise:
                 raise ValueError(
                     f"{self.root} was recorded with action noise "
@@ -159,11 +168,14 @@ class Recorder:
         """Write `episode` and commit it (see the module docstring)."""
         onset = -1 if episode.failure_onset is None else episode.failure_onset
         success = int(episode.flags["success"])
-        for step, (observation, action) in enumerate(episode.frames):
+        for step, ((observation, action), executed) in enumerate(
+            zip(episode.frames, episode.executed, strict=True)
+        ):
             active = int(onset >= 0 and step >= onset)
             frame = {
                 **observation,
                 ACTION: action,
+                EXECUTED: executed,
                 "seed": np.array([episode.seed]),
                 "failure_onset": np.array([onset]),
                 "failure_active": np.array([active]),
@@ -282,6 +294,17 @@ def check_recorded_twin(meta: dict, what: str) -> None:
             f"{what} was made with the twin's scene revision {made['scene_revision']} (an older "
             f"contact model, docs/results/contact.md); the twin is at revision {SCENE_REVISION}: "
             f"{again}"
+        )
+
+
+def check_executed_actions(root: Path) -> None:
+    """Refuse the recording at `root` if it was made before the executed targets were kept
+    (`EXECUTED`): its frames have another layout than a recording's now."""
+    info = read_json(root / "meta" / "info.json", "delete it to record again")
+    if EXECUTED not in info.get("features", {}):
+        raise ValueError(
+            f"{root} was recorded before the executed actions were kept (no {EXECUTED}); "
+            "delete it to record again, or record into a new folder"
         )
 
 

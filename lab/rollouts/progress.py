@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lab.data.datasets import demo_actions, open_dataset
+from lab.data.datasets import executed_actions, open_dataset
 from lab.data.features import encode_dataset
 from lab.paths import file_digest
 from lab.rollouts.store import Rollout
@@ -36,7 +36,7 @@ def monitor_demo_latents(
     meta = json.loads((monitor_dir / "monitor.json").read_text())
     dataset = open_dataset(Path(meta["demonstrations"]))
     cache = encode_dataset(dataset, encoder)
-    actions, episodes = demo_actions(dataset)
+    actions, episodes = executed_actions(dataset)
     features = {v: np.asarray(x) for v, x in cache.views.items()}
     latents = demo_latents(vaes, features)
     return latents, torch.from_numpy(actions), episodes

@@ -1,5 +1,7 @@
 """`twin train monitor`: the FoMo-FD monitor (per-view VAEs, the flow-matching world model) and the
-baselines logpZO and RND, trained on a task's clean demonstrations."""
+baselines logpZO and RND, trained on a task's demonstrations: on what the arm was sent at every
+frame (`lab.data.datasets.executed_actions`), so a recording with executed-action noise (the
+policy's, DART) serves as well as a clean one."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.data.datasets import demo_actions, ensure_demos, open_dataset
+from lab.data.datasets import ensure_demos, executed_actions, open_dataset
 from lab.data.features import encode_dataset
 from lab.data.recording import (
     recorded_action_noise,
@@ -68,16 +70,9 @@ def train_monitor_run(
     demos = demos or monitor_demos(task)
     ensure_demos(task, demos, episodes)
     recorded = recording_meta(demos)
-    noise = recorded_action_noise(recorded)
-    if noise > 0.0:
-        raise ValueError(
-            f"{demos} was recorded with executed-action noise ({noise * 1000:g} mm): its actions "
-            "are not what the arm did, so a world model cannot learn from them; train the "
-            "monitor on demonstrations recorded without --action-noise-mm"
-        )
     dataset = open_dataset(demos)
+    actions, frame_episodes = executed_actions(dataset)  # before encoding: refused at once
     cache = encode_dataset(dataset, encoder)
-    actions, frame_episodes = demo_actions(dataset)
     data = MonitorData(features=dict(cache.views), actions=actions, episodes=frame_episodes)
     wm = wm or WorldModelConfig()
     out = out or monitor_dir(task, encoder.identity)
@@ -90,6 +85,7 @@ def train_monitor_run(
     meta = {
         "task": task,
         "demonstrations": str(demos),
+        "action_noise": recorded_action_noise(recorded),
         **recorded_twin(recorded),
         "frames": len(data.actions),
         "train": asdict(train),
