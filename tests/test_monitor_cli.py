@@ -30,6 +30,10 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         json.loads(line)["stage"] for line in (monitor / "train_log.jsonl").read_text().splitlines()
     }
     assert stages == {"vae/fixed", "vae/wrist", "world model", "logpzo", "rnd"}
+    curves = list(csv.DictReader((monitor / "training.csv").open()))  # the curves, per step
+    assert len(curves) == len((monitor / "train_log.jsonl").read_text().splitlines())
+    assert {row["stage"] for row in curves} == stages and all(r["loss"] for r in curves)
+    assert (monitor / "training.png").stat().st_size > 0
     assert_golden(monitor / "thresholds_expert.json", "thresholds_expert.json")
     calibration = json.loads((monitor / "thresholds_expert.json").read_text())
     thresholds, norms = calibration["thresholds"], calibration["normalisations"]

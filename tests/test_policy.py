@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
@@ -276,6 +277,11 @@ def test_an_ensemble_trains_its_members_once_and_loads_as_one_policy(
     assert [(m / "model.safetensors").stat().st_mtime_ns for m in members] == weights
     train(3)  # other settings: trained again
     assert all(len((m / "train_log.jsonl").read_text().splitlines()) == 3 for m in members)
+    for member in members:  # each training's curve
+        curve = list(csv.DictReader((member / "training.csv").open()))
+        assert [int(row["step"]) for row in curve] == [0, 1, 2]
+        assert {row["stage"] for row in curve} == {"policy"}
+        assert (member / "training.png").stat().st_size > 0
     assert len(load_policies([folder], tiny_encoder.identity).members) == 2
     with pytest.raises(CheckpointError, match="holds an ensemble of policies"):
         load_policy(folder, tiny_encoder.identity)

@@ -20,6 +20,7 @@ from lab.data.recording import (
     recording_meta,
 )
 from lab.paths import monitor_demos, monitor_dir
+from lab.train.curves import LOG, write_curves
 from monitor.artifacts import CONFIG, save_models
 from monitor.rnd import RNDConfig
 from monitor.scoring import MonitorModels
@@ -78,7 +79,7 @@ def train_monitor_run(
     out = out or monitor_dir(task, encoder.identity)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    log = out / "train_log.jsonl"
+    log = out / LOG
     log.unlink(missing_ok=True)
     (out / CONFIG).unlink(missing_ok=True)  # an interrupted training never looks finished
     models, curves = train_monitor_models(data, encoder, wm, train, log, on_step)
@@ -95,4 +96,5 @@ def train_monitor_run(
         "encoder_pretrained": encoder.pretrained,
     }
     save_models(out, models, meta)
+    write_curves(out)
     return out

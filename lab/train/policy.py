@@ -19,6 +19,7 @@ from lab.data.recording import (
 from lab.defaults import policy_action_noise, policy_members, with_task_defaults
 from lab.paths import policy_demos, policy_dir
 from lab.stored import read_json
+from lab.train.curves import LOG, write_curves
 from policy.dino_act import (
     ENSEMBLE_META,
     TWIN_META,
@@ -131,7 +132,7 @@ def _train_member(
             return
     out.mkdir(parents=True, exist_ok=True)
     (out / TWIN_META).unlink(missing_ok=True)  # an interrupted training never looks finished
-    result = run_training(data, size, config, out / "train_log.jsonl", on_step, init, device)
+    result = run_training(data, size, config, out / LOG, on_step, init, device)
     trained = {
         **meta,
         "train": asdict(config),
@@ -141,3 +142,4 @@ def _train_member(
         "final_loss_mean_last_100": float(np.mean(result.losses[-100:])),
     }
     save_policy(out, result.policy, result.preprocessor, result.postprocessor, trained)
+    write_curves(out)
