@@ -159,8 +159,9 @@ class FrameKeeper(Hook):
         self.frames.append((frame.observation, frame.action))
 
     def after(self, scenario: Scenario, frame: Frame) -> None:
-        executed = frame.action if frame.executed is None else frame.executed
-        self.executed.append(np.asarray(executed, dtype=np.float32))
+        if frame.executed is None:
+            raise ValueError("a FrameKeeper keeps episodes whose driver commands joint targets")
+        self.executed.append(np.asarray(frame.executed, dtype=np.float32))
 
 
 @dataclass
