@@ -5,9 +5,12 @@ BIN := $(VENV)/bin
 # The headline run: the DINOv2-ACT policy drives (add `--policy expert` for the scripted expert).
 ARGS ?= --scenario ring_drop --intervene pause
 
-.PHONY: setup run test test-slow lint bench
+.PHONY: setup browser run test test-slow lint bench
 setup:
 	@bash scripts/bootstrap.sh
+
+browser:
+	@bash scripts/browser.sh
 
 run: setup
 	$(BIN)/twin run $(ARGS)
@@ -18,7 +21,7 @@ lint: setup
 	$(BIN)/mypy registry twin scenarios policy monitor intervene bridge lab benchmarks
 	$(BIN)/lint-imports
 
-test: lint
+test: lint browser
 	$(BIN)/python -m pytest -q
 
 test-slow: setup

@@ -120,6 +120,7 @@ def test_run_json_keeps_the_first_builds_messages_off_stdout(
 
     import lab.closed_loop.config
     import lab.closed_loop.supervised
+    import lab.report.pages
     from lab.cli import main
 
     def build_parts(config: object) -> object:  # stands in for a first build: it announces
@@ -130,11 +131,13 @@ def test_run_json_keeps_the_first_builds_messages_off_stdout(
     monkeypatch.setattr(
         lab.closed_loop.supervised, "run_episode", lambda config, parts, out: {"detected": True}
     )
+    monkeypatch.setattr(lab.report.pages, "write_report", lambda folder: folder / "report.html")
     out = str(tmp_path / "run")
     code = main(["run", "--scenario", "ring_drop", "--intervene", "pause", "--json", "--out", out])
     captured = capsys.readouterr()
     assert code == 0 and json.loads(captured.out) == {"detected": True}
     assert "recording 200 demonstrations" in captured.err
+    assert f"report: {tmp_path / 'run' / 'report.html'}" in captured.err
 
 
 def _commands(parser, path=()):  # type: ignore[no-untyped-def]
@@ -153,7 +156,7 @@ def test_every_option_says_what_it_means_and_every_command_has_an_example() -> N
     from lab.cli.parser import build_parser
 
     commands = dict(_commands(build_parser()))
-    assert ("run",) in commands and ("study", "offline") in commands and len(commands) == 12
+    assert ("run",) in commands and ("study", "offline") in commands and len(commands) == 13
     for path, parser in commands.items():
         assert parser.epilog and "example:\n  twin " + " ".join(path) in parser.epilog, path
         for action in parser._actions:

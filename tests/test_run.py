@@ -44,6 +44,7 @@ def run_needle_drop(workdir: Path, out: Path, intervention: str, view: str, *ext
     assert result.returncode == 0, result.stderr[-3000:]
     metrics = json.loads(result.stdout)
     assert metrics == json.loads((out / "metrics.json").read_text())
+    assert f"report: {out / 'report.html'}" in result.stderr  # stdout carries the metrics alone
     return metrics
 
 
@@ -54,6 +55,7 @@ def test_run_writes_the_whole_run_folder(workdir: Path, intervention: str) -> No
     metrics = run_needle_drop(workdir, out, intervention, view, "--threshold", "episode")
     for name in ("config.json", "metrics.json", "scores.csv", "scores.png", "episode.mp4"):
         assert (out / name).stat().st_size > 0, name
+    assert (out / "report.html").stat().st_size > 0 and (out / "report_traces.png").exists()
     for name in ("config.json", "metrics.json", "scores.csv"):  # as recorded (tests/golden)
         assert_golden(out / name, f"run_{intervention}.{name}")
     config = json.loads((out / "config.json").read_text())

@@ -1,8 +1,9 @@
-"""Writing what the cameras saw: MP4 videos and PNG stills (OpenCV)."""
+"""Writing what the cameras saw: MP4 videos (PyAV) and PNG stills (OpenCV)."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from fractions import Fraction
 from pathlib import Path
 
 import cv2
@@ -21,16 +22,20 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
-    """Write RGB uint8 frames `(H, W, 3)`, all the same size, as an MP4 (mp4v)."""
+    """Write RGB uint8 frames `(H, W, 3)`, all the same size, as an H.264 MP4 (yuv420p, the one a
+    browser plays; an odd width or height is padded by a black pixel)."""
+    import av  # PyAV, lerobot's video library
+
     if not frames:
         raise ValueError("no frames to write")
     height, width = frames[0].shape[:2]
-    fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
-    writer = cv2.VideoWriter(str(path), fourcc, fps, (width, height))
-    if not writer.isOpened():
-        raise OSError(f"could not open {path} for writing an MP4")
-    try:
+    pad = ((0, height % 2), (0, width % 2), (0, 0))
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+        stream.width, stream.height = width + width % 2, height + height % 2
+        stream.pix_fmt = "yuv420p"
+        stream.options = {"crf": "20", "threads": "1"}  # one thread: the same bytes every time
         for frame in frames:
-            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-    finally:
-        writer.release()
+            image = av.VideoFrame.from_ndarray(np.pad(frame, pad), format="rgb24")
+            container.mux(stream.encode(image))
+        container.mux(stream.encode(None))

@@ -214,6 +214,19 @@ def study_offline(args: argparse.Namespace) -> int:
         "table.md, table_progress.md, time_to_detection*.md, thresholds.md (and .csv) and "
         f"wrist_traces.png in {root}"
     )
+    _print_report(root)
+    return 0
+
+
+def _print_report(folder: Path, stream=None) -> None:  # type: ignore[no-untyped-def]
+    """Write the folder's report page and name it."""
+    from lab.report.pages import write_report
+
+    print(f"report: {write_report(folder)}", file=stream or sys.stdout)
+
+
+def report(args: argparse.Namespace) -> int:
+    _print_report(args.path)
     return 0
 
 
@@ -246,17 +259,19 @@ def run(args: argparse.Namespace) -> int:
         parts.encoder.use_threads(os.cpu_count() or 1)  # the one episode's spare cores
         out = args.out or run_dir(config.scenario, config.intervene)
         metrics = run_episode(config, parts, out)
-    return report(args.json, metrics, summary, out)
+    return show_run(args.json, metrics, summary, out)
 
 
-def report(as_json: bool, metrics: dict, summary: Callable[[dict], str], out: Path) -> int:
-    """A run's metrics on stdout: as JSON, or its summary and folder (`twin run`, `twin
+def show_run(as_json: bool, metrics: dict, summary: Callable[[dict], str], out: Path) -> int:
+    """A run's metrics on stdout, as JSON or as its summary and folder, and its report page
+    (named on stderr with `as_json`: stdout carries the metrics alone) (`twin run`, `twin
     watch`)."""
     if as_json:
         print(json.dumps(metrics, indent=2))
     else:
         print(summary(metrics))
         print(f"run folder: {out}")
+    _print_report(out, sys.stderr if as_json else sys.stdout)
     return 0
 
 
@@ -285,4 +300,5 @@ def study_online(args: argparse.Namespace) -> int:
     print((root / "table.md").read_text())
     print((root / "paired.md").read_text())
     print(f"table, paired, ttd.png and stops.png in {root}")
+    _print_report(root)
     return 0

@@ -191,7 +191,7 @@ def watch_arm(args: argparse.Namespace) -> int:
     import contextlib
 
     from bridge.transport import make_transport
-    from lab.cli.commands import report
+    from lab.cli.commands import show_run
     from lab.closed_loop.config import build_parts
     from lab.crtk.config import WatchConfig
     from lab.crtk.session import summary, watch
@@ -221,4 +221,4 @@ def watch_arm(args: argparse.Namespace) -> int:
             metrics = watch(config, parts, transport, out, serve)
         finally:
             transport.close()
-    return report(args.json, metrics, summary, out)
+    return show_run(args.json, metrics, summary, out)

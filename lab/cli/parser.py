@@ -374,5 +374,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_studies(sub)
+    report = _command(
+        sub,
+        "report",
+        "write report.html for a run folder, an offline study or an online study",
+        "twin report runs/2026-12-23/101500_ring_over_post_ring_drop_pause",
+        commands.report,
+    )
+    report.add_argument(
+        "path", type=existing_path, help="the run folder or the study folder (its tables)"
+    )
     add_hardware(sub, _command)
     return parser

@@ -267,8 +267,7 @@ def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> 
         writer = csv.DictWriter(f, fieldnames=list(record.rows[0]))
         writer.writeheader()
         writer.writerows(record.rows)
-    delivered, stop = metrics["alarm_delivered_s"], metrics["stop"]
-    rest_s = None if stop is None or stop["rest_s"] is None else delivered + stop["rest_s"]
+    rest_s = rest_time(metrics)
     rest_step = None if rest_s is None else int(rest_s / CONTROL_PERIOD)
     if record.frames:
         write_mp4(
@@ -276,6 +275,14 @@ def write_run(out, config, parts, metrics, record: RunRecord, limits, shown) -> 
         )
         _plot(out / "scores.png", config, parts, metrics, record, limits, shown, rest_s)
     write_json(out / "metrics.json", metrics)  # last: a folder with it is a finished run
+
+
+def rest_time(metrics: dict) -> float | None:
+    """When the arm came to rest after the alarm (s from the episode's start), or None."""
+    stop = metrics["stop"]
+    if stop is None or stop["rest_s"] is None:
+        return None
+    return float(metrics["alarm_delivered_s"] + stop["rest_s"])
 
 
 def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None:  # type: ignore[no-untyped-def]
@@ -302,7 +309,7 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
                 for r in record.rows
             ]
             ax.plot(times, line, color="gray", ls="-.", label=f"{config.threshold} threshold")
-        _events(ax, metrics, delivered, rest_s)
+        mark_events(ax, metrics, rest_s)
         ax.set_title("both views (joint)" if view == JOINT_VIEW else f"{view} view")
         ax.set_xlabel("time (s)")
     axes[0].legend(fontsize=7)
@@ -313,7 +320,7 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
         t = np.arange(1, len(tip)) / rate
         window = (t > delivered - 0.5) & (t < (rest_s or t[-1]) + 0.5)
         ax.plot(t[window], speed[window], "b-", lw=1.0)
-        _events(ax, metrics, delivered, rest_s)
+        mark_events(ax, metrics, rest_s)
         if window.any():
             ax.set_xlim(t[window][0], t[window][-1])
         ax.set_title("tool-tip speed around the stop")
@@ -333,7 +340,9 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
     plt.close(fig)
 
 
-def _events(ax, metrics, delivered, rest_s) -> None:  # type: ignore[no-untyped-def]
+def mark_events(ax, metrics: dict, rest_s: float | None) -> None:  # type: ignore[no-untyped-def]
+    """The failure's onset, the alarm's delivery and the moment of rest as vertical lines (s)."""
+    delivered = metrics["alarm_delivered_s"]
     if metrics["failure_onset_step"] is not None:
         ax.axvline(
             metrics["failure_onset_step"] * CONTROL_PERIOD,

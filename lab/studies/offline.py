@@ -11,6 +11,7 @@ import numpy as np
 from lab.defaults import (
     ALPHA,
 )
+from lab.report.offline import write_episodes
 from lab.rollouts.calibration import MONITOR_VIEWS, thresholds_from
 from lab.rollouts.setup import StudySetup
 from lab.rollouts.store import Rollout
@@ -41,16 +42,19 @@ def study_offline_run(
     alpha: float = ALPHA,
     modes: list[str] | None = None,
 ) -> Path:
-    """Table I and the Fig. 3 analog for one task, in `setup.root` (for a subset of the failure
-    modes, in its subfolder `modes_<a+b>`: the rollouts are shared); returns that folder."""
+    """Table I and the Fig. 3 analog for one task, and the episodes its report page shows
+    (`lab.report.offline.write_episodes`), in `setup.root` (for a subset of the failure modes, in
+    its subfolder `modes_<a+b>`: the rollouts are shared); returns that folder."""
     study = StudyRollouts.gather(setup, per_mode, nominal, calibration, modes)
     root = results_folder(setup, modes)
+    by_kind = {}
     for kind in THRESHOLD_KINDS:
-        thresholds = thresholds_from(study.calibration, alpha, kind)
+        by_kind[kind] = thresholds = thresholds_from(study.calibration, alpha, kind)
         write_table(root, setup.task, setup.encoder, alpha, thresholds, study, kind)
         if kind == "episode":
             plot_traces(root / "wrist_traces.png", study.calibration, study.failures, thresholds)
     write_comparison(root / "thresholds", setup.task, setup.encoder, alpha, study)
+    write_episodes(root, study, by_kind, setup.encoder, setup.task, alpha)
     return root
 
 
