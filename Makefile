@@ -18,7 +18,7 @@ run: setup
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy registry twin scenarios policy monitor intervene bridge lab benchmarks
+	$(BIN)/mypy registry twin scenarios policy monitor intervene bridge lab dvrk_twin benchmarks
 	$(BIN)/lint-imports
 
 test: lint browser

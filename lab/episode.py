@@ -29,8 +29,9 @@ if TYPE_CHECKING:
     import torch
 
     from policy.dino_act import LoadedPolicy, PolicyEnsemble
-    from scenarios.action_noise import ActionNoise
+    from scenarios.action_noise import ActionNoise, EpisodeNoise
     from twin.encoder import Encoder
+    from twin.world import World
 
 
 @dataclass
@@ -206,40 +207,84 @@ def _rollout(
     noise: ActionNoise | None,
     images: bool,
 ) -> Outcome:
-    world = scenario.reset(seed)
-    driver.reset(scenario)
-    for hook in hooks:
-        hook.reset(scenario)
-    episode_noise = noise.episode(seed) if noise is not None else None
+    steps = EpisodeSteps(scenario, encoder, hooks, noise, images)
+    steps.reset(seed, driver)
     while scenario.steps < driver.limit(scenario):
+        frame = steps.observe()
+        steps.execute(frame, driver.command(scenario, frame))
+        driver.after(scenario, frame)
+        steps.finish(frame)
+    return Outcome(seed, scenario.evaluate(), scenario.failure_onset)
+
+
+class EpisodeSteps:
+    """The episode loop's parts, one control step at a time: `reset` the episode, `observe` the
+    step's `Frame`, `execute` the command chosen for it, `finish` the period. `rollout` runs them
+    in a loop with a driver choosing; the Gymnasium environment (`lab.gym_env`) runs one step per
+    `step(action)`, so both give the same episode for the same seed and commands."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        encoder: Encoder | None = None,
+        hooks: Sequence[Hook] = (),
+        noise: ActionNoise | None = None,
+        images: bool = True,
+    ) -> None:
+        self.scenario, self.encoder, self.hooks, self.noise = scenario, encoder, hooks, noise
+        self.images = images or encoder is not None
+        self.world: World | None = None
+        self.episode_noise: EpisodeNoise | None = None
+
+    def reset(self, seed: int, driver: Driver | None = None) -> World:
+        """Build the scene for `seed`, then reset the driver (if any) and the hooks."""
+        self.world = self.scenario.reset(seed)
+        if driver is not None:
+            driver.reset(self.scenario)
+        for hook in self.hooks:
+            hook.reset(self.scenario)
+        self.episode_noise = self.noise.episode(seed) if self.noise is not None else None
+        return self.world
+
+    def observe(self) -> Frame:
+        """The step's frame: both images (unless not `images` and no encoder) and the state,
+        both views encoded in one call where an encoder is given."""
+        scenario = self.scenario
         start = time.perf_counter()
-        observation = scenario.observe() if images else {OBS_STATE: scenario.state()}
+        observation = scenario.observe() if self.images else {OBS_STATE: scenario.state()}
         frame = Frame(scenario.steps, observation)
         frame.seconds["observe"] = time.perf_counter() - start
-        if encoder is not None:
+        if self.encoder is not None:
             start = time.perf_counter()
-            frame.tokens = encoder.encode_views(
+            frame.tokens = self.encoder.encode_views(
                 [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
             )
             frame.seconds["encode"] = time.perf_counter() - start
-        command = driver.command(scenario, frame)
+        return frame
+
+    def execute(self, frame: Frame, command: np.ndarray | Tick | Handover) -> None:
+        """Show the hooks the command, then execute it for one control period (a joint target
+        moved by the episode's noise where there is one)."""
+        scenario = self.scenario
         if isinstance(command, Handover):
             frame.action = command.action
         elif not callable(command):
             frame.action = command
-        for hook in hooks:
+        for hook in self.hooks:
             hook.before(scenario, frame)
         if isinstance(command, Handover):
             scenario.step(frame.action, takeover=command.takeover, at=command.at)
         elif callable(command):
             scenario.step_supervised(command)
-        elif episode_noise is not None:
-            frame.executed = episode_noise.executed(world.psm, frame.action)
+        elif self.episode_noise is not None:
+            assert self.world is not None
+            frame.executed = self.episode_noise.executed(self.world.psm, frame.action)
             scenario.step(frame.executed)
         else:
             frame.executed = frame.action
             scenario.step(frame.action)
-        driver.after(scenario, frame)
-        for hook in hooks:
-            hook.after(scenario, frame)
-    return Outcome(seed, scenario.evaluate(), scenario.failure_onset)
+
+    def finish(self, frame: Frame) -> None:
+        """The control period is over: the hooks hear it."""
+        for hook in self.hooks:
+            hook.after(self.scenario, frame)
