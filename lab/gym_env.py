@@ -70,6 +70,8 @@ class TwinEnv(gym.Env):
             raise ValueError(f"unknown observation kind {observation!r}; valid: {valid}")
         name = task if failure in (None, "nominal") else f"{task}/{failure}"
         self.scenario = Scenario(name)
+        self.task = self.task_description = str(self.scenario.name)  # lerobot's policies read it
+        self._max_episode_steps = self.scenario.task_cls.max_steps  # lerobot-eval reads it
         self.steps = EpisodeSteps(self.scenario)
         self.observation_kind, self.render_mode = observation, render_mode
         image = spaces.Box(0, 255, (IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
@@ -86,10 +88,6 @@ class TwinEnv(gym.Env):
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self._frame: Frame | None = None
 
-    @property
-    def max_steps(self) -> int:
-        return self.scenario.task.max_steps
-
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict, dict]:
@@ -104,11 +102,11 @@ class TwinEnv(gym.Env):
         """Execute the 7-D joint target for one control period (0.1 s); a NaN, infinite or
         wrong-shaped one is refused (`CommandError`) before it reaches the arm; after the step
         limit, `reset` first."""
-        if self._frame is None or self.scenario.steps >= self.max_steps:
+        if self._frame is None or self.scenario.steps >= self._max_episode_steps:
             raise RuntimeError("call reset() before step(): the episode is over or not begun")
         self.steps.execute(self._frame, np.asarray(action, dtype=np.float64))
         self.steps.finish(self._frame)
-        over = self.scenario.steps >= self.max_steps
+        over = self.scenario.steps >= self._max_episode_steps
         success = over and bool(self.scenario.evaluate()["success"])
         self._frame = self.steps.observe()
         return self._observation(), float(success), success, over and not success, self._info()

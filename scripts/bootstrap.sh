@@ -48,10 +48,12 @@ build_pybullet_with_numpy() {
   $venv/bin/python -m pip install -q "numpy<2.3" setuptools wheel
   $venv/bin/python -m pip install -q --no-build-isolation --no-cache-dir --force-reinstall --no-deps "pybullet>=3.2.6"
 }
-if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ] || [ "$0" -nt $stamp ]; then
+plugin=integrations/lerobot_env_dvrk_twin  # lerobot's env plug-in, a distribution of its own
+if [ ! -f $stamp ] || [ pyproject.toml -nt $stamp ] || [ $plugin/pyproject.toml -nt $stamp ] || [ "$0" -nt $stamp ]; then
   build_pybullet_with_numpy
   echo "installing dvrk-twin and its dependencies into $venv (first time: about 3-5 minutes) ..."
   $venv/bin/python -m pip install --progress-bar on -q -e ".[dev,ros2]"
+  $venv/bin/python -m pip install -q --no-deps --no-build-isolation -e $plugin
   build_pybullet_with_numpy  # again, should the install have changed numpy
   pybullet_has_numpy || { echo "error: PyBullet was built without numpy" >&2; exit 1; }
   touch $stamp
