@@ -96,7 +96,7 @@ class TwinEnv(gym.Env):
         episode = int(seed) if seed is not None else int(self.np_random.integers(2**31))
         self.steps.reset(episode)
         self._frame = self.steps.observe()
-        return self._observation(), self._info()
+        return self._observation(), self._info(self.scenario.evaluate())
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         """Execute the 7-D joint target for one control period (0.1 s); a NaN, infinite or
@@ -106,17 +106,19 @@ class TwinEnv(gym.Env):
             raise RuntimeError("call reset() before step(): the episode is over or not begun")
         self.steps.execute(self._frame, np.asarray(action, dtype=np.float64))
         self.steps.finish(self._frame)
+        flags = self.scenario.evaluate()
         over = self.scenario.steps >= self._max_episode_steps
-        success = over and bool(self.scenario.evaluate()["success"])
+        success = over and bool(flags["success"])
         self._frame = self.steps.observe()
-        return self._observation(), float(success), success, over and not success, self._info()
+        info = self._info(flags)
+        return self._observation(), float(success), success, over and not success, info
 
     def render(self) -> np.ndarray:
         """Both views side by side, `(224, 448, 3)` uint8."""
         if self._frame is None:
             raise RuntimeError("call reset() before render()")
         observation = self._frame.observation
-        return side_by_side([observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]])
+        return side_by_side(observation[f"observation.images.{v}"] for v in CAMERA_NAMES)
 
     def close(self) -> None:
         self.scenario.close()
@@ -126,13 +128,12 @@ class TwinEnv(gym.Env):
         seen = self._frame.observation
         if self.observation_kind == "dataset":
             return {key: seen[key] for key in (OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE)}
-        pixels = {"fixed": seen[OBS_IMAGE_FIXED], "wrist": seen[OBS_IMAGE_WRIST]}
+        pixels = {v: seen[f"observation.images.{v}"] for v in CAMERA_NAMES}
         return {"pixels": pixels, "agent_pos": seen[OBS_STATE]}
 
-    def _info(self) -> dict:
+    def _info(self, flags: dict[str, bool]) -> dict:
         scenario = self.scenario
         events = [(e.step, e.kind) for e in scenario.task.grasp.events]
-        flags = scenario.evaluate()
         return {
             "scenario": str(scenario.name),
             "seed": scenario.seed,

@@ -309,7 +309,7 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
                 for r in record.rows
             ]
             ax.plot(times, line, color="gray", ls="-.", label=f"{config.threshold} threshold")
-        mark_events(ax, metrics, rest_s)
+        mark_events(ax, metrics)
         ax.set_title("both views (joint)" if view == JOINT_VIEW else f"{view} view")
         ax.set_xlabel("time (s)")
     axes[0].legend(fontsize=7)
@@ -320,7 +320,7 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
         t = np.arange(1, len(tip)) / rate
         window = (t > delivered - 0.5) & (t < (rest_s or t[-1]) + 0.5)
         ax.plot(t[window], speed[window], "b-", lw=1.0)
-        mark_events(ax, metrics, rest_s)
+        mark_events(ax, metrics)
         if window.any():
             ax.set_xlim(t[window][0], t[window][-1])
         ax.set_title("tool-tip speed around the stop")
@@ -340,20 +340,31 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
     plt.close(fig)
 
 
-def mark_events(ax, metrics: dict, rest_s: float | None) -> None:  # type: ignore[no-untyped-def]
-    """The failure's onset, the alarm's delivery and the moment of rest as vertical lines (s)."""
-    delivered = metrics["alarm_delivered_s"]
-    if metrics["failure_onset_step"] is not None:
-        ax.axvline(
-            metrics["failure_onset_step"] * CONTROL_PERIOD,
-            color="orange",
-            ls="--",
-            label="failure onset",
-        )
-    if delivered is not None:
-        ax.axvline(delivered, color="red", ls="-", label="alarm delivered")
-    if rest_s is not None:
-        ax.axvline(rest_s, color="green", ls=":", label="at rest")
+EVENT_STYLES = {
+    "failure onset": ("orange", "--"),
+    "alarm delivered": ("red", "-"),
+    "at rest": ("green", ":"),
+}
+"""How a plot marks each of a run's events: colour and line style."""
+
+
+def run_events(metrics: dict) -> list[tuple[str, float]]:
+    """The failure's onset, the alarm's delivery and the moment of rest, those that happened, as
+    `(name, s from the episode's start)`."""
+    onset = metrics["failure_onset_step"]
+    found = [
+        ("failure onset", None if onset is None else onset * CONTROL_PERIOD),
+        ("alarm delivered", metrics["alarm_delivered_s"]),
+        ("at rest", rest_time(metrics)),
+    ]
+    return [(name, float(t)) for name, t in found if t is not None]
+
+
+def mark_events(ax, metrics: dict) -> None:  # type: ignore[no-untyped-def]
+    """The run's events (`run_events`) as vertical lines."""
+    for name, t in run_events(metrics):
+        color, style = EVENT_STYLES[name]
+        ax.axvline(t, color=color, ls=style, label=name)
 
 
 def summary(metrics: dict) -> str:

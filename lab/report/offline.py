@@ -19,7 +19,6 @@ import numpy as np
 
 from lab.report.page import Link, csv_table, escape, image, rows_table, shown_viewer, write_page
 from lab.rollouts.calibration import MONITOR_VIEWS
-from lab.rollouts.store import Rollout
 from lab.rollouts.study import StudyRollouts
 from lab.settings import SupervisionSettings
 from lab.stored import StoredFileError, read_json, reading, write_json
@@ -35,6 +34,8 @@ FIGURES = "report"
 REMEDY = "run the study again to write it"
 VIEW = "wrist"
 """The view the per-mode figures show (the paper's Fig. 3)."""
+NOMINAL_GROUPS = ("calibration", "held_out", "nominal_failed")
+"""The groups of nominal seeds, beside one group per failure mode (named by the mode)."""
 
 
 def write_episodes(
@@ -47,9 +48,8 @@ def write_episodes(
 ) -> None:
     """`episodes.json` and `traces.npz` in `root` for the study's normalised rollouts and its
     `thresholds[kind][scorer][view]`."""
-    groups: list[tuple[str, Rollout]] = [("calibration", r) for r in study.calibration]
-    groups += [("held_out", r) for r in study.held_out]
-    groups += [("nominal_failed", r) for r in study.nominal_failed]
+    nominal = (study.calibration, study.held_out, study.nominal_failed)
+    groups = [(g, r) for g, rollouts in zip(NOMINAL_GROUPS, nominal, strict=True) for r in rollouts]
     groups += [(mode, r) for mode, (rollouts, _) in study.failures.items() for r in rollouts]
     episodes, traces = [], {}
     for i, (group, r) in enumerate(groups):
@@ -99,7 +99,7 @@ def offline_page(root: Path) -> Path:
     figures = root / FIGURES
     (figures / "episodes").mkdir(parents=True, exist_ok=True)
     default = SupervisionSettings()
-    modes = list(dict.fromkeys(e["group"] for e in episodes if not _nominal(e["group"])))
+    modes = list(dict.fromkeys(e["group"] for e in episodes if e["group"] not in NOMINAL_GROUPS))
     weights = "" if record["pretrained"] else " (no pretrained DINOv2 weights: seeded random init)"
     calibration = sum(e["group"] == "calibration" for e in episodes)
     body = [
@@ -121,7 +121,7 @@ def offline_page(root: Path) -> Path:
     for kind in THRESHOLD_KINDS:
         for scorer in SCORERS:
             name = f"{FIGURES}/modes_{kind}_{scorer}.png"
-            _plot_modes(root / name, episodes, traces, record["thresholds"], modes, kind, scorer)
+            _plot_modes(root / name, episodes, traces, record, modes, kind, scorer)
             caption = f"{scorer}, {kind} threshold"
             opened = " open" if scorer == default.scorer else ""
             body.append(
@@ -131,14 +131,10 @@ def offline_page(root: Path) -> Path:
     shown = []
     for i, e in enumerate(episodes):
         name = f"{FIGURES}/episodes/{e['group']}_{e['seed']}.png"
-        _plot_episode(root / name, e, i, traces, record["thresholds"], default.view)
+        _plot_episode(root / name, e, i, traces, record["thresholds"], default.view, views)
         shown.append(name)
     body.append(_episode_tables(episodes, shown, modes, default))
     return write_page(root, f"Offline study: {record['task']}", "\n".join(body))
-
-
-def _nominal(group: str) -> bool:
-    return group in ("calibration", "held_out", "nominal_failed")
 
 
 def _mode_link(modes: list[str]) -> Link:
@@ -189,7 +185,7 @@ def _episode_tables(episodes: list[dict], shown: list[str], modes: list[str], de
             + rows_table(header, rows)
         )
     first = next(
-        (e for e in episodes if not _nominal(e["group"])), episodes[0] if episodes else None
+        (e for e in episodes if e["group"] not in NOMINAL_GROUPS), episodes[0] if episodes else None
     )
     viewer = (
         shown_viewer(shown[episodes.index(first)], f"{first['group']} seed {first['seed']}")
@@ -211,7 +207,7 @@ def _stack(traces: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _plot_modes(path, episodes, traces, thresholds, modes, kind, scorer) -> None:  # type: ignore[no-untyped-def]
+def _plot_modes(path, episodes, traces, record, modes, kind, scorer) -> None:  # type: ignore[no-untyped-def]
     """One panel per failure mode: the calibration successes' band (min to max per step), the
     mode's failed rollouts in red, the threshold."""
     import matplotlib
@@ -219,7 +215,7 @@ def _plot_modes(path, episodes, traces, thresholds, modes, kind, scorer) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    v = MONITOR_VIEWS.index(VIEW)
+    v, thresholds = record["views"].index(VIEW), record["thresholds"]
     calibration = [
         traces[f"{i}/{kind}/{scorer}"][v]
         for i, e in enumerate(episodes)
@@ -253,7 +249,7 @@ def _plot_modes(path, episodes, traces, thresholds, modes, kind, scorer) -> None
     plt.close(fig)
 
 
-def _plot_episode(path, episode, i, traces, thresholds, view) -> None:  # type: ignore[no-untyped-def]
+def _plot_episode(path, episode, i, traces, thresholds, view, views) -> None:  # type: ignore[no-untyped-def]
     """One episode's scores per scorer (columns) and threshold kind (rows) on `view`, the onset
     and the first alarm at or after it marked."""
     import matplotlib
@@ -261,7 +257,7 @@ def _plot_episode(path, episode, i, traces, thresholds, view) -> None:  # type: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    v = MONITOR_VIEWS.index(view)
+    v = views.index(view)  # the stored traces' order of views
     fig, axes = plt.subplots(
         len(THRESHOLD_KINDS),
         len(SCORERS),

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.closed_loop.record import mark_events, rest_time
+from lab.closed_loop.record import mark_events, run_events
 from lab.report.page import escape, image, table, trace_block, write_page
 from lab.stored import read_json
 from lab.train.curves import PLOT as TRAINING_PLOT
@@ -38,8 +38,9 @@ def run_page(folder: Path) -> Path:
     views = [name.removeprefix("threshold_") for name in rows[0] if name.startswith("threshold_")]
     end = len(rows) * CONTROL_PERIOD  # one video frame per control step
     _plot_traces(folder / TRACES, config["scorer"], views, rows, metrics, end)
-    body = [_heading(config, metrics)]
-    if (folder / "episode.mp4").exists():
+    video = (folder / "episode.mp4").exists()
+    body = [_heading(config, metrics, video)]
+    if video:
         body.append(
             "<div class='player'><video id='run-video' src='episode.mp4' controls "
             "preload='auto' muted></video>"
@@ -65,30 +66,20 @@ def run_page(folder: Path) -> Path:
     return write_page(folder, f"{title}, {config.get('intervene', 'watch')}", "\n".join(body))
 
 
-def _heading(config: dict, metrics: dict) -> str:
+def _heading(config: dict, metrics: dict, video: bool) -> str:
     weights = "" if metrics.get("encoder_pretrained") else " (no pretrained DINOv2 weights)"
     return (
         f"<p>Policy: {escape(config.get('policy', '-'))}; scorer {escape(config['scorer'])}, "
         f"alarm view {escape(config.get('view', '-'))}, threshold "
         f"{escape(config.get('threshold', '-'))}; encoder {escape(metrics.get('encoder', '-'))}"
-        f"{weights}. Click the plot to move the video there.</p>"
+        f"{weights}.{' Click the plot to move the video there.' if video else ''}</p>"
     )
-
-
-def _events(metrics: dict) -> list[tuple[str, float]]:
-    onset = metrics["failure_onset_step"]
-    found = [
-        ("failure onset", None if onset is None else onset * CONTROL_PERIOD),
-        ("alarm delivered", metrics["alarm_delivered_s"]),
-        ("at rest", rest_time(metrics)),
-    ]
-    return [(name, float(t)) for name, t in found if t is not None]
 
 
 def _seek_buttons(metrics: dict) -> str:
     buttons = [
         f"<button data-seek='{t:.3f}' data-video='run-video'>{escape(name)} ({t:.2f} s)</button>"
-        for name, t in _events(metrics)
+        for name, t in run_events(metrics)
     ]
     return "<p>Go to: " + " ".join(buttons) + "</p>" if buttons else ""
 
@@ -140,11 +131,10 @@ def _plot_traces(  # type: ignore[no-untyped-def]
     fig, axes = plt.subplots(
         len(views), 1, figsize=(11, 1.9 * len(views)), sharex=True, squeeze=False
     )
-    rest_s = rest_time(metrics)
     for ax, view in zip(axes[:, 0], views, strict=True):
         ax.plot(times, column(f"{scorer}_{view}"), "k-", lw=1.2, label=f"{scorer} score")
         ax.plot(times, column(f"threshold_{view}"), color="gray", ls="-.", label="threshold")
-        mark_events(ax, metrics, rest_s)
+        mark_events(ax, metrics)
         ax.set_ylabel("both views" if view == JOINT_VIEW else f"{view} view", fontsize=8)
         ax.set_xlim(0.0, end)
     axes[0, 0].legend(fontsize=7, loc="upper left", ncol=5)
