@@ -96,6 +96,30 @@ class FrozenViews:
         )
 
 
+@dataclass(frozen=True)
+class TrackingWatch:
+    """The watchdog's check on the arm, as the real dVRK's PID makes it: a joint measured more
+    than its `tolerance` `(6,)` (rad, m for the insertion) off its setpoint (a joint blocked or
+    stalled; a setpoint executed off by an offset is the monitor's to see, `monitor.tracking`);
+    `names` name the joints in its reason."""
+
+    tolerance: np.ndarray
+    names: tuple[str, ...]
+
+    def check(self, setpoint: np.ndarray, measured: np.ndarray) -> str | None:
+        """The watchdog's reason (it begins `WATCHDOG`) when a joint is `measured` `(6,)`
+        beyond its tolerance off its `setpoint` `(6,)`, else None."""
+        error = np.abs(np.asarray(setpoint, dtype=float) - np.asarray(measured, dtype=float))
+        beyond = np.flatnonzero(error > self.tolerance)
+        if not len(beyond):
+            return None
+        j = int(beyond[0])
+        return (
+            f"{WATCHDOG}tracking error: {self.names[j]} measured {error[j]:.3g} off its "
+            f"setpoint, beyond the tolerance {self.tolerance[j]:g}"
+        )
+
+
 @dataclass
 class Supervisor:
     """Decides, step by step, whether the policy, an intervention or the operator drives."""

@@ -1,5 +1,5 @@
-"""The one episode loop: who drives (`Driver`: the ACT policy or the scripted expert) chooses the
-next command, the scenario executes it, and hooks see every step.
+"""The one episode loop: who drives (`Driver`: the ACT policy, the scripted expert, a lerobot
+policy: `lab.driving`) chooses the next command, the scenario executes it, and hooks see every step.
 
 Recording, evaluation, calibration, the studies and `twin run` all roll out through `rollout`; they
 differ only in the hooks that keep what they need (frames, latents and scores) and, for `twin run`,
@@ -20,9 +20,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from registry import Registry
+from intervene.supervisor import TrackingWatch
 from scenarios import Scenario
-from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
+from twin.constants import (
+    JOINT_NAMES,
+    OBS_IMAGE_FIXED,
+    OBS_IMAGE_WRIST,
+    OBS_STATE,
+    TRACKING_TOLERANCE,
+)
 from twin.device import torch_threads
 
 if TYPE_CHECKING:
@@ -64,6 +70,18 @@ class Handover:
     action: np.ndarray
     takeover: Tick
     at: int
+
+
+TRACKING = TrackingWatch(TRACKING_TOLERANCE, JOINT_NAMES)
+"""The watchdog's tracking check at the real dVRK's tolerances."""
+
+
+def tracking_alarm(scenario: Scenario, frame: Frame) -> str | None:
+    """The watchdog's tracking check (`TRACKING`) as the frame's step begins: the arm's setpoint
+    against the joints the frame measured; its reason, or None."""
+    assert scenario.world is not None
+    setpoint = scenario.world.psm.setpoint_js().position
+    return TRACKING.check(setpoint, frame.observation[OBS_STATE][: len(setpoint)])
 
 
 class Driver:
@@ -125,24 +143,6 @@ class PolicyDriver(Driver):
         return self.policy.select_action(tokens[0], tokens[1], frame.observation[OBS_STATE])
 
 
-def _policy_driver(policy: PolicyEnsemble | None) -> Driver:
-    if policy is None:
-        raise ValueError("the policy 'act' needs a trained policy")
-    return PolicyDriver(policy)
-
-
-DRIVERS: Registry[Callable[[PolicyEnsemble | None], Driver]] = Registry("policy")
-"""Who drives (`--policy`): each name's driver from the loaded policy (None where it needs none)."""
-DRIVERS.add("act", _policy_driver)
-DRIVERS.add("expert", lambda policy: ExpertDriver())
-
-
-def make_driver(name: str, policy: PolicyEnsemble | None) -> Driver:
-    """The driver `name` (`DRIVERS`): `act` drives the loaded `policy`, `expert` the task's
-    scripted expert."""
-    return DRIVERS.get(name)(policy)
-
-
 class FrameKeeper(Hook):
     """Keeps every step's observation and action (`frames`), the action as a dataset stores it
     (float32), which is then what the arm executes, and the target the arm was sent for it
@@ -163,6 +163,23 @@ class FrameKeeper(Hook):
         if frame.executed is None:
             raise ValueError("a FrameKeeper keeps episodes whose driver commands joint targets")
         self.executed.append(np.asarray(frame.executed, dtype=np.float32))
+
+
+class TrackingKeeper(Hook):
+    """Keeps the arm's tracking at every step: the joint target commanded (`commanded`) and the
+    state measured when it was chosen (`measured`), both `(7,)` (`monitor.tracking` pairs each
+    target with the state after it), and the watchdog's first tracking alarm (`tracking_alarm`,
+    as every step begins), or None."""
+
+    def reset(self, scenario: Scenario) -> None:
+        self.commanded: list[np.ndarray] = []
+        self.measured: list[np.ndarray] = []
+        self.watchdog: str | None = None
+
+    def before(self, scenario: Scenario, frame: Frame) -> None:
+        self.commanded.append(np.array(frame.action, dtype=float))
+        self.measured.append(np.array(frame.observation[OBS_STATE], dtype=float))
+        self.watchdog = self.watchdog or tracking_alarm(scenario, frame)
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """`twin eval policy`: closed-loop rollouts of who drives (the DINOv2-ACT policy, several trainings
-averaged, or the scripted expert) on held-out nominal seeds, and paired comparisons of two
-evaluations on the same seeds."""
+averaged, the scripted expert or a lerobot policy: `lab.driving`) on held-out nominal seeds, and
+paired comparisons of two evaluations on the same seeds."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import numpy as np
 from tqdm import tqdm
 
 from lab.defaults import EVAL_SEEDS, EVAL_VIDEOS
-from lab.episode import FrameKeeper, make_driver, rollout
+from lab.driving import load_driving
+from lab.episode import FrameKeeper, rollout
 from lab.pool import map_items
-from policy.dino_act import load_policies
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder
@@ -24,9 +24,10 @@ from twin.video import side_by_side, write_mp4
 
 @dataclass(frozen=True)
 class EvalSpec:
-    """What an evaluation process needs (plain, picklable data): who drives (`act` or
-    `expert`), the policy folders (several act as one `PolicyEnsemble`), the encoder spec and how
-    chunks become actions (see `LoadedPolicy.set_execution`)."""
+    """What an evaluation process needs (plain, picklable data): who drives
+    (`lab.driving.DRIVERS`), the policy folders (none: the task's default; several DINOv2-ACT
+    folders act as one `PolicyEnsemble`), the encoder spec and how the DINOv2-ACT policy's chunks
+    become actions (see `LoadedPolicy.set_execution`)."""
 
     task: str
     policy_dirs: tuple[Path, ...]
@@ -40,21 +41,19 @@ class Evaluator:
 
     def __init__(self, spec: EvalSpec, encoder: Encoder | None = None) -> None:
         self.encoder = encoder or Encoder.from_spec(spec.encoder)
-        self.loaded = None
-        if spec.policy == "act":
-            self.loaded = load_policies(
-                list(spec.policy_dirs), self.encoder.identity, self.encoder.device
-            )
-            if spec.execution is not None:
-                self.loaded.set_execution(*spec.execution)
-        self.driver = make_driver(spec.policy, self.loaded)
+        self.driving = load_driving(spec.policy, spec.task, self.encoder, spec.policy_dirs)
+        self.loaded = self.driving.policy if spec.policy == "act" else None
+        if spec.execution is not None:
+            if self.loaded is None:
+                raise ValueError("--ensemble and --action-steps set the DINOv2-ACT policy's chunks")
+            self.loaded.set_execution(*spec.execution)
         self.scenario = Scenario(f"{spec.task}/nominal")
 
     def episode(self, seed: int, video: bool) -> tuple[dict[str, bool], list[np.ndarray] | None]:
         """The outcome flags of seed `seed` and, with `video`, its side-by-side frames."""
         keeper = FrameKeeper()
-        encoder = self.encoder if self.loaded is not None else None
-        outcome = rollout(self.scenario, seed, self.driver, encoder=encoder, hooks=[keeper])
+        encoder = self.encoder if self.driving.encoded else None
+        outcome = rollout(self.scenario, seed, self.driving.driver, encoder=encoder, hooks=[keeper])
         frames = None
         if video:
             frames = [
@@ -103,7 +102,8 @@ def eval_policy_run(
     metrics = {
         "task": spec.task,
         "policy": spec.policy,
-        "policy_dirs": [str(folder) for folder in spec.policy_dirs],
+        "policy_dirs": [str(folder) for folder in here.driving.folders],
+        "driver": here.driving.key,
         "encoder": encoder.identity,
         "encoder_pretrained": encoder.pretrained,
         "episodes": episodes,

@@ -70,7 +70,8 @@ class TwinEnv(gym.Env):
             raise ValueError(f"unknown observation kind {observation!r}; valid: {valid}")
         name = task if failure in (None, "nominal") else f"{task}/{failure}"
         self.scenario = Scenario(name)
-        self.task = self.task_description = str(self.scenario.name)  # lerobot's policies read it
+        self.task = str(self.scenario.name)  # lerobot-eval's task name
+        self.task_description = self.scenario.task_cls.instruction  # a recording's `task`
         self._max_episode_steps = self.scenario.task_cls.max_steps  # lerobot-eval reads it
         self.steps = EpisodeSteps(self.scenario)
         self.observation_kind, self.render_mode = observation, render_mode

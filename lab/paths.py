@@ -4,7 +4,7 @@
     data/demos/<task>_nominal_dart<mm>mm/        a policy's demonstrations with action noise
     <dataset>/features/<encoder identity>/       the dataset's feature cache
     artifacts/policy/<task>/<encoder identity>/  the DINOv2-ACT policy
-    artifacts/monitor/<task>/<encoder identity>/ the FoMo-FD monitor, thresholds_<policy>.json
+    artifacts/monitor/<task>/<encoder identity>/ the FoMo-FD monitor, thresholds_<driver>.json
     runs/<date>/<time>_<scenario>_<intervention>/  one `twin run`
     runs/eval/<task>/<date>/<time>/              one `twin eval policy`
     runs/study/<task>/<encoder identity>/<rollout key>/           an offline study's rollouts
@@ -65,9 +65,10 @@ def monitor_dir(task: str, identity: str) -> Path:
     return ARTIFACTS / "monitor" / task / slug(identity)
 
 
-def thresholds_path(monitor: Path, policy: str) -> Path:
-    """Thresholds are calibrated per driver (`act` or `expert`): their rollouts differ."""
-    return monitor / f"thresholds_{policy}.json"
+def thresholds_path(monitor: Path, label: str) -> Path:
+    """Thresholds are calibrated per driver (`lab.driving.Driving.label`: `act`, `expert`, or a
+    lerobot policy's key): their rollouts differ."""
+    return monitor / f"thresholds_{label}.json"
 
 
 def run_dir(scenario: str, intervention: str, root: Path = RUNS) -> Path:
@@ -93,22 +94,24 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
 
-def policy_digest(policy: Path) -> str:
-    """The digest of a policy folder's weights (of its members' digests for an ensemble)."""
+def policy_digest(*policies: Path) -> str:
+    """The digest of DINOv2-ACT policy folders' weights (of their members' digests for several
+    trainings acting as one)."""
     from policy.dino_act import ensemble_members
 
-    digests = [file_digest(m / "model.safetensors") for m in ensemble_members(policy)]
+    members = [m for policy in policies for m in ensemble_members(policy)]
+    digests = [file_digest(m / "model.safetensors") for m in members]
     if len(digests) == 1:
         return digests[0]
     return hashlib.sha256(" ".join(digests).encode()).hexdigest()[:12]
 
 
-def rollout_key(policy: Path | None, monitor: Path) -> str:
-    """The folder name for rollouts of one driver under one monitor: `expert` (no policy folder)
-    or `act@<policy weights digest>`, then `monitor@<weights digest>`."""
+def rollout_key(driver: str, monitor: Path) -> str:
+    """The folder name for rollouts of one driver under one monitor: the driver's key
+    (`lab.driving.Driving.key`: `expert`, `act@<weights digest>`, `lerobot-<type>@<digest>`),
+    then `monitor@<weights digest>`."""
     from monitor.artifacts import WEIGHTS
 
-    driver = "expert" if policy is None else f"act@{policy_digest(policy)}"
     return f"{driver}_monitor@{file_digest(monitor / WEIGHTS)}"
 
 

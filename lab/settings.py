@@ -59,9 +59,9 @@ def _operators() -> list[str]:
 
 
 def _drivers() -> list[str]:
-    from lab.episode import DRIVERS
+    from lab.driving import DRIVERS
 
-    return list(DRIVERS)
+    return DRIVERS.names()
 
 
 ENCODER_CHOICES = RegistryChoices(_encoders)
@@ -69,7 +69,7 @@ INTERVENTION_CHOICES = RegistryChoices(_interventions)
 SCORER_CHOICES = RegistryChoices(_scorers)
 OPERATOR_CHOICES = RegistryChoices(_operators)
 POLICY_CHOICES = RegistryChoices(_drivers)
-"""Who drives (`lab.episode.DRIVERS`)."""
+"""Who drives (`lab.driving.DRIVERS`)."""
 VIEW_CHOICES = ("wrist", "fixed", JOINT_VIEW)
 """The alarm views: one camera (the paper's wrist view by default), or both together
 (`monitor.normalise`)."""

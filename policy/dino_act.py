@@ -292,7 +292,7 @@ def save_policy(
 
 
 @contextmanager
-def _temporary_files_removed() -> Iterator[None]:
+def temporary_files_removed() -> Iterator[None]:
     """lerobot's `PreTrainedConfig.from_pretrained` writes the config to a temporary file it never
     deletes (one per load); inside this block such files go to a folder removed afterwards."""
     with tempfile.TemporaryDirectory(prefix="dvrk-twin-") as scratch:
@@ -364,7 +364,7 @@ def load_policy(
         raise CheckpointError(f"{meta_path} is corrupt ({one_line(error)}); {RETRAIN}") from None
     check_identity(meta.get("encoder", "?"), encoder_identity, f"policy checkpoint {directory}")
     try:
-        with _temporary_files_removed():
+        with temporary_files_removed():
             config = DinoACTConfig.from_pretrained(str(directory))
             config.device = str(device)
             policy = DinoACTPolicy.from_pretrained(str(directory), config=config)

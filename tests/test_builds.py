@@ -34,7 +34,7 @@ def test_policy_and_monitor_train_side_by_side(
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr("lab.defaults.POLICY_ACTION_NOISE", {"needle_pickup": 0.002})
     shutil.copytree(one_demo, monitor_demos("needle_pickup"))
-    built = build_models("needle_pickup", tiny_encoder, "act", 1, TINY_BUILD)
+    built = build_models("needle_pickup", tiny_encoder, True, 1, TINY_BUILD)
     dart = policy_demos("needle_pickup")
     assert dart != monitor_demos("needle_pickup") and "2mm" in dart.name
     assert recorded_action_noise(recording_meta(dart)) == 0.002
@@ -49,7 +49,7 @@ def test_policy_and_monitor_train_side_by_side(
     assert policy["encoder"] == monitor["encoder"] == tiny_encoder.identity
     assert monitor["train"]["vae_steps"] == 3
     assert "world model" in (built.monitor_dir / "progress.log").read_text()
-    assert not built.thresholds.exists()
+    assert not list(built.monitor_dir.glob("thresholds_*.json"))  # calibrated by build_missing
 
 
 def test_a_training_takes_the_cores_its_partner_freed() -> None:

@@ -146,7 +146,7 @@ sys.path.insert(0, {tests!r})
 from test_builds import TINY_BUILD
 from lab.train.build import build_models
 from twin.encoder import Encoder
-build_models("needle_pickup", Encoder.quiet("dinov2_tiny"), "act", 2, TINY_BUILD)
+build_models("needle_pickup", Encoder.quiet("dinov2_tiny"), True, 2, TINY_BUILD)
 """
 
 

@@ -168,21 +168,24 @@ def test_thresholds_of_other_weights_are_stale(tmp_path: Path, tiny_monitored: P
     (monitor,) = (tmp_path / "artifacts" / "monitor" / "needle_pickup").iterdir()
     path = thresholds_path(monitor, "expert")
     calibrated = json.loads(path.read_text())["rollouts"]
-    assert stale_thresholds(path, None, monitor) is None  # calibrated on these very weights
+    assert stale_thresholds(path, "expert", monitor) is None  # calibrated on these very weights
     weights = monitor / WEIGHTS
     weights.write_bytes(weights.read_bytes() + b"\0")  # as if the monitor had been retrained
-    reason = stale_thresholds(path, None, monitor)
+    reason = stale_thresholds(path, "expert", monitor)
     assert reason is not None and reason.count("expert_monitor@") == 2
-    assert stale_thresholds(thresholds_path(monitor, "act"), None, monitor) == "none calibrated yet"
+    assert (
+        stale_thresholds(thresholds_path(monitor, "act"), "expert", monitor)
+        == "none calibrated yet"
+    )
     unrecorded = json.loads(path.read_text())
     del unrecorded["rollouts"]  # a file written before thresholds recorded their rollouts
     path.write_text(json.dumps(unrecorded))
-    assert "does not say which rollouts" in str(stale_thresholds(path, None, monitor))
+    assert "does not say which rollouts" in str(stale_thresholds(path, "expert", monitor))
     weights.write_bytes(weights.read_bytes()[:-1])
     older = json.loads(path.read_text()) | {"rollouts": calibrated}
     del older["normalisations"]  # a file written before the progress thresholds
     path.write_text(json.dumps(older))
-    assert "no episode and progress thresholds" in str(stale_thresholds(path, None, monitor))
+    assert "no episode and progress thresholds" in str(stale_thresholds(path, "expert", monitor))
 
 
 def test_the_progress_model_is_kept_with_its_monitor(expert_setup) -> None:  # type: ignore[no-untyped-def]

@@ -52,6 +52,12 @@ JERK_LIMITS = 4.0 * ACCELERATION_LIMITS
 JAW_VELOCITY_LIMIT, JAW_ACCELERATION_LIMIT = 1080 * DEG, 720 * DEG
 JAW_JERK_LIMIT = 4.0 * JAW_ACCELERATION_LIMIT
 
+TRACKING_TOLERANCE = np.array([0.5, 0.5, 0.05, 0.6, 0.6, 0.6])
+"""How far a joint may be measured off its setpoint before the dVRK's PID turns the arm off
+(`p_measured_setpoint_tolerance` of sawIntuitiveResearchKit's
+`share/pid/sawControllersPID-PSM.json`: yaw and pitch 0.5 rad, insertion 0.05 m, the wrist's
+actuators 0.6 rad, here its joints)."""
+
 EFFORT_LIMITS = np.array([4.97, 4.97, 14.81, 0.33, 0.25, 0.20])
 """The dVRK's ftmax per joint (N*m, insertion N)."""
 JAW_EFFORT_LIMIT = 0.16

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from lab.defaults import ALPHA, CALIBRATION_EPISODES
-from lab.episode import DRIVERS
+from lab.driving import DRIVERS
 from lab.rollouts.setup import StudySetup
 from lab.rollouts.study import StudyRollouts
 from monitor.scoring import SCORERS

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from lab.cli.options import encoder_settings
+from lab.cli.options import encoder_settings, policy_settings
 from lab.settings import SupervisionSettings, settings_of
 
 
@@ -114,13 +114,11 @@ def train_policy(args: argparse.Namespace) -> int:
 
 def eval_policy(args: argparse.Namespace) -> int:
     from lab.evaluate import EvalSpec, eval_policy_run
-    from lab.paths import eval_dir, policy_dir
+    from lab.paths import eval_dir
     from lab.pool import default_workers
 
     encoder = _encoder(args)
-    folders: tuple[Path, ...] = ()
-    if args.policy == "act":
-        folders = tuple(args.policy_dir or [policy_dir(args.task, encoder.identity)])
+    folders = tuple(args.policy_dir or ())
     out = args.out or eval_dir(args.task)
     execution = None
     if args.ensemble is not None:
@@ -234,7 +232,7 @@ def _run_config(args: argparse.Namespace, **given: object):  # type: ignore[no-u
     from lab.closed_loop.config import RunConfig
 
     return RunConfig(
-        policy=args.policy,
+        **policy_settings(args),
         **encoder_settings(args),
         **given,  # type: ignore[arg-type]
     )

@@ -17,6 +17,7 @@ from lab.cli.options import (
     add_policy_option,
     add_settings,
     encoder_settings,
+    policy_settings,
 )
 from lab.cli.values import (
     non_negative_float,
@@ -163,7 +164,7 @@ def _serve_config(args: argparse.Namespace, scenario: str) -> ServeConfig:
     return ServeConfig(
         scenario=scenario,
         seed=args.seed,
-        policy=args.policy,
+        **policy_settings(args),
         namespace=args.arm,
         clock=args.clock,
         **encoder_settings(args),
@@ -199,7 +200,7 @@ def watch_arm(args: argparse.Namespace) -> int:
 
     config = WatchConfig(
         task=args.task,
-        policy=args.policy,
+        **policy_settings(args),
         **settings_of(args, SupervisionSettings),
         namespace=args.arm,
         fixed_topic=args.fixed_topic,

@@ -160,13 +160,32 @@ def encoder_settings(args: argparse.Namespace) -> dict[str, Any]:
     return {"encoder": args.encoder, "encoder_weights": weights, "device": args.device}
 
 
-def add_policy_option(parser: argparse.ArgumentParser, what: str) -> None:
+def add_policy_option(parser: argparse.ArgumentParser, what: str, several: bool = False) -> None:
+    """`--policy` and its `--policy-dir` (with `several`: one or more folders acting as one)."""
     parser.add_argument(
         "--policy",
         choices=POLICY_CHOICES,
         default="act",
-        help=f"who drives {what}: the DINOv2-ACT policy or the task's scripted expert",
+        help=f"who drives {what}: act (the twin's DINOv2-ACT policy), expert (the task's scripted "
+        "expert) or lerobot (a lerobot policy folder, --policy-dir)",
     )
+    parser.add_argument(
+        "--policy-dir",
+        type=existing_path,
+        nargs="+" if several else None,
+        metavar="DIR",
+        help="the policy folder: a DINOv2-ACT one with --policy act (unset: "
+        "artifacts/policy/<task>/<encoder>, built on first use"
+        + ("; several act as one, their actions averaged" if several else "")
+        + "), a lerobot one with --policy lerobot (lerobot-train's "
+        "checkpoints/last/pretrained_model)",
+    )
+
+
+def policy_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """Who drives and from which folder, as a run's, a watch's or a served twin's config holds
+    them (`add_policy_option`'s single folder)."""
+    return {"policy": args.policy, "policy_dir": str(args.policy_dir) if args.policy_dir else None}
 
 
 def add_workers_option(parser: argparse.ArgumentParser, what: str) -> None:
@@ -216,12 +235,6 @@ def add_study_options(parser: argparse.ArgumentParser) -> None:
     """The options of `twin calibrate` and `twin study offline`."""
     parser.add_argument("--task", type=task_name, required=True, help="the task to roll out")
     add_policy_option(parser, "the rollouts")
-    parser.add_argument(
-        "--policy-dir",
-        type=existing_path,
-        metavar="DIR",
-        help="policy folder with --policy act (unset: artifacts/policy/<task>/<encoder>)",
-    )
     parser.add_argument(
         "--monitor",
         type=existing_path,

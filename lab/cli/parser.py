@@ -193,7 +193,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
         commands.eval_policy,
     )
     policy.add_argument("--task", type=task_name, required=True, help="the task to evaluate on")
-    add_policy_option(policy, "the rollouts")
+    add_policy_option(policy, "the rollouts", several=True)
     policy.add_argument(
         "--episodes", type=positive_int, default=EVAL_EPISODES, help="episodes to roll out"
     )
@@ -202,14 +202,6 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
         type=non_negative_int,
         default=0,
         help="the first episode's seed is 100000 + SEED, far from the demonstrations'",
-    )
-    policy.add_argument(
-        "--policy-dir",
-        type=existing_path,
-        nargs="+",
-        metavar="DIR",
-        help="policy folder (unset: artifacts/policy/<task>/<encoder>); several act as one, "
-        "their actions averaged",
     )
     policy.add_argument(
         "--out",

@@ -9,7 +9,8 @@ from pathlib import Path
 import torch
 
 from lab.defaults import CALIBRATION_EPISODES, DEMONSTRATIONS
-from lab.episode import DRIVERS, Driver, make_driver
+from lab.driving import DRIVERS, Driving
+from lab.episode import Driver
 from lab.settings import EncoderSettings, SupervisionSettings
 from monitor.online import OnlineMonitor
 from monitor.scoring import SolverConfig
@@ -24,7 +25,10 @@ class RunConfig(SupervisionSettings, EncoderSettings):
     scenario: str
     seed: int = 0
     policy: str = "act"
-    """Who drives: `act` (the DINOv2-ACT policy) or `expert` (the scripted expert)."""
+    """Who drives (`lab.driving.DRIVERS`): `act` (the DINOv2-ACT policy), `expert` (the scripted
+    expert) or `lerobot` (the lerobot policy folder `policy_dir`)."""
+    policy_dir: str | None = None
+    """The policy folder (None: the task's DINOv2-ACT folder for `act`, built on first use)."""
     operator: str = "scripted_expert"
     """Who takes over after a hand-off (`intervene.handoff.OPERATORS`)."""
 
@@ -37,16 +41,16 @@ class RunConfig(SupervisionSettings, EncoderSettings):
 
 @dataclass
 class RunParts:
-    """The loaded encoder, driver, monitor (the run's scorer, normalised for the run's threshold
-    kind) and thresholds `{scorer: {view: threshold}}` of that kind, and where they came from."""
+    """The loaded encoder, who drives (`driving`) and its driver (the driving's, or one that
+    wraps it), monitor (the run's scorer, normalised for the run's threshold kind) and thresholds
+    `{scorer: {view: threshold}}` of that kind, and where they came from."""
 
     encoder: Encoder
     driver: Driver
     monitor: OnlineMonitor
     thresholds: dict[str, dict[str, float]]
     artifacts: dict[str, str]
-    policy_dir: Path | None
-    """The policy folder (None with the expert)."""
+    driving: Driving
 
 
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
@@ -59,19 +63,19 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     from lab.train.build import build_missing
     from monitor.artifacts import load_models
     from monitor.normalise import Normalisation
-    from policy.dino_act import load_policies
     from scenarios import resolve
 
     task = resolve(config.scenario).task
     encoder = Encoder(config.encoder, weights=config.encoder_weights, device=config.device)
-    built = build_missing(task, encoder, config.policy, demonstrations, CALIBRATION_EPISODES)
-    acting = config.policy == "act"
-    policy = load_policies([built.policy_dir], encoder.identity, encoder.device) if acting else None
-    models = load_models(built.monitor_dir, encoder.identity, encoder.device)
-    check_current(policy, built.policy_dir if policy else None, built.monitor_dir)
-    calibration = read_json(built.thresholds, RECALIBRATE, ("thresholds", "normalisations"))
+    folder = Path(config.policy_dir) if config.policy_dir else None
+    driving, monitor_dir, path = build_missing(
+        task, encoder, config.policy, demonstrations, CALIBRATION_EPISODES, folder
+    )
+    models = load_models(monitor_dir, encoder.identity, encoder.device)
+    check_current(driving, monitor_dir)
+    calibration = read_json(path, RECALIBRATE, ("thresholds", "normalisations"))
     norm = Normalisation.from_json(calibration["normalisations"][config.threshold][config.scorer])
-    progress, _ = load_progress(built.monitor_dir)
+    progress, _ = load_progress(monitor_dir)
     thresholds = calibration["thresholds"][config.threshold]
     monitor = OnlineMonitor(
         models,
@@ -82,15 +86,9 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
         progress=progress,
     )
     artifacts = {
-        "policy": str(built.policy_dir) if policy else "scripted expert",
-        "monitor": str(built.monitor_dir),
-        "thresholds": str(built.thresholds),
+        "policy": driving.describe(),
+        "driver": driving.key,
+        "monitor": str(monitor_dir),
+        "thresholds": str(path),
     }
-    return RunParts(
-        encoder,
-        make_driver(config.policy, policy),
-        monitor,
-        thresholds,
-        artifacts,
-        built.policy_dir if policy else None,
-    )
+    return RunParts(encoder, driving.driver, monitor, thresholds, artifacts, driving)

@@ -6,7 +6,8 @@ The supervision core (`intervene.supervision`) runs on simulated time, counted i
 steps: the monitor's verdict on step t is delivered after its compute latency
 (`RunConfig.latency`) at the physics step it lands on, the policy drives until then, and the
 intervention takes over from that step, from the interpolator's position and velocity. A verdict
-later than `RunConfig.latency_budget` is the watchdog's alarm at the budget's end. The
+later than `RunConfig.latency_budget` is the watchdog's alarm at the budget's end, as are frozen
+cameras and a joint measured beyond the dVRK's tracking tolerance off its setpoint. The
 intervention's final state (paused, retracted, handed off) is entered once its motion is over and
 the arm is at rest. Every physics step is logged (`intervene.motion`).
 """
@@ -32,7 +33,7 @@ from intervene.supervisor import WATCHDOG, FrozenViews, Mode
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
 from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate, metrics_of, write_run
 from lab.defaults import HANDOFF_EXTRA_STEPS
-from lab.episode import Driver, Frame, Handover, Tick, rollout
+from lab.episode import Driver, Frame, Handover, Tick, rollout, tracking_alarm
 from monitor.calibration import JOINT_VIEW
 from monitor.online import MonitorStep
 from scenarios import Scenario
@@ -132,6 +133,7 @@ class SupervisedDriver(Driver):
             self.action = proposed if proposed is not None else self.action
             self.score = self._monitor_step(frame)
             self._check_views(frame)
+            self._check_tracking(scenario, frame)
             at = self._deliver(frame.step, start)
             if supervisor.policy_in_control:
                 return self.action
@@ -179,6 +181,12 @@ class SupervisedDriver(Driver):
         observation = frame.observation
         views = [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
         reason = self.frozen.update(views, observation[OBS_STATE][:6])
+        if reason is not None:
+            self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, reason)
+
+    def _check_tracking(self, scenario: Scenario, frame: Frame) -> None:
+        """The watchdog's tracking check (`lab.episode.tracking_alarm`): its alarm acts at once."""
+        reason = tracking_alarm(scenario, frame)
         if reason is not None:
             self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, reason)
 

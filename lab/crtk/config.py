@@ -25,12 +25,14 @@ def check_clock(clock: str) -> None:
 
 @dataclass(frozen=True)
 class ServeConfig(EncoderSettings):
-    """What `twin serve` serves: the scenario, its seed, who drives (`act` or `expert`), the
-    arm's namespace and the clock (and the encoder the policy drives on)."""
+    """What `twin serve` serves: the scenario, its seed, who drives (`lab.driving.DRIVERS`,
+    from the policy folder `policy_dir`), the arm's namespace and the clock (and the encoder the
+    policy drives on)."""
 
     scenario: str
     seed: int = 0
     policy: str = "act"
+    policy_dir: str | None = None
     namespace: str = "PSM1"
     clock: str = "real"
 
@@ -48,6 +50,7 @@ class WatchConfig(SupervisionSettings, EncoderSettings):
 
     task: str
     policy: str = "act"
+    policy_dir: str | None = None
     namespace: str = "PSM1"
     fixed_topic: str = CAMERA_TOPICS["fixed"]
     wrist_topic: str = CAMERA_TOPICS["wrist"]
@@ -72,5 +75,6 @@ class WatchConfig(SupervisionSettings, EncoderSettings):
         return RunConfig(
             scenario=self.task,
             policy=self.policy,
+            policy_dir=self.policy_dir,
             **settings_of(self, SupervisionSettings, EncoderSettings),
         )

@@ -315,6 +315,7 @@ def serve_episode(
         run = RunConfig(
             scenario=config.scenario,
             policy=config.policy,
+            policy_dir=config.policy_dir,
             **settings_of(config, EncoderSettings),
         )
         parts = build_parts(run)

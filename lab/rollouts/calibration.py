@@ -2,8 +2,9 @@
 `progress`), with how scores are normalised for each (fitted on reference successes, disjoint from
 the calibration's: `lab.rollouts.progress`), kept beside the monitor.
 
-`thresholds_<policy>.json` records the key of the rollouts it was calibrated on, so thresholds of
-weights that were retrained since are recognised as stale (`stale_thresholds`).
+`thresholds_<driver>.json` (`lab.driving.Driving.label`) records the key of the rollouts it was
+calibrated on, so thresholds of weights that were retrained since are recognised as stale
+(`stale_thresholds`).
 """
 
 from __future__ import annotations
@@ -51,17 +52,17 @@ def normalisations_json(norms: dict[str, dict[str, Normalisation]]) -> dict:  # 
     return {k: {s: n.to_json() for s, n in by.items()} for k, by in norms.items()}
 
 
-def stale_thresholds(path: Path, policy_dir: Path | None, monitor_dir: Path) -> str | None:
-    """Why the thresholds at `path` do not hold for the policy (None: the expert) and monitor
-    weights now in their folders, or None when they do: a policy or monitor retrained after
-    the calibration makes its thresholds meaningless."""
+def stale_thresholds(path: Path, driver: str, monitor_dir: Path) -> str | None:
+    """Why the thresholds at `path` do not hold for the driver of key `driver`
+    (`lab.driving.Driving.key`) and the monitor weights now in its folder, or None when they do: a
+    policy or monitor retrained after the calibration makes its thresholds meaningless."""
     if not path.exists():
         return "none calibrated yet"
     stored = read_json(path, RECALIBRATE)
     calibrated = stored.get("rollouts")
     if calibrated is None:
         return f"{path} does not say which rollouts it was calibrated on"
-    current = rollout_key(policy_dir, monitor_dir)
+    current = rollout_key(driver, monitor_dir)
     if calibrated != current:
         return f"{path} was calibrated on rollouts {calibrated}, the weights now give {current}"
     if not (monitor_dir / PROGRESS_FILE).exists():
@@ -78,13 +79,13 @@ def calibrate_run(
     `reference` other successes (`StudySetup.normalisations`), stored beside the monitor."""
     setup.reference = reference
     calibration, _ = setup.successes(CALIBRATION_SEEDS, episodes)
-    out = thresholds_path(setup.monitor_dir, setup.policy)
+    out = thresholds_path(setup.monitor_dir, setup.driving.label)
     record = {
         "alpha": alpha,
         "episodes": episodes,
         "reference": {"episodes": reference, "first_seed": REFERENCE_SEEDS},
         "encoder": setup.encoder.identity,
-        "rollouts": rollout_key(setup.policy_dir, setup.monitor_dir),
+        "rollouts": rollout_key(setup.driving.key, setup.monitor_dir),
         "thresholds": {k: thresholds_from(calibration, alpha, k) for k in THRESHOLD_KINDS},
         "normalisations": normalisations_json(setup.normalisations()),
     }

@@ -13,10 +13,10 @@ from tqdm import tqdm
 
 from lab.data.recording import check_recorded_twin
 from lab.defaults import REFERENCE_EPISODES, REFERENCE_SEEDS, SUCCESS_ATTEMPTS
-from lab.episode import Driver, make_driver
+from lab.driving import Driving, build_command, load_driving
+from lab.episode import Driver
 from lab.paths import monitor_dir as default_monitor_dir
 from lab.paths import on_device, require_built, rollout_key, study_dir
-from lab.paths import policy_dir as default_policy_dir
 from lab.pool import default_workers, in_order, rollout_pool
 from lab.rollouts.progress import fit_normalisations, progress_model
 from lab.rollouts.store import Rollout, study_rollout
@@ -25,9 +25,8 @@ from monitor.artifacts import load_models
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel
 from monitor.scoring import MonitorModels
-from policy.dino_act import PolicyEnsemble, load_policies
 from scenarios import Scenario
-from twin.encoder import Encoder, default_encoder
+from twin.encoder import Encoder
 
 RETRAIN_MONITOR = (
     "delete it to train it again (`twin train monitor`; `twin run` builds what is missing)"
@@ -41,14 +40,11 @@ class StudySetup:
 
     task: str
     encoder: Encoder
-    policy: str
-    """Who drives: `act` or `expert`."""
-    driver: Driver
+    driving: Driving
+    """Who drives (`lab.driving`)."""
     models: MonitorModels
     """The monitor's models, which score a rollout once it is over (`study_rollout`)."""
     monitor_dir: Path
-    policy_dir: Path | None
-    """The policy folder (None with the expert)."""
     root: Path
     workers: int = field(default_factory=default_workers)
     reference: int = REFERENCE_EPISODES
@@ -73,6 +69,10 @@ class StudySetup:
             self._normalisations = fit_normalisations(reference)
         return self._normalisations
 
+    @property
+    def driver(self) -> Driver:
+        return self.driving.driver
+
     @staticmethod
     def build(
         task: str,
@@ -81,25 +81,26 @@ class StudySetup:
         policy_dir: Path | None = None,
         monitor_dir: Path | None = None,
     ) -> StudySetup:
-        """The setup with `policy` (`act` or `expert`) driving; folders default to the task's."""
-        loaded = None
-        flags = f"--task {task}"
-        flags += (
-            "" if encoder.name == default_encoder(encoder.device) else f" --encoder {encoder.name}"
+        """The setup with `policy` (`lab.driving.DRIVERS`) driving from `policy_dir` (None: the
+        task's DINOv2-ACT folder for `act`); the monitor folder defaults to the task's."""
+        return StudySetup.driven(
+            task, encoder, load_driving(policy, task, encoder, policy_dir), monitor_dir
         )
-        if policy == "act":
-            policy_dir = policy_dir or default_policy_dir(task, encoder.identity)
-            require_built(policy_dir, "DINOv2-ACT policy", f"twin train policy {flags}")
-            loaded = load_policies([policy_dir], encoder.identity, encoder.device)
-        driver = make_driver(policy, loaded)
-        policy_dir = policy_dir if loaded else None
+
+    @staticmethod
+    def driven(
+        task: str, encoder: Encoder, driving: Driving, monitor_dir: Path | None = None
+    ) -> StudySetup:
+        """The setup with the loaded `driving`; the monitor folder defaults to the task's."""
         monitor_dir = monitor_dir or default_monitor_dir(task, encoder.identity)
-        require_built(monitor_dir, "FoMo-FD monitor", f"twin train monitor {flags}")
+        require_built(
+            monitor_dir, "FoMo-FD monitor", f"twin train monitor {build_command(task, encoder)}"
+        )
         models = load_models(monitor_dir, encoder.identity, encoder.device)
-        check_current(loaded, policy_dir, monitor_dir)
-        key = on_device(rollout_key(policy_dir, monitor_dir), encoder.device)
+        check_current(driving, monitor_dir)
+        key = on_device(rollout_key(driving.key, monitor_dir), encoder.device)
         root = study_dir(task, encoder.identity, key)
-        return StudySetup(task, encoder, policy, driver, models, monitor_dir, policy_dir, root)
+        return StudySetup(task, encoder, driving, models, monitor_dir, root)
 
     def collect(
         self,
@@ -179,7 +180,7 @@ class StudySetup:
 
     def spec(self) -> StudySpec:
         return StudySpec(
-            self.task, self.encoder.spec, self.policy, self.policy_dir, self.monitor_dir
+            self.task, self.encoder.spec, self.driving.name, self.driving.folders, self.monitor_dir
         )
 
     def _workers(self) -> Executor:
@@ -210,14 +211,11 @@ class StudySetup:
             scenario.close()
 
 
-def check_current(
-    policy: PolicyEnsemble | None, policy_dir: Path | None, monitor_dir: Path
-) -> None:
-    """Refuse a policy (its every training) or a monitor trained on demonstrations the twin
-    recorded with another arm command or scene revision (`lab.data.recording`)."""
-    if policy is not None:
-        for member in policy.members:
-            check_recorded_twin(member.meta, str(policy_dir))
+def check_current(driving: Driving, monitor_dir: Path) -> None:
+    """Refuse a DINOv2-ACT policy (its every training) or a monitor trained on demonstrations the
+    twin recorded with another arm command or scene revision (`lab.data.recording`)."""
+    for meta in driving.meta:
+        check_recorded_twin(meta, driving.describe())
     check_recorded_twin(read_json(monitor_dir / "monitor.json", RETRAIN_MONITOR), str(monitor_dir))
 
 
@@ -228,12 +226,13 @@ class StudySpec:
     task: str
     encoder: tuple[str, Path | None, str]
     policy: str
-    policy_dir: Path | None
+    policy_dirs: tuple[Path, ...]
     monitor_dir: Path
 
     def build(self) -> StudySetup:
         encoder = Encoder.from_spec(self.encoder)
-        return StudySetup.build(self.task, encoder, self.policy, self.policy_dir, self.monitor_dir)
+        driving = load_driving(self.policy, self.task, encoder, self.policy_dirs)
+        return StudySetup.driven(self.task, encoder, driving, self.monitor_dir)
 
 
 @dataclass

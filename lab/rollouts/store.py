@@ -21,6 +21,7 @@ from lab.stored import reading
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, make_scorer
+from monitor.tracking import tracking_errors
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import Encoder
@@ -36,9 +37,10 @@ class Rollout:
     """One rollout as the study keeps it: `latents[view]` `(T, 16, 16, 8)`, `actions` `(T, 7)` as
     the arm was sent them, `scores[scorer][view]` `(T,)` raw per camera view (NaN before the
     first full window); `failure_onset` -1 for none; `frozen_views` the step and reason of the
-    watchdog's first frozen-camera alarm (`FrozenViews`), or None. `normalise` adds (never
-    saved) each step's `progress` and the scores thresholds are calibrated on, per threshold
-    kind: `normalised[kind][scorer][view]`, the view `"both"` included."""
+    watchdog's first frozen-camera alarm (`FrozenViews`), or None; `states` `(T, 7)` the measured
+    joints and jaw at each step (None in a rollout stored before they were kept). `normalise`
+    adds (never saved) each step's `progress` and the scores thresholds are calibrated on, per
+    threshold kind: `normalised[kind][scorer][view]`, the view `"both"` included."""
 
     scenario: str
     seed: int
@@ -51,6 +53,7 @@ class Rollout:
     normalised: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
     frozen_views: tuple[int, str] | None = None
     format: int = FORMAT
+    states: np.ndarray | None = None
 
     @property
     def branchable(self) -> bool:
@@ -66,6 +69,8 @@ class Rollout:
         arrays.update(
             {f"scores/{s}/{v}": x for s, by_view in self.scores.items() for v, x in by_view.items()}
         )
+        if self.states is not None:
+            arrays["states"] = self.states.astype(np.float32)
         meta = np.array(
             json.dumps(
                 {
@@ -108,7 +113,17 @@ class Rollout:
                 scores,
                 frozen_views=None if frozen is None else (int(frozen[0]), str(frozen[1])),
                 format=int(meta.get("format", 1)),
+                states=f["states"] if "states" in f.files else None,
             )
+
+    def tracking_errors(self) -> np.ndarray:
+        """`(T, 6)` the arm's tracking error at each step (`monitor.tracking.tracking_errors`)."""
+        if self.states is None:
+            raise ValueError(
+                f"rollout {self.scenario} {self.seed} keeps no measured states (stored before "
+                "they were kept): delete it to roll it out again"
+            )
+        return tracking_errors(self.actions, self.states)
 
     def track(self, progress: ProgressModel) -> None:
         """`progress` `(T,)`: each step's progress by the monitor's model, from the rollout's
@@ -153,19 +168,21 @@ class Rollout:
 
 class LatentKeeper(Hook):
     """Keeps each step's frozen latents of both views (the monitor's VAEs on the step's tokens),
-    the action the arm is sent and the watchdog's camera check (`FrozenViews`, as `twin run`
-    makes it): all that scoring the rollout afterwards, or branching from it, needs."""
+    the action the arm is sent, the measured state and the watchdog's camera check
+    (`FrozenViews`, as `twin run` makes it): all that scoring the rollout afterwards, or branching
+    from it, needs."""
 
     def __init__(self, models: MonitorModels) -> None:
         self.models = models
         self.latents: dict[str, list[np.ndarray]] = {}
         self.actions: list[np.ndarray] = []
+        self.states: list[np.ndarray] = []
         self.frozen = FrozenViews()
         self.frozen_views: tuple[int, str] | None = None
 
     def reset(self, scenario: Scenario) -> None:
         self.latents = {v: [] for v in CAMERA_NAMES}
-        self.actions = []
+        self.actions, self.states = [], []
         self.frozen, self.frozen_views = FrozenViews(), None
 
     def before(self, scenario: Scenario, frame: Frame) -> None:
@@ -175,6 +192,7 @@ class LatentKeeper(Hook):
             self.latents[v].append(self.models.latents(v, tokens[i : i + 1])[0].numpy())
         self.actions.append(np.array(frame.action, dtype=np.float64))
         observation = frame.observation
+        self.states.append(np.array(observation[OBS_STATE], dtype=np.float32))
         views = [observation[OBS_IMAGE_FIXED], observation[OBS_IMAGE_WRIST]]
         reason = self.frozen.update(views, observation[OBS_STATE][:6])
         if reason is not None and self.frozen_views is None:
@@ -220,4 +238,5 @@ def study_rollout(
         actions,
         rollout_scores(models, latents, actions),
         frozen_views=keeper.frozen_views,
+        states=np.stack(keeper.states),
     )

@@ -35,7 +35,7 @@ from lab.defaults import (
     NOMINAL_SEEDS,
     SUCCESS_ATTEMPTS,
 )
-from lab.paths import on_device, online_study_dir, rollout_key
+from lab.paths import online_study_dir
 from lab.pool import default_workers, map_items
 from lab.rollouts.setup import StudySetup
 from lab.rollouts.store import Rollout
@@ -155,11 +155,11 @@ def online_study(
     workers = workers or default_workers()
     parts = build_parts(base)
     monitor = Path(parts.artifacts["monitor"])
-    setup = StudySetup.build(task, parts.encoder, base.policy, parts.policy_dir, monitor)
+    setup = StudySetup.driven(task, parts.encoder, parts.driving, monitor)
     setup.workers = workers
     with setup:
         chosen = study_rollouts(setup, per_mode, nominal, modes)
-    key = on_device(rollout_key(parts.policy_dir, monitor), parts.encoder.device)
+    key = setup.root.name  # the offline study's rollout key: the same driver, weights, device
     alarm = alarm_name(base) + ("_whole" if whole else "")
     root = online_study_dir(task, parts.encoder.identity, key, alarm)
     labels = branch_labels(interventions, operators or [base.operator], base.operator)
@@ -203,7 +203,7 @@ def online_study(
     title = [
         f"# Online intervention study: {task}",
         "",
-        f"Encoder: {parts.encoder.identity}; policy: {base.policy}; alarm view: {base.view}; "
+        f"Encoder: {parts.encoder.identity}; policy: {parts.driving.key}; alarm view: {base.view}; "
         f"scorer: {base.scorer}; threshold: {base.threshold}; "
         + ("every episode run whole." if whole else "branched from the offline study's rollouts.")
         + " Failure modes: the offline study's failed rollouts; nominal: every held-out seed.",

@@ -22,6 +22,7 @@ from typing import Any
 from lab.data.datasets import ensure_demos, open_dataset
 from lab.data.features import encode_dataset
 from lab.defaults import CALIBRATION_EPISODES, policy_action_noise, policy_members
+from lab.driving import Driving, load_driving
 from lab.durations import (
     CALIBRATION_MINUTES,
     MONITOR_TRAINING_MINUTES,
@@ -45,11 +46,11 @@ from twin.encoder import Encoder
 
 @dataclass(frozen=True)
 class TaskArtifacts:
-    """Where a task's built artifacts are (the policy folder is unused with the expert)."""
+    """Where a task's built artifacts are (the default policy folder, unused unless the twin's own
+    policy drives from it)."""
 
     policy_dir: Path
     monitor_dir: Path
-    thresholds: Path
 
 
 @dataclass(frozen=True)
@@ -157,17 +158,15 @@ def _train_side_by_side(
 def build_models(
     task: str,
     encoder: Encoder,
-    policy: str,
+    train_policy: bool,
     demonstrations: int,
     sizes: BuildSizes = BuildSizes(),
 ) -> TaskArtifacts:
-    """Record, encode and train what is missing for `task` with `policy` (`act` or `expert`)
-    driving, at the default folders; returns the folders (the thresholds file may not exist)."""
+    """Record, encode and train what is missing for `task` at the default folders: the monitor,
+    and with `train_policy` the DINOv2-ACT policy; returns the folders."""
     monitor = monitor_dir(task, encoder.identity)
-    artifacts = TaskArtifacts(
-        policy_dir(task, encoder.identity), monitor, thresholds_path(monitor, policy)
-    )
-    need_policy = policy == "act" and not is_policy_folder(artifacts.policy_dir)
+    artifacts = TaskArtifacts(policy_dir(task, encoder.identity), monitor)
+    need_policy = train_policy and not is_policy_folder(artifacts.policy_dir)
     need_monitor = not (monitor / "monitor.json").exists()
     if need_policy and need_monitor and (os.cpu_count() or 1) >= 2:
         _train_side_by_side(task, demonstrations, encoder, artifacts, sizes)
@@ -196,12 +195,16 @@ def build_missing(
     policy: str,
     demonstrations: int,
     calibration: int = CALIBRATION_EPISODES,
-) -> TaskArtifacts:
-    """`build_models`, then the calibration of the thresholds on `calibration` successes if it is
-    missing or was made on other weights (`stale_thresholds`)."""
-    artifacts = build_models(task, encoder, policy, demonstrations)
-    acting = artifacts.policy_dir if policy == "act" else None
-    stale = stale_thresholds(artifacts.thresholds, acting, artifacts.monitor_dir)
+    policy_dir: Path | None = None,
+) -> tuple[Driving, Path, Path]:
+    """`build_models` (the DINOv2-ACT policy only where `act` drives from the default folder),
+    then load who drives (`lab.driving`) and calibrate its thresholds on `calibration` successes
+    if they are missing or were made on other weights (`stale_thresholds`); returns the driving,
+    the monitor folder and the thresholds file."""
+    artifacts = build_models(task, encoder, policy == "act" and policy_dir is None, demonstrations)
+    driving = load_driving(policy, task, encoder, policy_dir)
+    thresholds = thresholds_path(artifacts.monitor_dir, driving.label)
+    stale = stale_thresholds(thresholds, driving.key, artifacts.monitor_dir)
     if stale:
         print(
             f"calibrating the thresholds ({stale}) on {calibration} successful {policy} rollouts "
@@ -210,6 +213,6 @@ def build_missing(
             "weights are reused) ...",
             flush=True,
         )
-        with StudySetup.build(task, encoder, policy) as setup:
+        with StudySetup.driven(task, encoder, driving, artifacts.monitor_dir) as setup:
             calibrate_run(setup, calibration, reference=calibration)
-    return artifacts
+    return driving, artifacts.monitor_dir, thresholds
