@@ -8,8 +8,8 @@
     runs/<date>/<time>_<scenario>_<intervention>/  one `twin run`
     runs/eval/<task>/<date>/<time>/              one `twin eval policy`
     runs/study/<task>/<encoder identity>/<rollout key>/           an offline study's rollouts
-    runs/study_online/<task>/<encoder identity>/<rollout key>/<scorer>_<view>_latency-<L>/
-                                                 an online study
+    runs/study_online/<task>/<encoder identity>/<rollout key>/<alarm>/
+                                                 an online study (`lab.studies.online.alarm_name`)
 
 A rollout key names who drove and the weights (`rollout_key`), so that rollouts of retrained
 weights are never mistaken for the old ones.
@@ -85,8 +85,8 @@ def study_dir(task: str, identity: str, key: str) -> Path:
 
 
 def online_study_dir(task: str, identity: str, key: str, alarm: str) -> Path:
-    """`alarm` is `<scorer>_<view>_latency-<L>`: episodes of another scorer, view or latency are
-    other episodes."""
+    """`alarm` names the alarm rule (`lab.studies.online.alarm_name`: scorer, view, threshold
+    kind, statistic, latency): episodes under another rule are other episodes."""
     return RUNS / "study_online" / task / slug(identity) / key / alarm
 
 

@@ -16,6 +16,7 @@ from typing import Any
 from lab.defaults import PAPER_LATENCY, RETRACT_DISTANCE, THRESHOLD
 from monitor.calibration import JOINT_VIEW
 from monitor.normalise import THRESHOLD_KINDS
+from monitor.statistics import DEFAULT_STATISTIC, check_statistic
 from twin.constants import CONTROL_PERIOD
 
 
@@ -51,6 +52,12 @@ def _scorers() -> list[str]:
     return list(SCORERS)
 
 
+def _statistics() -> list[str]:
+    from monitor.statistics import STATISTICS
+
+    return STATISTICS.names()
+
+
 def _operators() -> list[str]:
     from intervene.handoff import OPERATORS
     from lab import operators  # noqa: F401  (registers the scripted-expert operator)
@@ -67,6 +74,7 @@ def _drivers() -> list[str]:
 ENCODER_CHOICES = RegistryChoices(_encoders)
 INTERVENTION_CHOICES = RegistryChoices(_interventions)
 SCORER_CHOICES = RegistryChoices(_scorers)
+STATISTIC_CHOICES = RegistryChoices(_statistics)
 OPERATOR_CHOICES = RegistryChoices(_operators)
 POLICY_CHOICES = RegistryChoices(_drivers)
 """Who drives (`lab.driving.DRIVERS`)."""
@@ -103,6 +111,22 @@ class SupervisionSettings:
         THRESHOLD_KINDS,
         "threshold",
     )
+    statistic: str = _setting(
+        DEFAULT_STATISTIC,
+        "what of the scores crosses the threshold: score (each step's score, the paper's "
+        "rule), mean3 (the mean of the last 3) or cusum (a CUSUM of the progress-normalised "
+        "score of one camera view); each under its own calibrated threshold",
+        STATISTIC_CHOICES,
+        "alarm statistic",
+    )
+    tracking: str = _setting(
+        "off",
+        "on: the arm's tracking error (each joint measured against the target commanded the "
+        "step before, in units of the successes' largest) alarms too, above its own calibrated "
+        "threshold; a success then alarms with probability at most twice the calibration's alpha",
+        ("off", "on"),
+        "tracking channel",
+    )
     latency: float | str = _setting(
         PAPER_LATENCY,
         "simulated seconds from an observation to the monitor's verdict on it (zero: at once; "
@@ -123,6 +147,7 @@ class SupervisionSettings:
             if meta.get("choices") is not None and value not in meta["choices"]:
                 valid = ", ".join(sorted(meta["choices"]))
                 raise ValueError(f"unknown {meta['kind']} {value!r}; valid: {valid}")
+        check_statistic(self.statistic, self.threshold == "progress" and self.view != JOINT_VIEW)
         measured = self.latency == "measured"
         if not measured and not (isinstance(self.latency, float | int) and self.latency >= 0):
             raise ValueError(f"latency must be seconds >= 0 or 'measured', not {self.latency!r}")

@@ -15,6 +15,7 @@ from monitor.calibration import JOINT_VIEW
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import MonitorModels, Scorer, SolverConfig, Window, make_scorer
+from monitor.statistics import DEFAULT_STATISTIC, Accumulator, accumulator
 
 
 @dataclass
@@ -41,6 +42,8 @@ class OnlineMonitor:
     of `normalisations[scorer]` (`monitor.normalise`: fitted on reference successes) when it is
     given, which also adds the joint score under the view `"both"`; a progress normalisation
     needs `progress` (`monitor.progress.ProgressModel`), which estimates each step's progress.
+    The thresholds hold for the episode's `statistic` (`monitor.statistics`: the score itself
+    by default, the paper's rule).
     """
 
     def __init__(
@@ -51,6 +54,7 @@ class OnlineMonitor:
         solver: SolverConfig | None = None,
         normalisations: dict[str, Normalisation] | None = None,
         progress: ProgressModel | None = None,
+        statistic: str = DEFAULT_STATISTIC,
     ) -> None:
         self.models = models.eval()
         self.scorers: dict[str, Scorer] = {
@@ -59,6 +63,8 @@ class OnlineMonitor:
         self.thresholds = thresholds or {}
         self.normalisations = normalisations or {}
         self.progress = progress
+        self.statistic = statistic
+        accumulator(statistic)  # an unknown name is refused here, not at the first score
         if progress is None and any(n.kind == "progress" for n in self.normalisations.values()):
             raise ValueError("a progress threshold needs a progress model")
         self.window = models.history + models.horizon
@@ -70,6 +76,7 @@ class OnlineMonitor:
             view: deque(maxlen=self.window) for view in self.models.views
         }
         self._actions: deque[np.ndarray] = deque(maxlen=self.models.horizon + 1)
+        self._states: dict[tuple[str, str], Accumulator] = {}
 
     def update(self, latents: dict[str, torch.Tensor], action: np.ndarray) -> MonitorStep:
         self.step += 1
@@ -101,23 +108,32 @@ class OnlineMonitor:
         self, step: int, raw: dict[str, dict[str, float | None]], progress: float | None
     ) -> MonitorStep:
         """The verdict on step `step` from each scorer's raw per-view scores `raw[scorer][view]`
-        (None before a full window) and the step's progress: the joint score, the thresholds in
-        the scores' units and the alarms (`update`, and a branch from stored scores)."""
+        (None before a full window) and the step's progress: the joint score, each threshold as
+        the score that crosses it at this step, in the scores' units (under the `statistic`'s
+        rule: `monitor.statistics`), and the alarms (`update`, and a branch from stored scores).
+        Steps must be judged in order, every one from the episode's first."""
         result = MonitorStep(step, progress)
+        at = np.array([np.nan if progress is None else progress])
         for name in self.scorers:
             scores = dict(raw[name])
-            limits = dict(self.thresholds.get(name, {}))
+            calibrated: dict[str, float | None] = dict(scores)  # in the thresholds' units
             norm = self.normalisations.get(name)
             if norm is not None:
-                at = np.array([np.nan if progress is None else progress])
+                calibrated[JOINT_VIEW] = None
                 if all(scores[v] is not None for v in self.models.views):
                     values = {v: np.array([scores[v]]) for v in self.models.views}
-                    scores[JOINT_VIEW] = float(norm.apply(values, at)[JOINT_VIEW][0])
-                else:
-                    scores[JOINT_VIEW] = None
-                for view in self.models.views:
-                    if view in limits:
-                        limits[view] = float(norm.raw_limit(view, limits[view], at)[0])
+                    applied = norm.apply(values, at)
+                    calibrated = {v: float(x[0]) for v, x in applied.items()}
+                scores[JOINT_VIEW] = calibrated[JOINT_VIEW]
+            limits: dict[str, float] = {}
+            for view, threshold in self.thresholds.get(name, {}).items():
+                state = self._states.setdefault((name, view), accumulator(self.statistic))
+                crossing = state.limit(threshold)
+                if norm is not None and view in self.models.views:
+                    crossing = float(norm.raw_limit(view, crossing, at)[0])
+                limits[view] = crossing
+                value = calibrated.get(view)
+                state.push(float("nan") if value is None else value)
             result.scores[name], result.limits[name], result.alarms[name] = scores, limits, {}
             for view, value in scores.items():
                 limit = limits.get(view)

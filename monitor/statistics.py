@@ -1,5 +1,6 @@
-"""Alarm statistics: causal functions of a rollout's per-step (normalised) scores, whose episode
-maximum is what a conformal threshold is calibrated on and what an alarm compares with it.
+"""Alarm statistics: causal functions of a rollout's per-step scores (in the units its thresholds
+are calibrated in), whose episode maximum is what a conformal threshold is calibrated on and what
+an alarm compares with it.
 
 The split-conformal guarantee (`monitor.calibration`) holds for the episode maximum of any causal
 statistic that is fixed before calibration: a new success's maximum is then exchangeable with the
@@ -11,65 +12,125 @@ steadily but modestly, at the same guarantee.
     score   the step's score itself (the paper's rule)
     mean3   the mean of the last 3 steps' scores
     cusum   S_t = max(0, S_{t-1} + x_t - CUSUM_DRIFT): what the scores exceed the drift by, summed
-            since they last stayed below it
+            since they last stayed below it (its drift is in units of one camera view's
+            progress-normalised score, so it needs those: `needs_normalised`)
 
-Each maps a score series `(T,)` (NaN before the first full window) to a series `(T,)`, NaN where
-no score has been seen yet; step t's value uses steps <= t only.
+Each is an `Accumulator` that takes one step's score at a time (`push`) and says beforehand which
+score this step would cross a threshold at (`limit`), so that an online monitor shows the score
+against a moving limit and alarms exactly where the statistic crosses; `alarm_series` runs one
+over a whole series `(T,)` (NaN before the first full window) to `(T,)` (`Accumulator.series`),
+NaN where no score has been seen yet.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Callable
 
 import numpy as np
 
 from registry import Registry
 
-Statistic = Callable[[np.ndarray], np.ndarray]
-
-STATISTICS: Registry[Statistic] = Registry("alarm statistic")
-"""The alarm statistics by name (`score` is the paper's rule)."""
-
 MEAN_WINDOW = 3
 CUSUM_DRIFT = 1.0
 """The CUSUM's drift, in units of the progress-normalised score (1: the nominal steps' 90th
 percentile at that progress, `monitor.normalise.SCALE_QUANTILE`)."""
+DEFAULT_STATISTIC = "score"
+
+
+class Accumulator(ABC):
+    """A statistic's state over one episode's scores, pushed one step at a time."""
+
+    needs_normalised = False
+    """Whether the statistic has a scale of its own, that of one camera view's
+    progress-normalised score (`monitor.normalise`), so that raw scores (the episode threshold)
+    and the joint view's (tail surprises) make no sense to it."""
+
+    @abstractmethod
+    def push(self, value: float) -> float:
+        """The statistic after this step's score `value` (NaN: no score yet; the state is kept);
+        NaN while no score has been seen."""
+
+    @abstractmethod
+    def limit(self, threshold: float) -> float:
+        """The least score this step crosses `threshold` above (the statistic after pushing it
+        exceeds `threshold` iff the score exceeds this)."""
+
+    def series(self, scores: np.ndarray) -> np.ndarray:
+        """`(T,)` the statistic after each score of `scores` `(T,)`, pushed in turn."""
+        return np.array([self.push(float(x)) for x in np.asarray(scores, dtype=float)])
+
+
+STATISTICS: Registry[type[Accumulator]] = Registry("alarm statistic")
+"""The alarm statistics by name (`score` is the paper's rule)."""
 
 
 @STATISTICS.register("score")
-def score(scores: np.ndarray) -> np.ndarray:
+class Score(Accumulator):
     """The score itself."""
-    return np.asarray(scores, dtype=float).copy()
+
+    def push(self, value: float) -> float:
+        return float(value)
+
+    def limit(self, threshold: float) -> float:
+        return threshold
+
+    def series(self, scores: np.ndarray) -> np.ndarray:
+        return np.asarray(scores, dtype=float).copy()
 
 
 @STATISTICS.register(f"mean{MEAN_WINDOW}")
-def running_mean(scores: np.ndarray, window: int = MEAN_WINDOW) -> np.ndarray:
+class RunningMean(Accumulator):
     """The mean of the last `window` scores seen (of fewer before `window` have been)."""
-    out = np.full(np.shape(scores), np.nan)
-    recent: deque[float] = deque(maxlen=window)
-    for t, value in enumerate(np.asarray(scores, dtype=float)):
+
+    def __init__(self, window: int = MEAN_WINDOW) -> None:
+        self.recent: deque[float] = deque(maxlen=window)
+
+    def push(self, value: float) -> float:
         if np.isfinite(value):
-            recent.append(float(value))
-        if recent:
-            out[t] = sum(recent) / len(recent)
-    return out
+            self.recent.append(float(value))
+        return sum(self.recent) / len(self.recent) if self.recent else float("nan")
+
+    def limit(self, threshold: float) -> float:
+        kept = list(self.recent)
+        if len(kept) == self.recent.maxlen:
+            kept = kept[1:]  # the oldest leaves as this step's score comes in
+        return (len(kept) + 1) * threshold - sum(kept)
 
 
 @STATISTICS.register("cusum")
-def cusum(scores: np.ndarray, drift: float = CUSUM_DRIFT) -> np.ndarray:
+class Cusum(Accumulator):
     """Page's CUSUM of the scores above `drift`; a step without a score leaves it as it was."""
-    x = np.asarray(scores, dtype=float)
-    out = np.full(x.shape, np.nan)
-    level, started = 0.0, False
-    for t, value in enumerate(x):
+
+    needs_normalised = True
+
+    def __init__(self, drift: float = CUSUM_DRIFT) -> None:
+        self.drift, self.level, self.started = drift, 0.0, False
+
+    def push(self, value: float) -> float:
         if np.isfinite(value):
-            level, started = max(0.0, level + value - drift), True
-        if started:
-            out[t] = level
-    return out
+            self.level, self.started = max(0.0, self.level + value - self.drift), True
+        return self.level if self.started else float("nan")
+
+    def limit(self, threshold: float) -> float:
+        return threshold + self.drift - self.level
+
+
+def accumulator(name: str) -> Accumulator:
+    """A fresh state of the statistic `name` (`STATISTICS`)."""
+    return STATISTICS.get(name)()
 
 
 def alarm_series(name: str, scores: np.ndarray) -> np.ndarray:
     """The statistic `name` (`STATISTICS`) of a score series `(T,)`."""
-    return STATISTICS.get(name)(scores)
+    return accumulator(name).series(scores)
+
+
+def check_statistic(name: str, normalised: bool) -> None:
+    """Refuse the statistic `name` on scores that are not one camera view's progress-`normalised`
+    ones when it needs them."""
+    if STATISTICS.get(name).needs_normalised and not normalised:
+        raise ValueError(
+            f"the alarm statistic {name} needs one camera view's progress-normalised scores: "
+            "use it with --threshold progress and --view wrist or fixed"
+        )

@@ -15,8 +15,9 @@ The jaw is left out: a jaw closed on an object stays open by the object's width,
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -74,3 +75,41 @@ def tracking_threshold(peaks: Sequence[float] | np.ndarray, alpha: float) -> flo
     """The tracking score's threshold from calibration successes' episode peaks: their conformal
     threshold (`monitor.calibration.conformal_threshold`), at least `FLOOR`."""
     return max(conformal_threshold(peaks, alpha), FLOOR)
+
+
+@dataclass(frozen=True)
+class TrackingChannel:
+    """The tracking score as an alarm of its own: the joints' `scale` and the `threshold` of
+    the score's episode peaks (`tracking_threshold`), calibrated on successes; with the views'
+    alarm beside it, a success alarms on either with probability at most the two levels' sum."""
+
+    scale: TrackingScale
+    threshold: float
+
+    @staticmethod
+    def fit(
+        reference: Sequence[np.ndarray], calibration: Sequence[np.ndarray], alpha: float
+    ) -> TrackingChannel:
+        """From reference successes' `tracking_errors` `(T_i, 6)` (the scale) and calibration
+        successes' (the threshold, at level `alpha`)."""
+        scale = TrackingScale.fit(reference)
+        peaks = [float(np.nanmax(scale.score(errors))) for errors in calibration]
+        return TrackingChannel(scale, tracking_threshold(peaks, alpha))
+
+    def check(self, commanded: np.ndarray, measured: np.ndarray) -> str | None:
+        """The alarm's reason when the joints `measured` `(>= 6,)` at a step lie beyond the
+        threshold off the target `commanded` `(>= 6,)` at the step before, else None."""
+        error = np.abs(
+            np.asarray(commanded, float)[:ARM_JOINTS] - np.asarray(measured, float)[:ARM_JOINTS]
+        )
+        score = float(self.scale.score(error[None])[0])
+        if score > self.threshold:
+            return f"arm tracking score {score:.3g} > {self.threshold:.3g}"
+        return None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"scale": list(self.scale.values), "threshold": self.threshold}
+
+    @staticmethod
+    def from_json(record: Mapping[str, Any]) -> TrackingChannel:
+        return TrackingChannel(TrackingScale(tuple(record["scale"])), float(record["threshold"]))

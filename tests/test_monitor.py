@@ -19,6 +19,7 @@ from monitor.online import OnlineMonitor
 from monitor.progress import ProgressModel, progress_features
 from monitor.rnd import RNDConfig
 from monitor.scoring import SCORERS, SolverConfig, Window, batch_scores, make_scorer
+from monitor.statistics import alarm_series
 from monitor.train import (
     MonitorData,
     MonitorTrainConfig,
@@ -283,6 +284,53 @@ def test_online_monitor_matches_batch_scoring_of_the_same_episode(trained: tuple
     np.testing.assert_allclose([s.progress for s in steps], along, rtol=1e-6)
     limits = [s.limits["wm-nc"]["wrist"] for s in steps]  # 0 times the progress scale
     assert limits == [0.0] * len(steps) and "fixed" not in steps[0].limits["wm-nc"]
+
+
+@pytest.mark.parametrize("statistic", ["score", "mean3", "cusum"])
+def test_online_alarms_are_where_the_statistic_of_the_normalised_scores_crosses(
+    trained: tuple, statistic: str
+) -> None:
+    """Judged step by step, the score is shown against a moving limit in raw units, and it
+    alarms exactly where the alarm statistic of the normalised scores (as a study and the
+    calibration compute it) exceeds the threshold; the joint view too."""
+    models, _, data = trained
+    frames = np.flatnonzero(data.episodes == 1)
+    latents = {
+        v: models.latents(v, torch.from_numpy(data.features[v][frames])) for v in models.views
+    }
+    features = progress_features({v: z.numpy() for v, z in latents.items()}, data.actions[frames])
+    progress = ProgressModel.fit([features])  # needed by a progress threshold, not used here
+    rng = np.random.default_rng(4)
+    steps = 80
+    along = np.linspace(0.0, 1.0, steps)
+    raw = {v: rng.uniform(1.0, 2.0, steps) * (1.0 + along) for v in models.views}
+    for v in models.views:
+        raw[v][:3] = np.nan
+        raw[v][50:] *= 1.6
+    reference = [({v: rng.uniform(1.0, 2.0, steps) * (1 + along) for v in models.views}, along)]
+    norm = Normalisation.fit("progress", reference, models.views)
+    thresholds = {"wm-nc": {"wrist": 1.2, "both": 3.0}}
+    monitor = OnlineMonitor(
+        models,
+        ["wm-nc"],
+        thresholds,
+        normalisations={"wm-nc": norm},
+        progress=progress,
+        statistic=statistic,
+    )
+    judged = []
+    for t in range(steps):
+        scores = {v: None if np.isnan(raw[v][t]) else float(raw[v][t]) for v in models.views}
+        judged.append(monitor.judge(t, {"wm-nc": scores}, float(along[t])))
+    normalised = norm.apply(raw, along)
+    for view, threshold in thresholds["wm-nc"].items():
+        crossed = np.nan_to_num(alarm_series(statistic, normalised[view]), nan=-np.inf) > threshold
+        alarms = np.array([step.alarms["wm-nc"][view] for step in judged])
+        np.testing.assert_array_equal(alarms, crossed)
+        assert alarms.any() and not alarms.all()
+    if statistic == "score":  # the paper's rule: a limit that only follows progress
+        limits = [step.limits["wm-nc"]["wrist"] for step in judged]
+        np.testing.assert_allclose(limits, norm.raw_limit("wrist", 1.2, along))
 
 
 def test_window_ends_stay_inside_episodes() -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from helpers import assert_golden, run_twin
 
+from monitor.tracking import FLOOR
 from twin.encoder import Encoder
 
 
@@ -34,8 +35,12 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     assert len(curves) == len((monitor / "train_log.jsonl").read_text().splitlines())
     assert {row["stage"] for row in curves} == stages and all(r["loss"] for r in curves)
     assert (monitor / "training.png").stat().st_size > 0
-    assert_golden(monitor / "thresholds_expert.json", "thresholds_expert.json")
     calibration = json.loads((monitor / "thresholds_expert.json").read_text())
+    statistics = calibration.pop("statistics")  # held to their rules below, not to a golden
+    tracking = calibration.pop("tracking")
+    paper = tmp_path / "thresholds_paper.json"
+    paper.write_text(json.dumps(calibration))
+    assert_golden(paper, "thresholds_expert.json")
     thresholds, norms = calibration["thresholds"], calibration["normalisations"]
     assert set(thresholds) == set(norms) == {"episode", "progress"}
     for kind in ("episode", "progress"):
@@ -44,6 +49,16 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
         assert all(set(n["joint"]) == {"fixed", "wrist"} for n in norms[kind].values())
     assert all(len(n["scales"]["wrist"]) == 10 for n in norms["progress"].values())
     assert calibration["reference"] == {"episodes": 1, "first_seed": 600_000}
+    assert len(tracking["scale"]) == 6 and min(tracking["scale"]) > 0
+    assert tracking["threshold"] >= FLOOR  # one calibration success: its peak, or the floor
+    assert set(statistics) == {"mean3", "cusum"}
+    for kind in ("episode", "progress"):  # one calibration rollout: its peak of each statistic
+        for scorer, by_view in thresholds[kind].items():
+            mean3 = statistics["mean3"][kind][scorer]
+            assert set(mean3) == set(by_view)
+            assert all(mean3[v] <= by_view[v] * (1 + 1e-6) for v in by_view)  # a mean, no more
+            expected = {"fixed", "wrist"} if kind == "progress" else set()
+            assert set(statistics["cusum"][kind][scorer]) == expected  # one view's scale only
     assert (monitor / "progress.npz").exists()
     rollouts = sorted((tmp_path / "runs" / "study").rglob("*.npz"))
     assert [p.parent.name for p in rollouts] == ["needle_pickup__nominal"] * 2

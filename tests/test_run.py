@@ -17,6 +17,7 @@ from helpers import assert_golden, run_twin
 from lab.rollouts.store import Rollout
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel
+from monitor.statistics import alarm_series
 
 
 def twin(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
@@ -128,6 +129,52 @@ def test_a_progress_threshold_follows_the_steps_progress(workdir: Path) -> None:
     ]
     assert metrics["alarm_step"] == (above[0] if above else None)
     assert (out / "scores.png").exists()
+
+
+def test_an_alarm_statistic_alarms_where_it_crosses_its_own_threshold(workdir: Path) -> None:
+    """`--statistic cusum`: the run alarms at the first step whose CUSUM of the
+    progress-normalised scores exceeds the CUSUM's calibrated threshold, and draws each step's
+    threshold as the score that would cross it then; on raw scores it is refused in one line."""
+    out = workdir / "cusum"
+    metrics = run_needle_drop(workdir, out, "pause", "wrist", "--statistic", "cusum")
+    assert json.loads((out / "config.json").read_text())["statistic"] == "cusum"
+    (calibrated,) = (workdir / "artifacts" / "monitor" / "needle_pickup").rglob("thresholds_*")
+    record = json.loads(calibrated.read_text())
+    limit = record["statistics"]["cusum"]["progress"]["wm-nc"]["wrist"]
+    norm = Normalisation.from_json(record["normalisations"]["progress"]["wm-nc"])
+    rows = list(csv.DictReader((out / "scores.csv").open()))
+    scores = np.array([float(r["wm-nc_wrist"] or "nan") for r in rows])
+    progress = np.array([float(r["progress"]) for r in rows])
+    statistic = alarm_series("cusum", norm.normalised("wrist", scores, progress))
+    crossed = np.flatnonzero(np.nan_to_num(statistic, nan=-np.inf) > limit)
+    drawn = np.array([float(r["threshold_wrist"]) for r in rows])
+    above = np.flatnonzero(np.nan_to_num(scores, nan=-np.inf) > drawn)
+    assert metrics["alarm_step"] == (int(crossed[0]) if len(crossed) else None)
+    assert above.tolist() == crossed.tolist()
+    raw = ("--statistic", "cusum", "--threshold", "episode", "--policy", "expert")
+    refused = twin(workdir, "run", "--scenario", "needle_drop", *raw, "--encoder", "dinov2_tiny")
+    assert refused.returncode == 1 and "cusum needs one camera view" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
+
+
+def test_the_tracking_channel_stops_an_execution_mismatch_at_once(workdir: Path) -> None:
+    """`--tracking on`: the yaw and pitch executing their commands off by an offset alarm through
+    the arm's tracking channel within 0.3 s of the onset, long before the views show it."""
+    out = workdir / "tracking"
+    result = twin(
+        workdir,
+        "run",
+        *("--scenario", "needle_pickup/execution_mismatch", "--seed", "400000"),
+        *("--policy", "expert", "--encoder", "dinov2_tiny", "--tracking", "on"),
+        *("--out", str(out), "--json"),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    metrics = json.loads(result.stdout)
+    assert metrics["alarm_reason"].startswith("arm tracking score")
+    onset = metrics["failure_onset_step"]
+    assert onset is not None and onset <= metrics["alarm_step"] <= onset + 3
+    assert metrics["final_mode"] == "paused"
+    assert json.loads((out / "config.json").read_text())["tracking"] == "on"
 
 
 def test_latency_is_simulated_and_the_watchdog_stops_a_late_monitor(workdir: Path) -> None:

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from monitor.calibration import conformal_threshold
-from monitor.statistics import STATISTICS, alarm_series, cusum, running_mean
+from monitor.statistics import (
+    STATISTICS,
+    Cusum,
+    RunningMean,
+    accumulator,
+    alarm_series,
+    check_statistic,
+)
 
 NAMES = [name for name, _ in STATISTICS.items()]
 
@@ -54,8 +61,31 @@ def test_a_statistic_sees_only_the_past(name: str) -> None:
 
 def test_the_running_mean_and_the_cusum_by_hand() -> None:
     x = np.array([np.nan, 1.0, 3.0, np.nan, 5.0, 0.0])
-    np.testing.assert_allclose(running_mean(x, 2), [np.nan, 1.0, 2.0, 2.0, 4.0, 2.5])
-    np.testing.assert_allclose(cusum(x, 1.0), [np.nan, 0.0, 2.0, 2.0, 6.0, 5.0])
+    np.testing.assert_allclose(RunningMean(2).series(x), [np.nan, 1.0, 2.0, 2.0, 4.0, 2.5])
+    np.testing.assert_allclose(Cusum(1.0).series(x), [np.nan, 0.0, 2.0, 2.0, 6.0, 5.0])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_score_above_the_limit_is_exactly_a_statistic_above_the_threshold(name: str) -> None:
+    """What an online monitor shows (the score against the step's limit) alarms where the
+    statistic crosses the threshold, step for step."""
+    rng = np.random.default_rng(3)
+    for threshold in (0.5, 1.0, 2.5):
+        x = _episode(rng)
+        x[70:] += rng.uniform(0.0, 2.0)
+        state = accumulator(name)
+        for value in x:
+            limit = state.limit(threshold)
+            after = state.push(value)
+            if np.isfinite(value):
+                assert (value > limit) == (after > threshold), (value, limit, after)
+
+
+def test_a_statistic_with_a_scale_of_its_own_needs_normalised_scores() -> None:
+    check_statistic("mean3", normalised=False)
+    check_statistic("cusum", normalised=True)
+    with pytest.raises(ValueError, match="cusum needs one camera view"):
+        check_statistic("cusum", normalised=False)
 
 
 def test_accumulating_statistics_cross_a_modest_steady_rise_sooner() -> None:

@@ -235,3 +235,40 @@ def test_a_real_clock_watch_stops_a_silent_arm_and_a_stale_one(
         assert watcher.supervisor.alarm_reason == reason and len(holds) == 1
         assert watcher.supervisor.mode is Mode.INTERVENING  # the pause goes on once state comes
         assert modes[-1].data == ("intervening" if stale else "nominal")  # no tick, no word
+
+
+def test_a_joint_off_its_setpoint_beyond_the_dvrks_tolerance_stops_the_watched_arm(
+    tiny_monitored: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The dVRK PID's tracking check in `twin watch`: a tick whose measured yaw is 0.6 rad off
+    its setpoint (the tolerance is 0.5) raises the watchdog's alarm at once; 0.4 rad does not."""
+    import shutil
+
+    import numpy as np
+
+    from bridge.messages import Header, JointState, PoseStamped
+    from bridge.transport import Loopback
+    from intervene.supervisor import Mode
+    from lab.closed_loop.config import build_parts
+    from lab.crtk.config import WatchConfig
+    from lab.crtk.watch import Watcher
+
+    shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
+    monkeypatch.chdir(tmp_path)
+    config = WatchConfig(task="needle_pickup", policy="expert", encoder="dinov2_tiny")
+    loop = Loopback()
+    watcher = Watcher(config, build_parts(config.run_config()), loop)
+    for stamp, yaw in ((0.0, 0.0), (0.01, 0.4), (0.02, 0.6)):
+        header = Header(stamp)
+        loop.publish("/PSM1/setpoint_js", JointState(header, (), np.zeros(6), np.zeros(6)))
+        loop.publish("/PSM1/measured_cp", PoseStamped(header))
+        loop.publish("/PSM1/jaw/setpoint_js", JointState(header, (), np.zeros(1)))
+        measured = np.array([yaw, 0, 0, 0, 0, 0], dtype=float)
+        loop.publish("/PSM1/measured_js", JointState(header, (), measured, np.zeros(6)))
+        if yaw < 0.5:
+            assert watcher.supervisor.mode is Mode.NOMINAL
+    assert watcher.supervisor.mode is Mode.INTERVENING
+    reason = watcher.supervisor.alarm_reason
+    assert reason.startswith("watchdog: tracking error: yaw measured 0.6 off its setpoint")
+    with pytest.raises(ValueError, match="twin watch has no tracking channel"):
+        WatchConfig(task="needle_pickup", policy="expert", encoder="dinov2_tiny", tracking="on")

@@ -1,47 +1,59 @@
 """Detect sooner at the same false-alarm guarantee? Every alarm statistic of `monitor.statistics`
-(the paper's per-step score, a short running mean, a CUSUM) rescored on a stored offline study.
+(the paper's per-step score, a short running mean, a CUSUM), alone and beside the arm's tracking
+channel (`monitor.tracking`, `twin run --tracking on`), rescored on a stored offline study.
 
     .venv/bin/python benchmarks/probes/alarm_statistics.py --task ring_over_post --policy expert
         [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--view wrist]
         [--threshold progress] [--alpha 0.05] [--encoder dinov2_vits14] [--encoder-weights PATH]
+        [--plot PATH]
 
 Reads the study's stored rollouts (`twin study offline` with the same options must have run;
 nothing is simulated). Per statistic, the threshold is calibrated exactly as `twin calibrate`
-calibrates the score: the conformal threshold of the calibration successes' episode maxima of the
-statistic of the `--threshold` kind's normalised scores. Prints, per statistic, the FDR (a failed
-rollout whose statistic exceeds the threshold at least once, the paper's rule), the false alarms
-on the held-out successes and their mean rate over 1000 random calibration / held-out splits of
-all successes, and the median and 90th percentile time to detection per failure mode and over all
-(the control steps from the onset to the first alarm at or after it, times the control period,
-plus the paper's monitor latency). Nothing is written.
+calibrates it: the conformal threshold of the calibration successes' episode maxima of the
+statistic of the `--threshold` kind's normalised scores. A `+ tracking` row alarms as `twin run
+--tracking on` does, on either the statistic or the tracking score above its own threshold
+(`tracking_threshold`, its scale fitted on the study's reference successes). Prints, per row, the
+FDR (a failed rollout that alarms at least once, the paper's rule), the false alarms on the
+held-out successes and their mean rate over 1000 random calibration / held-out splits of all
+successes (every channel recalibrated per split), and the median and 90th percentile time to
+detection per failure mode and over all (the control steps from the onset to the first alarm at
+or after it, times the control period, plus the paper's monitor latency). `--plot` draws the
+times to detection per mode and row. Nothing else is written.
 """
 
 from __future__ import annotations
 
 import platform
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
 from stored_study import open_stored_study, stored_study_parser
 
-from lab.defaults import PAPER_LATENCY
+from lab.defaults import PAPER_LATENCY, REFERENCE_SEEDS
 from lab.rollouts.store import Rollout
-from lab.studies.comparison import SPLITS, split_false_alarms
+from lab.rollouts.study import StudyRollouts
+from lab.studies.comparison import SPLITS
 from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS
 from monitor.statistics import STATISTICS, alarm_series
+from monitor.tracking import TrackingScale, tracking_threshold
 from twin.constants import CONTROL_PERIOD
 
+Series = Callable[[Rollout], np.ndarray]
+"""A rollout's alarm series `(T,)`."""
+Calibrate = Callable[[list[float]], float]
+"""A channel's threshold from calibration successes' episode peaks."""
+Channel = tuple[Series, Calibrate]
 
-def seconds_to_alarm(series: np.ndarray, onset: int, threshold: float) -> float | None:
-    """Seconds from the onset to the first value above `threshold` at or after it, the monitor's
-    latency included; None without an onset or such a value."""
-    if onset < 0:
-        return None
+
+def first_alarm(series: np.ndarray, onset: int, threshold: float) -> int | None:
+    """The first step at or after the onset whose value is above `threshold`, or None."""
     above = np.flatnonzero(np.nan_to_num(series, nan=-np.inf) > threshold)
     after = above[above >= onset]
-    return float((after[0] - onset) * CONTROL_PERIOD + PAPER_LATENCY) if len(after) else None
+    return int(after[0]) if len(after) else None
 
 
 def _spread(times: list[float]) -> str:
@@ -50,56 +62,128 @@ def _spread(times: list[float]) -> str:
     return f"{np.median(times):.2f} / {np.percentile(times, 90):.2f} ({len(times)})"
 
 
+def evaluate(study: StudyRollouts, channels: list[Channel]) -> tuple[list[str], dict]:
+    """A row's cells (FDR, false alarms, FAR over splits) and its seconds to detection per mode
+    (the paper's latency included) for an alarm from any of `channels`, each calibrated on its
+    own."""
+    everything = [*study.calibration, *study.held_out, *study.failed]
+    series = [{id(r): make(r) for r in everything} for make, _ in channels]
+    peaks = [{key: float(np.nanmax(x)) for key, x in by.items()} for by in series]
+    calibrations = [calibrate for _, calibrate in channels]
+
+    def limits(rollouts: list[Rollout]) -> list[float]:
+        return [c([p[id(r)] for r in rollouts]) for p, c in zip(peaks, calibrations, strict=True)]
+
+    def alarms(r: Rollout, at: list[float]) -> bool:
+        return any(p[id(r)] > t for p, t in zip(peaks, at, strict=True))
+
+    calibrated = limits(study.calibration)
+    found = sum(alarms(r, calibrated) for r in study.failed)
+    false = sum(alarms(r, calibrated) for r in study.held_out)
+    successes = [*study.calibration, *study.held_out]
+    rng, rates = np.random.default_rng(0), []
+    for _ in range(SPLITS):  # as lab.studies.comparison.split_false_alarms, for every channel
+        order = rng.permutation(len(successes))
+        cut = len(study.calibration)
+        at = limits([successes[i] for i in order[:cut]])
+        rates.append(np.mean([alarms(successes[i], at) for i in order[cut:]]))
+    times: dict[str, list[float]] = {}
+    for mode, (rollouts, _) in study.failures.items():
+        times[mode] = []
+        for r in rollouts:
+            steps = [
+                first_alarm(x[id(r)], r.failure_onset, t)
+                for x, t in zip(series, calibrated, strict=True)
+            ]
+            seen = [step for step in steps if step is not None]
+            if r.failure_onset >= 0 and seen:
+                times[mode].append((min(seen) - r.failure_onset) * CONTROL_PERIOD + PAPER_LATENCY)
+    cells = [
+        f"{100 * found / max(len(study.failed), 1):.1f}% ({found}/{len(study.failed)})",
+        f"{false}/{len(study.held_out)}",
+        f"{np.mean(rates):.3f} (sd {np.std(rates):.3f})",
+    ]
+    return cells, times
+
+
+def plot(path: Path, times: dict[str, dict[str, list[float]]], title: str) -> None:
+    """Times to detection `times[row][mode]` as points per mode, one colour per row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(times)
+    modes = list(next(iter(times.values())))
+    figure, axes = plt.subplots(figsize=(1.6 * len(modes) + 2, 4))
+    width = 0.8 / len(rows)
+    for k, row in enumerate(rows):
+        for m, mode in enumerate(modes):
+            values = times[row][mode]
+            x = m - 0.4 + width * (k + 0.5) + np.linspace(-0.3, 0.3, len(values)) * width
+            axes.scatter(x, values, s=10, color=f"C{k}", label=row if m == 0 else None)
+            if values:
+                axes.hlines(np.median(values), x.min() - 0.02, x.max() + 0.02, color=f"C{k}")
+    axes.set_xticks(range(len(modes)), [m.replace("_", "\n") for m in modes])
+    axes.set_ylabel("time to detection (s), latency included")
+    axes.set_title(title, fontsize=9)
+    axes.legend(fontsize=7, ncol=2)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
 def main() -> None:
     parser = stored_study_parser(__doc__.splitlines()[0])
     parser.add_argument("--view", default="wrist")
     parser.add_argument("--threshold", default="progress", choices=THRESHOLD_KINDS)
+    parser.add_argument("--plot", type=Path, help="a PNG of the times to detection per mode")
     args = parser.parse_args()
     torch.set_num_threads(2)
-    encoder, _, study = open_stored_study(args)
+    encoder, setup, study = open_stored_study(args)
+    setup.reference = args.calibration  # as the study fits its normalisations
+    reference, _ = setup.successes(REFERENCE_SEEDS, setup.reference, normalise=False)
+    scale = TrackingScale.fit([r.tracking_errors() for r in reference])
     modes = list(study.failures)
 
-    def series(rollout: Rollout, name: str) -> np.ndarray:
-        return alarm_series(name, rollout.view_scores(args.scorer, args.view, args.threshold))
+    def statistic(name: str) -> Series:
+        return lambda r: alarm_series(name, r.view_scores(args.scorer, args.view, args.threshold))
 
-    header = ["statistic", "FDR", "false alarms", f"FAR, {SPLITS} splits", "all modes", *modes]
-    rows = []
+    def conformal(peaks: list[float]) -> float:
+        return conformal_threshold(peaks, args.alpha)
+
+    def tracked(peaks: list[float]) -> float:
+        return tracking_threshold(peaks, args.alpha)
+
+    def tracking_score(r: Rollout) -> np.ndarray:
+        return scale.score(r.tracking_errors())
+
+    rows, times = [], {}
     for name, _ in STATISTICS.items():
-        peaks = {
-            id(r): float(np.nanmax(series(r, name)))
-            for r in [*study.calibration, *study.held_out, *study.failed]
-        }
-        threshold = conformal_threshold([peaks[id(r)] for r in study.calibration], args.alpha)
-        failed = study.failed
-        found = sum(peaks[id(r)] > threshold for r in failed)
-        alarms = sum(peaks[id(r)] > threshold for r in study.held_out)
-        successes = np.array([peaks[id(r)] for r in [*study.calibration, *study.held_out]])
-        rates = split_false_alarms(successes, len(study.calibration), args.alpha)
-        times = {
-            mode: [
-                t
-                for r in rollouts
-                if (t := seconds_to_alarm(series(r, name), r.failure_onset, threshold)) is not None
-            ]
-            for mode, (rollouts, _) in study.failures.items()
-        }
-        rows.append(
-            [
-                name,
-                f"{100 * found / max(len(failed), 1):.1f}% ({found}/{len(failed)})",
-                f"{alarms}/{len(study.held_out)}",
-                f"{rates.mean():.3f} (sd {rates.std():.3f})",
-                _spread([t for m in modes for t in times[m]]),
-                *(_spread(times[m]) for m in modes),
-            ]
-        )
-    print(f"machine: {platform.node()}, torch threads {torch.get_num_threads()}")
-    print(
-        f"encoder {encoder.identity}; {args.task}, {args.policy} rollouts, {args.scorer} "
-        f"{args.view}, {args.threshold} threshold, alpha {args.alpha}; time to detection: "
-        f"median / p90 s (detected), latency {PAPER_LATENCY:.3f} s included\n"
+        views: Channel = (statistic(name), conformal)
+        arm: Channel = (tracking_score, tracked)
+        for label, channels in ((name, [views]), (f"{name} + tracking", [views, arm])):
+            cells, times[label] = evaluate(study, channels)
+            spreads = [_spread(times[label][m]) for m in modes]
+            every = _spread([t for m in modes for t in times[label][m]])
+            rows.append([label, *cells, every, *spreads])
+    title = (
+        f"{args.task}, {args.policy} driving, {args.scorer} {args.view}, {args.threshold} "
+        f"threshold, alpha {args.alpha}; encoder {encoder.identity}"
     )
+    print(
+        f"machine: {platform.node()}, {platform.processor() or platform.machine()}, "
+        f"torch threads {torch.get_num_threads()}"
+    )
+    print(
+        f"{title}; time to detection: median / p90 s (detected), latency "
+        f"{PAPER_LATENCY:.3f} s included\n"
+    )
+    header = ["statistic", "FDR", "false alarms", f"FAR, {SPLITS} splits", "all modes", *modes]
     print("\n".join(markdown_table(header, rows)))
+    if args.plot:
+        plot(args.plot, times, title)
+        print(f"\nplot: {args.plot}")
 
 
 if __name__ == "__main__":

@@ -281,6 +281,8 @@ def study_online(args: argparse.Namespace) -> int:
         scenario=f"{args.task}/nominal",
         view=args.view,
         threshold=args.threshold,
+        statistic=args.statistic,
+        tracking=args.tracking,
         latency=args.latency,
     )
     root = online_study(

@@ -8,6 +8,7 @@ import json
 import re
 import sys
 from collections.abc import Callable
+from dataclasses import fields
 
 from bridge.arm import TIMEOUT
 from bridge.topics import CAMERA_TOPICS
@@ -108,7 +109,9 @@ def add_hardware(sub: argparse._SubParsersAction, command: Command) -> None:  # 
         "--task", type=task_name, required=True, help="whose monitor and thresholds watch"
     )
     add_policy_option(watch, "the arm (whose calibrated thresholds apply)")
-    add_settings(watch, SupervisionSettings)
+    watched = [f.name for f in fields(SupervisionSettings) if f.name != "tracking"]
+    add_settings(watch, SupervisionSettings, watched)  # no tracking channel (WatchConfig)
+    watch.set_defaults(tracking="off")
     for view in ("fixed", "wrist"):
         watch.add_argument(
             f"--{view}-topic",

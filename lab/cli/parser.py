@@ -328,7 +328,9 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         help="run every episode whole instead of branching it (to compare)",
     )
     add_policy_option(online, "the episodes")
-    add_settings(online, SupervisionSettings, ("view", "threshold", "latency"))
+    add_settings(
+        online, SupervisionSettings, ("view", "threshold", "statistic", "tracking", "latency")
+    )
     add_modes_option(online)
     add_workers_option(online, "episode")
     add_encoder_options(online)

@@ -14,6 +14,7 @@ from lab.episode import Driver
 from lab.settings import EncoderSettings, SupervisionSettings
 from monitor.online import OnlineMonitor
 from monitor.scoring import SolverConfig
+from monitor.tracking import TrackingChannel
 from twin.encoder import Encoder, default_encoder
 
 
@@ -43,7 +44,7 @@ class RunConfig(SupervisionSettings, EncoderSettings):
 class RunParts:
     """The loaded encoder, who drives (`driving`) and its driver (the driving's, or one that
     wraps it), monitor (the run's scorer, normalised for the run's threshold kind) and thresholds
-    `{scorer: {view: threshold}}` of that kind, and where they came from."""
+    `{scorer: {view: threshold}}` of that kind and alarm statistic, and where they came from."""
 
     encoder: Encoder
     driver: Driver
@@ -51,12 +52,14 @@ class RunParts:
     thresholds: dict[str, dict[str, float]]
     artifacts: dict[str, str]
     driving: Driving
+    tracking: TrackingChannel | None = None
+    """The arm's tracking channel (`monitor.tracking`), with `tracking` on."""
 
 
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
     """Load the run's encoder, policy, monitor and thresholds, building what is missing first
     (`lab.train.build`)."""
-    from lab.rollouts.calibration import RECALIBRATE
+    from lab.rollouts.calibration import RECALIBRATE, calibrated
     from lab.rollouts.progress import load_progress
     from lab.rollouts.setup import check_current
     from lab.stored import read_json
@@ -76,7 +79,7 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     calibration = read_json(path, RECALIBRATE, ("thresholds", "normalisations"))
     norm = Normalisation.from_json(calibration["normalisations"][config.threshold][config.scorer])
     progress, _ = load_progress(monitor_dir)
-    thresholds = calibration["thresholds"][config.threshold]
+    thresholds = calibrated(calibration, config.statistic, config.threshold)
     monitor = OnlineMonitor(
         models,
         [config.scorer],
@@ -84,6 +87,7 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
         solver=SolverConfig(),
         normalisations={config.scorer: norm},
         progress=progress,
+        statistic=config.statistic,
     )
     artifacts = {
         "policy": driving.describe(),
@@ -91,4 +95,7 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
         "monitor": str(monitor_dir),
         "thresholds": str(path),
     }
-    return RunParts(encoder, driving.driver, monitor, thresholds, artifacts, driving)
+    tracking = None
+    if config.tracking == "on":
+        tracking = TrackingChannel.from_json(calibration["tracking"])
+    return RunParts(encoder, driving.driver, monitor, thresholds, artifacts, driving, tracking)

@@ -126,6 +126,7 @@ class SupervisedDriver(Driver):
         supervisor, start = self.supervisor, frame.step * SUBSTEPS
         self.score, self.latency, self.ticked = None, None, False
         if supervisor.policy_in_control:
+            sent = self.action  # the target of the step before, this step's tracking is of
             act = partial(self.parts.driver.command, scenario, frame)
             proposed = supervisor.watch(frame.step, "policy", act)
             if proposed is None:  # the policy failed: the watchdog's alarm acts at once
@@ -133,7 +134,7 @@ class SupervisedDriver(Driver):
             self.action = proposed if proposed is not None else self.action
             self.score = self._monitor_step(frame)
             self._check_views(frame)
-            self._check_tracking(scenario, frame)
+            self._check_tracking(scenario, frame, sent)
             at = self._deliver(frame.step, start)
             if supervisor.policy_in_control:
                 return self.action
@@ -184,9 +185,14 @@ class SupervisedDriver(Driver):
         if reason is not None:
             self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, reason)
 
-    def _check_tracking(self, scenario: Scenario, frame: Frame) -> None:
-        """The watchdog's tracking check (`lab.episode.tracking_alarm`): its alarm acts at once."""
+    def _check_tracking(self, scenario: Scenario, frame: Frame, sent: np.ndarray) -> None:
+        """The watchdog's tracking check (`lab.episode.tracking_alarm`), then, with the tracking
+        channel on, the arm's joints measured against the target `sent` the step before
+        (`monitor.tracking.TrackingChannel`): either alarm acts at once."""
         reason = tracking_alarm(scenario, frame)
+        channel = self.parts.tracking
+        if reason is None and channel is not None and frame.step > 0:
+            reason = channel.check(sent, frame.observation[OBS_STATE])
         if reason is not None:
             self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, reason)
 

@@ -64,6 +64,12 @@ class WatchConfig(SupervisionSettings, EncoderSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_clock(self.clock)
+        if self.tracking == "on":
+            raise ValueError(
+                "twin watch has no tracking channel: it needs the targets the policy sent, and "
+                "the watch sees only what the arm executes (its setpoint); the watchdog's "
+                "tracking check runs in every watch"
+            )
         if self.clock == "real":
             object.__setattr__(self, "latency", "measured")
         object.__setattr__(self, "encoder", self.run_config().encoder)

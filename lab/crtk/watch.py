@@ -16,8 +16,9 @@ The supervision core (`intervene.supervision`) runs on the arm's clock, its mess
 Clock `real`: the verdict acts when computed and its latency is measured (the watchdog alarms
 when it exceeds the budget). Clock `lockstep` (the served twin waits for `twin/step`, sent at
 the end of every tick): the verdict lands `latency` simulated seconds after the frame, as in
-`twin run`. A failing monitor, stale arm state, camera silence or frozen images
-(`FrozenViews`) raise the watchdog's alarm; stale state sends `hold` at once (a real arm's own
+`twin run`. A failing monitor, stale arm state, camera silence, frozen images (`FrozenViews`) or
+a joint measured off its setpoint beyond the dVRK's tolerance (`lab.episode.TRACKING`) raise the
+watchdog's alarm; stale state sends `hold` at once (a real arm's own
 stop), the intervention resumes from the state when it comes back.
 """
 
@@ -44,6 +45,7 @@ from lab.closed_loop.config import RunParts
 from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate
 from lab.closed_loop.supervised import score_step
 from lab.crtk.config import WatchConfig
+from lab.episode import TRACKING
 from monitor.calibration import JOINT_VIEW
 from twin.constants import (
     CAMERA_NAMES,
@@ -208,6 +210,10 @@ class Watcher:
         setpoint = arm.setpoint_js()
         action = np.append(setpoint.position, arm.jaw.setpoint_js().position[:1])
         self.record.log.record(arm)
+        if self.supervisor.policy_in_control:  # the dVRK PID's own check, every state period
+            reason = TRACKING.check(setpoint.position, arm.measured_js().position)
+            if reason is not None:
+                self._alarm(now, reason)
         self._frame(now, action)
         if self.supervisor.policy_in_control and now - state.last_image > IMAGE_TIMEOUT:
             self._alarm(now, f"{WATCHDOG}no camera images for {IMAGE_TIMEOUT * 1e3:.0f} ms")

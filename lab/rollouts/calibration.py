@@ -2,7 +2,9 @@
 `progress`), with how scores are normalised for each (fitted on reference successes, disjoint from
 the calibration's: `lab.rollouts.progress`), kept beside the monitor.
 
-`thresholds_<driver>.json` (`lab.driving.Driving.label`) records the key of the rollouts it was
+Thresholds are kept for every alarm statistic (`monitor.statistics`: the paper's rule under
+`thresholds`, the others under `statistics`). `thresholds_<driver>.json`
+(`lab.driving.Driving.label`) records the key of the rollouts it was
 calibrated on, so thresholds of weights that were retrained since are recognised as stale
 (`stale_thresholds`).
 """
@@ -25,6 +27,8 @@ from lab.stored import read_json, write_json
 from monitor.calibration import JOINT_VIEW, conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS, Normalisation
 from monitor.scoring import SCORERS
+from monitor.statistics import DEFAULT_STATISTIC, STATISTICS
+from monitor.tracking import TrackingChannel
 from twin.constants import CAMERA_NAMES
 
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
@@ -35,17 +39,39 @@ RECALIBRATE = "delete it to calibrate again (`twin calibrate`; `twin run` does i
 
 
 def thresholds_from(
-    calibration: list[Rollout], alpha: float, kind: str = "episode"
+    calibration: list[Rollout],
+    alpha: float,
+    kind: str = "episode",
+    statistic: str = DEFAULT_STATISTIC,
 ) -> dict[str, dict[str, float]]:
-    """`{scorer: {view: threshold}}` of a threshold `kind` for every view of `MONITOR_VIEWS` (the
-    rollouts need their normalised scores: `Rollout.normalise`)."""
+    """`{scorer: {view: threshold}}` of a threshold `kind` for the alarm `statistic`
+    (`monitor.statistics`) for every view of `MONITOR_VIEWS` it applies to (the rollouts need
+    their normalised scores: `Rollout.normalise`)."""
     return {
         s: {
-            v: conformal_threshold([r.peak(s, v, kind) for r in calibration], alpha)
+            v: conformal_threshold([r.peak(s, v, kind, statistic) for r in calibration], alpha)
             for v in MONITOR_VIEWS
+            if applies(statistic, kind, v)
         }
         for s in SCORERS
     }
+
+
+def applies(statistic: str, kind: str, view: str) -> bool:
+    """Whether the alarm `statistic` applies to the scores of `view` under a `kind` threshold
+    (one with a scale of its own needs a camera view's progress-normalised scores:
+    `monitor.statistics`)."""
+    normalised = kind == "progress" and view != JOINT_VIEW
+    return normalised or not STATISTICS.get(statistic).needs_normalised
+
+
+def calibrated(record: dict, statistic: str, kind: str) -> dict[str, dict[str, float]]:  # type: ignore[type-arg]
+    """`{scorer: {view: threshold}}` of a thresholds file's `record` for the alarm `statistic`
+    under a `kind` threshold: `thresholds` holds the paper's rule (`score`), `statistics` the
+    others."""
+    if statistic == DEFAULT_STATISTIC:
+        return record["thresholds"][kind]
+    return record["statistics"][statistic][kind]
 
 
 def normalisations_json(norms: dict[str, dict[str, Normalisation]]) -> dict:  # type: ignore[type-arg]
@@ -69,6 +95,11 @@ def stale_thresholds(path: Path, driver: str, monitor_dir: Path) -> str | None:
         return f"{monitor_dir} has no progress model ({PROGRESS_FILE})"
     if set(stored.get("normalisations", {})) != set(THRESHOLD_KINDS):
         return f"{path} has no {' and '.join(THRESHOLD_KINDS)} thresholds (calibrated before them)"
+    others = [name for name in STATISTICS.names() if name != DEFAULT_STATISTIC]
+    if set(stored.get("statistics", {})) != set(others):
+        return f"{path} has no {', '.join(others)} thresholds (calibrated before them)"
+    if "tracking" not in stored:
+        return f"{path} has no tracking threshold (calibrated before it)"
     return None
 
 
@@ -76,9 +107,15 @@ def calibrate_run(
     setup: StudySetup, episodes: int, alpha: float = ALPHA, reference: int = REFERENCE_EPISODES
 ) -> Path:
     """Thresholds of every kind from `episodes` successful rollouts, normalised as fitted on
-    `reference` other successes (`StudySetup.normalisations`), stored beside the monitor."""
+    `reference` other successes (`StudySetup.normalisations`), and the arm's tracking channel
+    (`monitor.tracking.TrackingChannel`: its scale fitted on the same reference successes),
+    stored beside the monitor."""
     setup.reference = reference
     calibration, _ = setup.successes(CALIBRATION_SEEDS, episodes)
+    references, _ = setup.successes(REFERENCE_SEEDS, reference, normalise=False)
+    tracking = TrackingChannel.fit(
+        [r.tracking_errors() for r in references], [r.tracking_errors() for r in calibration], alpha
+    )
     out = thresholds_path(setup.monitor_dir, setup.driving.label)
     record = {
         "alpha": alpha,
@@ -87,7 +124,13 @@ def calibrate_run(
         "encoder": setup.encoder.identity,
         "rollouts": rollout_key(setup.driving.key, setup.monitor_dir),
         "thresholds": {k: thresholds_from(calibration, alpha, k) for k in THRESHOLD_KINDS},
+        "statistics": {
+            name: {k: thresholds_from(calibration, alpha, k, name) for k in THRESHOLD_KINDS}
+            for name in STATISTICS.names()
+            if name != DEFAULT_STATISTIC
+        },
         "normalisations": normalisations_json(setup.normalisations()),
+        "tracking": tracking.to_json(),
     }
     write_json(out, record)
     return out

@@ -21,6 +21,7 @@ from lab.stored import reading
 from monitor.normalise import Normalisation
 from monitor.progress import ProgressModel, progress_features
 from monitor.scoring import SCORERS, MonitorModels, SolverConfig, batch_scores, make_scorer
+from monitor.statistics import DEFAULT_STATISTIC, alarm_series
 from monitor.tracking import tracking_errors
 from scenarios import Scenario
 from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
@@ -150,17 +151,26 @@ class Rollout:
             raise ValueError(f"rollout {self.scenario} {self.seed} is not normalised for {kind}")
         return self.normalised[kind][scorer][view]
 
-    def peak(self, scorer: str, view: str, kind: str = "episode") -> float:
-        return float(np.nanmax(self.view_scores(scorer, view, kind)))
+    def peak(
+        self, scorer: str, view: str, kind: str = "episode", statistic: str = DEFAULT_STATISTIC
+    ) -> float:
+        """The episode maximum of the alarm `statistic` (`monitor.statistics`) of `view_scores`."""
+        return float(np.nanmax(alarm_series(statistic, self.view_scores(scorer, view, kind))))
 
     def steps_to_alarm(
-        self, scorer: str, view: str, threshold: float, kind: str = "episode"
+        self,
+        scorer: str,
+        view: str,
+        threshold: float,
+        kind: str = "episode",
+        statistic: str = DEFAULT_STATISTIC,
     ) -> int | None:
-        """Control steps from the failure's onset to the first score above `threshold` at or
-        after it; None without an onset (-1) or without such a score."""
+        """Control steps from the failure's onset to the first value of the alarm `statistic`
+        above `threshold` at or after it; None without an onset (-1) or without such a value."""
         if self.failure_onset < 0:
             return None
-        scores = np.nan_to_num(self.view_scores(scorer, view, kind), nan=-np.inf)
+        series = alarm_series(statistic, self.view_scores(scorer, view, kind))
+        scores = np.nan_to_num(series, nan=-np.inf)
         above = np.flatnonzero(scores > threshold)
         after = above[above >= self.failure_onset]
         return int(after[0]) - self.failure_onset if len(after) else None

@@ -41,6 +41,7 @@ from lab.rollouts.setup import StudySetup
 from lab.rollouts.store import Rollout
 from lab.stored import read_json
 from lab.studies.online_tables import BASELINES, write_study_tables
+from monitor.statistics import DEFAULT_STATISTIC
 from scenarios.scenario import failure_names
 
 
@@ -126,10 +127,14 @@ def study_rollouts(
 
 
 def alarm_name(base: RunConfig) -> str:
-    """The folder of one alarm rule: `<scorer>_<view>[_<threshold>]_latency-<L>`."""
+    """The folder of one alarm rule:
+    `<scorer>_<view>[_<threshold>][_<statistic>][_tracking]_latency-<L>` (the paper's episode
+    threshold and per-step score, and the views alone, named by their absence)."""
     latency = base.latency if isinstance(base.latency, str) else f"{base.latency * 1e3:.4g}ms"
     kind = "" if base.threshold == "episode" else f"_{base.threshold}"
-    return f"{base.scorer}_{base.view}{kind}_latency-{latency}"
+    statistic = "" if base.statistic == DEFAULT_STATISTIC else f"_{base.statistic}"
+    tracking = "_tracking" if base.tracking == "on" else ""
+    return f"{base.scorer}_{base.view}{kind}{statistic}{tracking}_latency-{latency}"
 
 
 def online_study(
