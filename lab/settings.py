@@ -147,7 +147,7 @@ class SupervisionSettings:
             if meta.get("choices") is not None and value not in meta["choices"]:
                 valid = ", ".join(sorted(meta["choices"]))
                 raise ValueError(f"unknown {meta['kind']} {value!r}; valid: {valid}")
-        check_statistic(self.statistic, self.threshold == "progress" and self.view != JOINT_VIEW)
+        check_statistic(self.statistic, self.threshold, self.view)
         measured = self.latency == "measured"
         if not measured and not (isinstance(self.latency, float | int) and self.latency >= 0):
             raise ValueError(f"latency must be seconds >= 0 or 'measured', not {self.latency!r}")

@@ -29,6 +29,7 @@ from collections import deque
 
 import numpy as np
 
+from monitor.calibration import JOINT_VIEW
 from registry import Registry
 
 MEAN_WINDOW = 3
@@ -126,10 +127,18 @@ def alarm_series(name: str, scores: np.ndarray) -> np.ndarray:
     return accumulator(name).series(scores)
 
 
-def check_statistic(name: str, normalised: bool) -> None:
-    """Refuse the statistic `name` on scores that are not one camera view's progress-`normalised`
-    ones when it needs them."""
-    if STATISTICS.get(name).needs_normalised and not normalised:
+def applies(name: str, kind: str, view: str) -> bool:
+    """Whether the statistic `name` applies to the scores of `view` under a `kind` threshold: one
+    with a scale of its own (`needs_normalised`) to one camera view's progress-normalised scores
+    only."""
+    normalised = kind == "progress" and view != JOINT_VIEW
+    return normalised or not STATISTICS.get(name).needs_normalised
+
+
+def check_statistic(name: str, kind: str, view: str) -> None:
+    """Refuse the statistic `name` on the scores of `view` under a `kind` threshold where it does
+    not apply (`applies`)."""
+    if not applies(name, kind, view):
         raise ValueError(
             f"the alarm statistic {name} needs one camera view's progress-normalised scores: "
             "use it with --threshold progress and --view wrist or fixed"

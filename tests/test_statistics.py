@@ -82,10 +82,11 @@ def test_a_score_above_the_limit_is_exactly_a_statistic_above_the_threshold(name
 
 
 def test_a_statistic_with_a_scale_of_its_own_needs_normalised_scores() -> None:
-    check_statistic("mean3", normalised=False)
-    check_statistic("cusum", normalised=True)
-    with pytest.raises(ValueError, match="cusum needs one camera view"):
-        check_statistic("cusum", normalised=False)
+    check_statistic("mean3", "episode", "wrist")
+    check_statistic("cusum", "progress", "wrist")
+    for kind, view in (("episode", "wrist"), ("progress", "both")):
+        with pytest.raises(ValueError, match="cusum needs one camera view"):
+            check_statistic("cusum", kind, view)
 
 
 def test_accumulating_statistics_cross_a_modest_steady_rise_sooner() -> None:

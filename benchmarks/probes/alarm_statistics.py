@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from stored_study import open_stored_study, stored_study_parser
 
-from lab.defaults import PAPER_LATENCY, REFERENCE_SEEDS
-from lab.rollouts.store import Rollout
+from lab.defaults import PAPER_LATENCY
+from lab.rollouts.store import Rollout, first_above
 from lab.rollouts.study import StudyRollouts
 from lab.studies.comparison import SPLITS
 from lab.tables import markdown_table
@@ -47,13 +47,6 @@ Series = Callable[[Rollout], np.ndarray]
 Calibrate = Callable[[list[float]], float]
 """A channel's threshold from calibration successes' episode peaks."""
 Channel = tuple[Series, Calibrate]
-
-
-def first_alarm(series: np.ndarray, onset: int, threshold: float) -> int | None:
-    """The first step at or after the onset whose value is above `threshold`, or None."""
-    above = np.flatnonzero(np.nan_to_num(series, nan=-np.inf) > threshold)
-    after = above[above >= onset]
-    return int(after[0]) if len(after) else None
 
 
 def _spread(times: list[float]) -> str:
@@ -92,7 +85,7 @@ def evaluate(study: StudyRollouts, channels: list[Channel]) -> tuple[list[str], 
         times[mode] = []
         for r in rollouts:
             steps = [
-                first_alarm(x[id(r)], r.failure_onset, t)
+                first_above(x[id(r)], r.failure_onset, t)
                 for x, t in zip(series, calibrated, strict=True)
             ]
             seen = [step for step in steps if step is not None]
@@ -142,8 +135,7 @@ def main() -> None:
     torch.set_num_threads(2)
     encoder, setup, study = open_stored_study(args)
     setup.reference = args.calibration  # as the study fits its normalisations
-    reference, _ = setup.successes(REFERENCE_SEEDS, setup.reference, normalise=False)
-    scale = TrackingScale.fit([r.tracking_errors() for r in reference])
+    scale = TrackingScale.fit([r.tracking_errors() for r in setup.references()])
     modes = list(study.failures)
 
     def statistic(name: str) -> Series:

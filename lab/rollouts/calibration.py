@@ -27,7 +27,7 @@ from lab.stored import read_json, write_json
 from monitor.calibration import JOINT_VIEW, conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS, Normalisation
 from monitor.scoring import SCORERS
-from monitor.statistics import DEFAULT_STATISTIC, STATISTICS
+from monitor.statistics import DEFAULT_STATISTIC, STATISTICS, applies
 from monitor.tracking import TrackingChannel
 from twin.constants import CAMERA_NAMES
 
@@ -57,14 +57,6 @@ def thresholds_from(
     }
 
 
-def applies(statistic: str, kind: str, view: str) -> bool:
-    """Whether the alarm `statistic` applies to the scores of `view` under a `kind` threshold
-    (one with a scale of its own needs a camera view's progress-normalised scores:
-    `monitor.statistics`)."""
-    normalised = kind == "progress" and view != JOINT_VIEW
-    return normalised or not STATISTICS.get(statistic).needs_normalised
-
-
 def calibrated(record: dict, statistic: str, kind: str) -> dict[str, dict[str, float]]:  # type: ignore[type-arg]
     """`{scorer: {view: threshold}}` of a thresholds file's `record` for the alarm `statistic`
     under a `kind` threshold: `thresholds` holds the paper's rule (`score`), `statistics` the
@@ -72,6 +64,12 @@ def calibrated(record: dict, statistic: str, kind: str) -> dict[str, dict[str, f
     if statistic == DEFAULT_STATISTIC:
         return record["thresholds"][kind]
     return record["statistics"][statistic][kind]
+
+
+def other_statistics() -> list[str]:
+    """The alarm statistics a thresholds file keeps under `statistics`: all but the paper's rule,
+    which `thresholds` holds."""
+    return [name for name in STATISTICS.names() if name != DEFAULT_STATISTIC]
 
 
 def normalisations_json(norms: dict[str, dict[str, Normalisation]]) -> dict:  # type: ignore[type-arg]
@@ -95,7 +93,7 @@ def stale_thresholds(path: Path, driver: str, monitor_dir: Path) -> str | None:
         return f"{monitor_dir} has no progress model ({PROGRESS_FILE})"
     if set(stored.get("normalisations", {})) != set(THRESHOLD_KINDS):
         return f"{path} has no {' and '.join(THRESHOLD_KINDS)} thresholds (calibrated before them)"
-    others = [name for name in STATISTICS.names() if name != DEFAULT_STATISTIC]
+    others = other_statistics()
     if set(stored.get("statistics", {})) != set(others):
         return f"{path} has no {', '.join(others)} thresholds (calibrated before them)"
     if "tracking" not in stored:
@@ -112,9 +110,10 @@ def calibrate_run(
     stored beside the monitor."""
     setup.reference = reference
     calibration, _ = setup.successes(CALIBRATION_SEEDS, episodes)
-    references, _ = setup.successes(REFERENCE_SEEDS, reference, normalise=False)
     tracking = TrackingChannel.fit(
-        [r.tracking_errors() for r in references], [r.tracking_errors() for r in calibration], alpha
+        [r.tracking_errors() for r in setup.references()],
+        [r.tracking_errors() for r in calibration],
+        alpha,
     )
     out = thresholds_path(setup.monitor_dir, setup.driving.label)
     record = {
@@ -126,8 +125,7 @@ def calibrate_run(
         "thresholds": {k: thresholds_from(calibration, alpha, k) for k in THRESHOLD_KINDS},
         "statistics": {
             name: {k: thresholds_from(calibration, alpha, k, name) for k in THRESHOLD_KINDS}
-            for name in STATISTICS.names()
-            if name != DEFAULT_STATISTIC
+            for name in other_statistics()
         },
         "normalisations": normalisations_json(setup.normalisations()),
         "tracking": tracking.to_json(),

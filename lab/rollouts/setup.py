@@ -65,9 +65,15 @@ class StudySetup:
         `REFERENCE_SEEDS` (`lab.rollouts.progress.fit_normalisations`), rolled out (and stored)
         on first need."""
         if self._normalisations is None:
-            reference, _ = self.successes(REFERENCE_SEEDS, self.reference, normalise=False)
-            self._normalisations = fit_normalisations(reference)
+            self._normalisations = fit_normalisations(self.references())
         return self._normalisations
+
+    def references(self) -> list[Rollout]:
+        """The `reference` successes from `REFERENCE_SEEDS` (not normalised: what the
+        normalisations and the tracking channel's scale are fitted on), rolled out (and stored)
+        on first need."""
+        reference, _ = self.successes(REFERENCE_SEEDS, self.reference, normalise=False)
+        return reference
 
     @property
     def driver(self) -> Driver:

@@ -158,22 +158,22 @@ class Rollout:
         return float(np.nanmax(alarm_series(statistic, self.view_scores(scorer, view, kind))))
 
     def steps_to_alarm(
-        self,
-        scorer: str,
-        view: str,
-        threshold: float,
-        kind: str = "episode",
-        statistic: str = DEFAULT_STATISTIC,
+        self, scorer: str, view: str, threshold: float, kind: str = "episode"
     ) -> int | None:
-        """Control steps from the failure's onset to the first value of the alarm `statistic`
-        above `threshold` at or after it; None without an onset (-1) or without such a value."""
+        """Control steps from the failure's onset to the first score above `threshold` at or
+        after it; None without an onset (-1) or without such a score."""
         if self.failure_onset < 0:
             return None
-        series = alarm_series(statistic, self.view_scores(scorer, view, kind))
-        scores = np.nan_to_num(series, nan=-np.inf)
-        above = np.flatnonzero(scores > threshold)
-        after = above[above >= self.failure_onset]
-        return int(after[0]) - self.failure_onset if len(after) else None
+        step = first_above(self.view_scores(scorer, view, kind), self.failure_onset, threshold)
+        return None if step is None else step - self.failure_onset
+
+
+def first_above(series: np.ndarray, start: int, threshold: float) -> int | None:
+    """The first step at or after `start` whose value of `series` `(T,)` is above `threshold`
+    (NaN never is), or None."""
+    above = np.flatnonzero(np.nan_to_num(series, nan=-np.inf) > threshold)
+    after = above[above >= start]
+    return int(after[0]) if len(after) else None
 
 
 class LatentKeeper(Hook):
