@@ -11,6 +11,10 @@ Runtime (`quantize_dynamic`). Both int8
 backends scale a layer's activations over the whole input tensor, so each image is encoded alone
 (a frame's features must not depend on the batch it is in); their time is of two such calls.
 ONNX Runtime needs `pip install onnxruntime onnx` (`.[bench]`); without it those rows are skipped.
+OpenVINO fp32 and OpenVINO int8 by NNCF's post-training quantization (`nncf.quantize`, transformer
+preset: static activation scales calibrated on the views of another episode, so a frame's
+features never depend on its batch) need `pip install openvino nncf`; without them those rows are
+skipped.
 
 Fidelity is measured twice: on the encoder as built (the random-init stand-in's LayerScale of
 1e-5 leaves its transformer blocks almost inert, so any backend looks faithful) and on the same
@@ -47,11 +51,11 @@ Backend = Callable[[torch.Tensor], torch.Tensor]
 """Normalised views `(B, 3, 224, 224)` float32 -> the ViT's patch tokens `(B, T, C)`."""
 
 
-def demonstration_views(frames: int) -> torch.Tensor:
-    """`frames` frames of both views of a recorded expert episode, `(2 * frames, 3, 224, 224)`
+def demonstration_views(frames: int, seed: int = 0) -> torch.Tensor:
+    """`frames` frames of both views of the expert episode of `seed`, `(2 * frames, 3, 224, 224)`
     in [0, 1], the two views of a frame side by side."""
     with tempfile.TemporaryDirectory() as tmp:
-        record("needle_pickup/nominal", Path(tmp) / "demo", 1, seed=0)
+        record("needle_pickup/nominal", Path(tmp) / "demo", 1, seed=seed)
         table = open_dataset(Path(tmp) / "demo").hf_dataset
         picked = np.linspace(0, len(table) - 1, frames).astype(int).tolist()
         rows = table[picked]
@@ -118,6 +122,44 @@ def onnx_backends(vit: VisionTransformer, folder: Path) -> dict[str, Backend]:
     }
 
 
+def openvino_backends(vit: VisionTransformer, calibration: torch.Tensor) -> dict[str, Backend]:
+    """OpenVINO's fp32 and its NNCF int8 (static scales from the normalised `calibration` views
+    `(N, 3, 224, 224)`, one image a sample)."""
+    try:
+        import nncf
+        import openvino as ov
+    except ImportError:
+        print("OpenVINO rows skipped: `pip install openvino nncf`")
+        return {}
+
+    class Features(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.vit = vit
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.vit.forward_features(x)
+
+    with torch.inference_mode():
+        model = ov.convert_model(
+            Features().eval(),
+            example_input=torch.zeros(1, 3, 224, 224),
+            input=[(-1, 3, 224, 224)],
+        )
+    samples = nncf.Dataset([calibration[i : i + 1].numpy() for i in range(len(calibration))])
+    int8 = nncf.quantize(
+        model, samples, model_type=nncf.ModelType.TRANSFORMER, subset_size=len(calibration)
+    )
+    core = ov.Core()
+    config = {"INFERENCE_NUM_THREADS": torch.get_num_threads()}
+
+    def compiled(m) -> Backend:  # type: ignore[no-untyped-def]
+        run = core.compile_model(m, "CPU", config)
+        return lambda x: torch.from_numpy(run(x.numpy())[0])
+
+    return {"OpenVINO fp32": compiled(model), "OpenVINO int8 (NNCF, static)": compiled(int8)}
+
+
 def seconds(backend: Backend, step: torch.Tensor, repeats: int) -> float:
     """Median seconds of `backend` on one control step's two views."""
     with torch.inference_mode():
@@ -140,6 +182,11 @@ def cosines(backend: Backend, reference: torch.Tensor, views: torch.Tensor) -> t
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--encoder", default="dinov2_vits14")
+    parser.add_argument(
+        "--only",
+        action="append",
+        help="a backend to time, repeatable (unset: all; eager fp32 always)",
+    )
     parser.add_argument("--frames", type=int, default=16, help="demonstration frames (x2 views)")
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per backend")
     parser.add_argument(
@@ -151,6 +198,7 @@ def main() -> None:
     warnings.filterwarnings("ignore")  # the quantization API's deprecation notes
     encoder = Encoder.quiet(args.encoder, dtype=torch.float32)
     views = (demonstration_views(args.frames) - encoder.mean) / encoder.std
+    calibration = (demonstration_views(args.frames, seed=1) - encoder.mean) / encoder.std
     print(f"{describe()}; encoder {encoder.identity}; {len(views)} demonstration views")
     contributing = copy.deepcopy(encoder.vit)
     for module in contributing.modules():
@@ -163,10 +211,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "built").mkdir()
         (Path(tmp) / "lifted").mkdir()
-        built = {**torch_backends(encoder.vit), **onnx_backends(encoder.vit, Path(tmp) / "built")}
+        built = {
+            **torch_backends(encoder.vit),
+            **onnx_backends(encoder.vit, Path(tmp) / "built"),
+            **openvino_backends(encoder.vit, calibration),
+        }
         lifted = {
             **torch_backends(contributing),
             **onnx_backends(contributing, Path(tmp) / "lifted"),
+            **openvino_backends(contributing, calibration),
         }
         with torch.inference_mode():
             references = [
@@ -174,7 +227,10 @@ def main() -> None:
                 lifted["eager fp32"](views),
             ]
         base = batch_base = None
+        wanted = None if args.only is None else {"eager fp32", *args.only}
         for name, backend in built.items():
+            if wanted is not None and name not in wanted:
+                continue
             step = seconds(backend, views[:2], args.repeats)
             batch = seconds(backend, views[:CACHE_BATCH], max(3, args.repeats // 4))
             base, batch_base = base or step, batch_base or batch

@@ -96,13 +96,17 @@ class TrackingChannel:
         peaks = [float(np.nanmax(scale.score(errors))) for errors in calibration]
         return TrackingChannel(scale, tracking_threshold(peaks, alpha))
 
-    def check(self, commanded: np.ndarray, measured: np.ndarray) -> str | None:
-        """The alarm's reason when the joints `measured` `(>= 6,)` at a step lie beyond the
-        threshold off the target `commanded` `(>= 6,)` at the step before, else None."""
+    def step_score(self, commanded: np.ndarray, measured: np.ndarray) -> float:
+        """The score of one step: the joints `measured` `(>= 6,)` at it against the target
+        `commanded` `(>= 6,)` at the step before."""
         error = np.abs(
             np.asarray(commanded, float)[:ARM_JOINTS] - np.asarray(measured, float)[:ARM_JOINTS]
         )
-        score = float(self.scale.score(error[None])[0])
+        return float(self.scale.score(error[None])[0])
+
+    def alarm(self, score: float) -> str | None:
+        """The alarm's reason where a step's `score` (`step_score`) lies beyond the threshold,
+        else None."""
         if score > self.threshold:
             return f"arm tracking score {score:.3g} > {self.threshold:.3g}"
         return None

@@ -175,6 +175,13 @@ def test_the_tracking_channel_stops_an_execution_mismatch_at_once(workdir: Path)
     assert onset is not None and onset <= metrics["alarm_step"] <= onset + 3
     assert metrics["final_mode"] == "paused"
     assert json.loads((out / "config.json").read_text())["tracking"] == "on"
+    rows = list(csv.DictReader((out / "scores.csv").open()))  # the score shown, as it alarmed
+    score = np.array([float(r["tracking_score"] or "nan") for r in rows])
+    limit = {float(r["threshold_tracking"]) for r in rows}
+    assert len(limit) == 1 and np.isnan(score[0])
+    (crossed,) = np.flatnonzero(np.nan_to_num(score[: metrics["alarm_step"] + 1]) > limit.pop())
+    assert crossed == metrics["alarm_step"]
+    assert (out / "report_traces.png").exists()  # the page's traces plot the channel too
 
 
 def test_latency_is_simulated_and_the_watchdog_stops_a_late_monitor(workdir: Path) -> None:

@@ -24,7 +24,7 @@ times to detection per mode and row. Nothing else is written.
 from __future__ import annotations
 
 import platform
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +49,7 @@ Calibrate = Callable[[list[float]], float]
 Channel = tuple[Series, Calibrate]
 
 
-def _spread(times: list[float]) -> str:
+def spread(times: list[float]) -> str:
     if not times:
         return "-"
     return f"{np.median(times):.2f} / {np.percentile(times, 90):.2f} ({len(times)})"
@@ -99,6 +99,43 @@ def evaluate(study: StudyRollouts, channels: list[Channel]) -> tuple[list[str], 
     return cells, times
 
 
+def arm_channel(references: list[Rollout], alpha: float) -> Channel:
+    """The tracking channel as `twin run --tracking on` alarms on it: its scale fitted on the
+    `references`, its threshold `tracking_threshold` at `alpha`."""
+    scale = TrackingScale.fit([r.tracking_errors() for r in references])
+    return (lambda r: scale.score(r.tracking_errors()), lambda p: tracking_threshold(p, alpha))
+
+
+def tracked_rows(
+    study: StudyRollouts, views: Mapping[str, Channel], arm: Channel
+) -> tuple[list[list[str]], dict[str, dict[str, list[float]]]]:
+    """Two rows per named views channel, alone and beside the tracking channel `arm` (`name +
+    tracking`): the cells of `evaluate`, then the median / p90 time to detection over all modes
+    and per mode; and the times per row and mode."""
+    modes = list(study.failures)
+    rows, times = [], {}
+    for name, channel in views.items():
+        for label, channels in ((name, [channel]), (f"{name} + tracking", [channel, arm])):
+            cells, times[label] = evaluate(study, channels)
+            every = spread([t for m in modes for t in times[label][m]])
+            rows.append([label, *cells, every, *(spread(times[label][m]) for m in modes)])
+    return rows, times
+
+
+def print_rows(first: str, title: str, rows: list[list[str]], modes: list[str]) -> None:
+    """The machine, `title` and the table of `tracked_rows`, its first column named `first`."""
+    print(
+        f"machine: {platform.node()}, {platform.processor() or platform.machine()}, "
+        f"torch threads {torch.get_num_threads()}"
+    )
+    print(
+        f"{title}; time to detection: median / p90 s (detected), latency "
+        f"{PAPER_LATENCY:.3f} s included\n"
+    )
+    header = [first, "FDR", "false alarms", f"FAR, {SPLITS} splits", "all modes", *modes]
+    print("\n".join(markdown_table(header, rows)))
+
+
 def plot(path: Path, times: dict[str, dict[str, list[float]]], title: str) -> None:
     """Times to detection `times[row][mode]` as points per mode, one colour per row."""
     import matplotlib
@@ -135,8 +172,6 @@ def main() -> None:
     torch.set_num_threads(2)
     encoder, setup, study = open_stored_study(args)
     setup.reference = args.calibration  # as the study fits its normalisations
-    scale = TrackingScale.fit([r.tracking_errors() for r in setup.references()])
-    modes = list(study.failures)
 
     def statistic(name: str) -> Series:
         return lambda r: alarm_series(name, r.view_scores(args.scorer, args.view, args.threshold))
@@ -144,35 +179,13 @@ def main() -> None:
     def conformal(peaks: list[float]) -> float:
         return conformal_threshold(peaks, args.alpha)
 
-    def tracked(peaks: list[float]) -> float:
-        return tracking_threshold(peaks, args.alpha)
-
-    def tracking_score(r: Rollout) -> np.ndarray:
-        return scale.score(r.tracking_errors())
-
-    rows, times = [], {}
-    for name, _ in STATISTICS.items():
-        views: Channel = (statistic(name), conformal)
-        arm: Channel = (tracking_score, tracked)
-        for label, channels in ((name, [views]), (f"{name} + tracking", [views, arm])):
-            cells, times[label] = evaluate(study, channels)
-            spreads = [_spread(times[label][m]) for m in modes]
-            every = _spread([t for m in modes for t in times[label][m]])
-            rows.append([label, *cells, every, *spreads])
+    views = {name: (statistic(name), conformal) for name in STATISTICS.names()}
+    rows, times = tracked_rows(study, views, arm_channel(setup.references(), args.alpha))
     title = (
         f"{args.task}, {args.policy} driving, {args.scorer} {args.view}, {args.threshold} "
         f"threshold, alpha {args.alpha}; encoder {encoder.identity}"
     )
-    print(
-        f"machine: {platform.node()}, {platform.processor() or platform.machine()}, "
-        f"torch threads {torch.get_num_threads()}"
-    )
-    print(
-        f"{title}; time to detection: median / p90 s (detected), latency "
-        f"{PAPER_LATENCY:.3f} s included\n"
-    )
-    header = ["statistic", "FDR", "false alarms", f"FAR, {SPLITS} splits", "all modes", *modes]
-    print("\n".join(markdown_table(header, rows)))
+    print_rows("statistic", title, rows, list(study.failures))
     if args.plot:
         plot(args.plot, times, title)
         print(f"\nplot: {args.plot}")

@@ -52,6 +52,17 @@ MOTOR_NOTE = (
 )
 
 
+TRACKING = "tracking"
+"""What `scores.csv` names the arm's tracking channel (`monitor.tracking`) among the views."""
+TRACKING_SCORE = "tracking_score"
+TRACKING_LIMIT = f"threshold_{TRACKING}"
+
+
+def score_column(scorer: str, view: str) -> str:
+    """The `scores.csv` column of a view's score by `scorer`, or of the tracking channel's."""
+    return TRACKING_SCORE if view == TRACKING else f"{scorer}_{view}"
+
+
 @dataclass
 class RunRecord:
     """What a run keeps: `rows` (step, mode, scores, latency) for `scores.csv`, the annotated
@@ -81,11 +92,14 @@ class RunRecord:
         progress: float | None,
         latency: float | None,
         arm_time: float | None = None,
+        tracking: tuple[float | None, float] | None = None,
     ) -> None:
         """`scores.csv`'s row of control step `step`: its time on the arm's clock where a
         watch has one (s), the supervisor's mode, `scorer`'s score and threshold for every shown
-        view, the progress and the monitor's latency (s)."""
+        view, with the tracking channel on its score and threshold (`tracking`), the progress and
+        the monitor's latency (s)."""
         clock = {} if arm_time is None else {"arm_time_s": round(arm_time, 4)}
+        arm = {} if tracking is None else {TRACKING_SCORE: tracking[0], TRACKING_LIMIT: tracking[1]}
         self.rows.append(
             {
                 "step": step,
@@ -93,6 +107,7 @@ class RunRecord:
                 "mode": mode.value,
                 **{f"{scorer}_{v}": score[v] for v in shown},
                 **{f"threshold_{v}": limits.get(v) for v in shown},
+                **arm,
                 "progress": progress,
                 "latency_s": latency,
             }
@@ -294,23 +309,27 @@ def _plot(path, config, parts, metrics, record, limits, shown, rest_s) -> None: 
     import matplotlib.pyplot as plt
 
     delivered = metrics["alarm_delivered_s"]
-    panels = len(shown) + (delivered is not None)
+    tracked = bool(record.rows) and TRACKING_SCORE in record.rows[0]
+    views = (*shown, TRACKING) if tracked else shown
+    panels = len(views) + (delivered is not None)
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.2))
     times = np.array([r["step"] for r in record.rows]) * CONTROL_PERIOD
-    for ax, view in zip(axes, shown, strict=False):
-        values = [
-            np.nan if r[f"{config.scorer}_{view}"] is None else r[f"{config.scorer}_{view}"]
-            for r in record.rows
-        ]
-        ax.plot(times, values, "k-", lw=1.2, label=f"{config.scorer} score")
-        if view in limits:  # per step: a progress threshold follows the step's progress
-            line = [
-                np.nan if r[f"threshold_{view}"] is None else r[f"threshold_{view}"]
-                for r in record.rows
-            ]
-            ax.plot(times, line, color="gray", ls="-.", label=f"{config.threshold} threshold")
+
+    def series(name: str) -> list[float]:
+        return [np.nan if r[name] is None else r[name] for r in record.rows]
+
+    for ax, view in zip(axes, views, strict=False):
+        own = view == TRACKING
+        label = "tracking score" if own else f"{config.scorer} score"
+        ax.plot(times, series(score_column(config.scorer, view)), "k-", lw=1.2, label=label)
+        if own or view in limits:  # per step: a progress threshold follows the step's progress
+            kind = "tracking" if own else config.threshold
+            ax.plot(
+                times, series(f"threshold_{view}"), color="gray", ls="-.", label=f"{kind} threshold"
+            )
         mark_events(ax, metrics)
-        ax.set_title("both views (joint)" if view == JOINT_VIEW else f"{view} view")
+        title = {JOINT_VIEW: "both views (joint)", TRACKING: "arm tracking"}
+        ax.set_title(title.get(view, f"{view} view"))
         ax.set_xlabel("time (s)")
     axes[0].legend(fontsize=7)
     if delivered is not None:

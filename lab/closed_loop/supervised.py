@@ -114,6 +114,8 @@ class SupervisedDriver(Driver):
         self.steps = scenario.task.max_steps
         self.action = self._setpoint()
         self.score: dict[str, float | None] | None = None
+        self.tracking: float | None = None
+        """This step's tracking score, with the tracking channel on."""
         self.limits: dict[str, float] = {}
         """This step's thresholds per view, in the scores' units (they follow progress)."""
         self.progress: float | None = None
@@ -124,7 +126,7 @@ class SupervisedDriver(Driver):
 
     def command(self, scenario: Scenario, frame: Frame) -> np.ndarray | Tick | Handover:
         supervisor, start = self.supervisor, frame.step * SUBSTEPS
-        self.score, self.latency, self.ticked = None, None, False
+        self.score, self.latency, self.ticked, self.tracking = None, None, False, None
         if supervisor.policy_in_control:
             sent = self.action  # the target of the step before, this step's tracking is of
             act = partial(self.parts.driver.command, scenario, frame)
@@ -191,8 +193,9 @@ class SupervisedDriver(Driver):
         (`monitor.tracking.TrackingChannel`): either alarm acts at once."""
         reason = tracking_alarm(scenario, frame)
         channel = self.parts.tracking
-        if reason is None and channel is not None and frame.step > 0:
-            reason = channel.check(sent, frame.observation[OBS_STATE])
+        if channel is not None and frame.step > 0:
+            self.tracking = channel.step_score(sent, frame.observation[OBS_STATE])
+            reason = reason or channel.alarm(self.tracking)
         if reason is not None:
             self.supervision.alarm(frame.step, frame.step * CONTROL_PERIOD, reason)
 
@@ -228,7 +231,7 @@ class SupervisedDriver(Driver):
                 self._settle(scenario.steps)
         if self.score is None:  # the monitor keeps watching while an intervention drives
             self.score = self._monitor_step(frame)
-        score = self.score
+        score, channel = self.score, self.parts.tracking
         self.record.add_row(
             frame.step,
             self.supervisor.mode,
@@ -238,6 +241,7 @@ class SupervisedDriver(Driver):
             self.shown,
             self.progress,
             self.latency,
+            tracking=None if channel is None else (self.tracking, channel.threshold),
         )
         if not self.keep_frames:
             return

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.closed_loop.record import mark_events, run_events
+from lab.closed_loop.record import TRACKING, mark_events, run_events, score_column
 from lab.report.page import escape, image, table, trace_block, write_page
 from lab.stored import read_json
 from lab.train.curves import PLOT as TRAINING_PLOT
@@ -132,10 +132,13 @@ def _plot_traces(  # type: ignore[no-untyped-def]
         len(views), 1, figsize=(11, 1.9 * len(views)), sharex=True, squeeze=False
     )
     for ax, view in zip(axes[:, 0], views, strict=True):
-        ax.plot(times, column(f"{scorer}_{view}"), "k-", lw=1.2, label=f"{scorer} score")
+        own = view == TRACKING
+        label = "tracking score" if own else f"{scorer} score"
+        ax.plot(times, column(score_column(scorer, view)), "k-", lw=1.2, label=label)
         ax.plot(times, column(f"threshold_{view}"), color="gray", ls="-.", label="threshold")
         mark_events(ax, metrics)
-        ax.set_ylabel("both views" if view == JOINT_VIEW else f"{view} view", fontsize=8)
+        names = {JOINT_VIEW: "both views", TRACKING: "arm tracking"}
+        ax.set_ylabel(names.get(view, f"{view} view"), fontsize=8)
         ax.set_xlim(0.0, end)
     axes[0, 0].legend(fontsize=7, loc="upper left", ncol=5)
     axes[-1, 0].set_xlabel("time (s)")
