@@ -27,14 +27,16 @@ PROGRESS_FILE = "progress.npz"
 
 
 def monitor_demo_latents(
-    monitor_dir: Path, encoder: Encoder, vaes: dict[str, FeatureVAE]
+    monitor_dir: Path, encoder: Encoder, vaes: dict[str, FeatureVAE], demos: Path | None = None
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
-    """The demonstrations the monitor in `monitor_dir` was trained on, through its frozen `vaes`:
-    latents `{view: (N, H, W, Z)}`, actions `(N, A)` and the episode of every frame `(N,)`."""
+    """The demonstrations the monitor in `monitor_dir` was trained on (or those in `demos`),
+    through its frozen `vaes`: latents `{view: (N, H, W, Z)}`, executed actions `(N, A)` and the
+    episode of every frame `(N,)`."""
     from monitor.train import demo_latents
 
-    meta = json.loads((monitor_dir / "monitor.json").read_text())
-    dataset = open_dataset(Path(meta["demonstrations"]))
+    if demos is None:
+        demos = Path(json.loads((monitor_dir / "monitor.json").read_text())["demonstrations"])
+    dataset = open_dataset(demos)
     cache = encode_dataset(dataset, encoder)
     actions, episodes = executed_actions(dataset)
     features = {v: np.asarray(x) for v, x in cache.views.items()}
