@@ -87,20 +87,23 @@ def looked_up(by: dict[int, np.ndarray]) -> Series:
     return lambda r: by[id(r)]
 
 
-def training_inputs(
-    setup: StudySetup, variant: Variant
-) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
-    """A variant's demonstrations: latents through the monitor's VAEs `{view: (N, H, W, Z)}`,
-    what it is conditioned on `(N, A)` and the episodes `(N,)`."""
+def variant_demos(setup: StudySetup, variant: Variant) -> Path:
+    """The demonstrations a variant trains on: the policy's, or the monitor's own."""
     meta = json.loads((setup.monitor_dir / "monitor.json").read_text())
-    demos = policy_demos(setup.task) if variant.policy_demos else Path(meta["demonstrations"])
+    return policy_demos(setup.task) if variant.policy_demos else Path(meta["demonstrations"])
+
+
+def demonstrations(
+    setup: StudySetup, demos: Path
+) -> tuple[dict[str, torch.Tensor], np.ndarray, np.ndarray, np.ndarray]:
+    """The demonstrations in `demos`: latents through the monitor's VAEs `{view: (N, H, W, Z)}`,
+    executed actions `(N, 7)`, measured states `(N, 7)` and the episodes `(N,)`."""
     latents, actions, episodes = monitor_demo_latents(
         setup.monitor_dir, setup.encoder, setup.models.vaes, demos
     )
     table = open_dataset(demos).hf_dataset.select_columns([OBS_STATE])
     states = np.asarray(table.with_format("numpy")[:][OBS_STATE], np.float32)
-    conditioned = conditioning(actions.numpy(), states, variant.with_state)
-    return latents, torch.from_numpy(conditioned), episodes
+    return latents, actions.numpy(), states, episodes
 
 
 def trained_variants(
@@ -112,6 +115,7 @@ def trained_variants(
     digest = file_digest(setup.monitor_dir / MONITOR_WEIGHTS)
     keep.mkdir(parents=True, exist_ok=True)
     models = {}
+    loaded: dict[Path, tuple] = {}  # demonstrations read once for every variant trained on them
     for name in names:
         variant = VARIANTS[name]
         width = base.action_dim * (2 if variant.with_state else 1)
@@ -135,7 +139,11 @@ def trained_variants(
                 models[name] = model.eval()
                 print(f"{name}: kept in {path}", flush=True)
                 continue
-        latents, conditioned, episodes = training_inputs(setup, variant)
+        demos = variant_demos(setup, variant)
+        if demos not in loaded:
+            loaded[demos] = demonstrations(setup, demos)
+        latents, actions, states, episodes = loaded[demos]
+        conditioned = torch.from_numpy(conditioning(actions, states, variant.with_state))
         print(f"{name}: training ({train.world_model_steps} steps)", flush=True)
         model, _ = train_world_model(
             latents, conditioned, episodes, config, train, np.random.default_rng(train.seed)
