@@ -55,18 +55,28 @@ GOLDEN = Path(__file__).parent / "golden"
 _DIGEST = re.compile(r"@[0-9a-f]{12}")
 
 
-def same_machine() -> bool:
-    """Whether this CPU is the one the golden files were recorded on (`golden/machine.json`)."""
-    recorded = json.loads((GOLDEN / "machine.json").read_text())
-    models = [
-        line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if "model name" in line
-    ]
-    here = (models[:1] or [platform.processor()])[0]
-    return (here, torch.backends.cpu.get_cpu_capability(), torch.__version__) == (
-        recorded["cpu"],
-        recorded["torch_cpu_capability"],
-        recorded["torch"],
-    )
+def this_machine() -> dict[str, str]:
+    """This CPU and torch as a golden file records them: the model name, torch's CPU capability
+    and version, the CPU's family and model numbers."""
+    first = open("/proc/cpuinfo").read().split("\n\n")[0]  # the first core's block
+    pairs = (line.split(":", 1) for line in first.splitlines() if ":" in line)
+    info = {key.strip(): value.strip() for key, value in pairs}
+    return {
+        "cpu": info.get("model name") or platform.processor(),
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch": torch.__version__,
+        "cpu_family": info.get("cpu family", ""),
+        "cpu_model": info.get("model", ""),
+    }
+
+
+def same_machine(recorded: dict[str, str] | None = None) -> bool:
+    """Whether this CPU is the one a golden record was made on: `recorded` (by default
+    `golden/machine.json`, the one the golden files were recorded on), as far as it names it."""
+    if recorded is None:
+        recorded = json.loads((GOLDEN / "machine.json").read_text())
+    here = this_machine()
+    return all(recorded[key] == here[key] for key in here if key in recorded)
 
 
 def _cell(text: str) -> object:

@@ -13,7 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import GOLDEN, RECORD_GOLDEN, pretend_native_bf16, run_twin, same_machine
+from helpers import (
+    GOLDEN,
+    RECORD_GOLDEN,
+    pretend_native_bf16,
+    run_twin,
+    same_machine,
+    this_machine,
+)
 
 from lab.data.datasets import load_demonstrations, open_dataset
 from lab.data.features import encode_dataset
@@ -392,12 +399,11 @@ def test_train_and_eval_policy_from_the_command_line(tmp_path: Path, one_demo: P
     video = hashlib.sha256((tmp_path / "eval" / "episode_0.mp4").read_bytes()).hexdigest()
     found = {"seeds": metrics["seeds"], "per_episode": metrics["per_episode"]}
     if os.environ.get(RECORD_GOLDEN) == "1":  # recording them again, on purpose (golden/README)
-        (GOLDEN / "eval.json").write_text(
-            json.dumps({**found, "episode_0.mp4 sha256": video}, indent=2) + "\n"
-        )
+        recorded = {**found, "episode_0.mp4 sha256": video, "video_recorded_on": this_machine()}
+        (GOLDEN / "eval.json").write_text(json.dumps(recorded, indent=2) + "\n")
     golden = json.loads((GOLDEN / "eval.json").read_text())
     assert found == {key: golden[key] for key in found}
-    if same_machine():  # the same frames, so the same policy actions
+    if same_machine(golden["video_recorded_on"]):  # the same frames: the same policy actions
         assert video == golden["episode_0.mp4 sha256"]
     refused = twin(
         "eval",

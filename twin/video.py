@@ -21,6 +21,12 @@ def write_png(path: Path, image: np.ndarray) -> None:
         raise OSError(f"could not write {path}")
 
 
+X264_OPTIONS: dict[str, object] = {"crf": "20", "threads": "1", "x264-params": "mbtree=0"}
+"""libx264's settings: the same frames give the same bytes every time. One thread; and no
+macroblock tree, whose lookahead now and then codes a frame of the same input differently
+(with x264's assembly on)."""
+
+
 def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
     """Write RGB uint8 frames `(H, W, 3)`, all the same size, as an H.264 MP4 (yuv420p, the one a
     browser plays; an odd width or height is padded by a black pixel)."""
@@ -34,7 +40,7 @@ def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
         stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
         stream.width, stream.height = width + width % 2, height + height % 2
         stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": "20", "threads": "1"}  # one thread: the same bytes every time
+        stream.options = dict(X264_OPTIONS)
         for frame in frames:
             image = av.VideoFrame.from_ndarray(np.pad(frame, pad), format="rgb24")
             container.mux(stream.encode(image))
