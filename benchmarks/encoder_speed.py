@@ -11,10 +11,9 @@ Runtime (`quantize_dynamic`). Both int8
 backends scale a layer's activations over the whole input tensor, so each image is encoded alone
 (a frame's features must not depend on the batch it is in); their time is of two such calls.
 ONNX Runtime needs `pip install onnxruntime onnx` (`.[bench]`); without it those rows are skipped.
-OpenVINO fp32 and OpenVINO int8 by NNCF's post-training quantization (`nncf.quantize`, transformer
-preset: static activation scales calibrated on the views of another episode, so a frame's
-features never depend on its batch) need `pip install openvino nncf`; without them those rows are
-skipped.
+OpenVINO fp32, and OpenVINO int8 by NNCF's post-training quantization as the encoders `*_ov_int8`
+build it (`twin.encoder_openvino`: transformer preset, static activation scales calibrated on the
+twin's seeded calibration views, so a frame's features never depend on its batch).
 
 Fidelity is measured twice: on the encoder as built (the random-init stand-in's LayerScale of
 1e-5 leaves its transformer blocks almost inert, so any backend looks faithful) and on the same
@@ -26,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
 import statistics
 import tempfile
 import time
@@ -42,7 +42,8 @@ from timm.models.vision_transformer import VisionTransformer
 from lab.data.datasets import open_dataset
 from lab.data.recording import record
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
-from twin.encoder import Encoder, native_bf16, quantize_int8
+from twin.encoder import Encoder, native_bf16, normalise, quantize_int8
+from twin.encoder_openvino import CACHE_ENV, OpenVinoViT, calibration_views, convert
 
 CACHE_BATCH = 32
 """Views in one batch of the feature cache: 16 frames of both views (`lab.data.features`)."""
@@ -122,42 +123,22 @@ def onnx_backends(vit: VisionTransformer, folder: Path) -> dict[str, Backend]:
     }
 
 
-def openvino_backends(vit: VisionTransformer, calibration: torch.Tensor) -> dict[str, Backend]:
-    """OpenVINO's fp32 and its NNCF int8 (static scales from the normalised `calibration` views
-    `(N, 3, 224, 224)`, one image a sample)."""
-    try:
-        import nncf
-        import openvino as ov
-    except ImportError:
-        print("OpenVINO rows skipped: `pip install openvino nncf`")
-        return {}
+def openvino_backends(vit: VisionTransformer, folder: Path) -> dict[str, Backend]:
+    """OpenVINO's fp32 and the twin's OpenVINO int8 (`twin.encoder_openvino.OpenVinoViT`: NNCF's
+    static scales calibrated on the twin's seeded calibration views), the latter kept in
+    `folder`."""
+    import openvino as ov
 
-    class Features(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.vit = vit
-
-        def forward(self, x: torch.Tensor) -> torch.Tensor:
-            return self.vit.forward_features(x)
-
-    with torch.inference_mode():
-        model = ov.convert_model(
-            Features().eval(),
-            example_input=torch.zeros(1, 3, 224, 224),
-            input=[(-1, 3, 224, 224)],
-        )
-    samples = nncf.Dataset([calibration[i : i + 1].numpy() for i in range(len(calibration))])
-    int8 = nncf.quantize(
-        model, samples, model_type=nncf.ModelType.TRANSFORMER, subset_size=len(calibration)
+    calibration = normalise(torch.from_numpy(calibration_views()).permute(0, 3, 1, 2))
+    os.environ[CACHE_ENV] = str(folder)
+    int8 = OpenVinoViT(vit, calibration, "benchmark")
+    fp32 = ov.Core().compile_model(
+        convert(vit), "CPU", {"INFERENCE_NUM_THREADS": torch.get_num_threads()}
     )
-    core = ov.Core()
-    config = {"INFERENCE_NUM_THREADS": torch.get_num_threads()}
-
-    def compiled(m) -> Backend:  # type: ignore[no-untyped-def]
-        run = core.compile_model(m, "CPU", config)
-        return lambda x: torch.from_numpy(run(x.numpy())[0])
-
-    return {"OpenVINO fp32": compiled(model), "OpenVINO int8 (NNCF, static)": compiled(int8)}
+    return {
+        "OpenVINO fp32": lambda x: torch.from_numpy(fp32(x.numpy())[0]),
+        "OpenVINO int8 (NNCF, static; the twin's)": int8,
+    }
 
 
 def seconds(backend: Backend, step: torch.Tensor, repeats: int) -> float:
@@ -197,8 +178,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")  # the quantization API's deprecation notes
     encoder = Encoder.quiet(args.encoder, dtype=torch.float32)
-    views = (demonstration_views(args.frames) - encoder.mean) / encoder.std
-    calibration = (demonstration_views(args.frames, seed=1) - encoder.mean) / encoder.std
+    views = normalise(demonstration_views(args.frames))
     print(f"{describe()}; encoder {encoder.identity}; {len(views)} demonstration views")
     contributing = copy.deepcopy(encoder.vit)
     for module in contributing.modules():
@@ -214,12 +194,12 @@ def main() -> None:
         built = {
             **torch_backends(encoder.vit),
             **onnx_backends(encoder.vit, Path(tmp) / "built"),
-            **openvino_backends(encoder.vit, calibration),
+            **openvino_backends(encoder.vit, Path(tmp) / "built"),
         }
         lifted = {
             **torch_backends(contributing),
             **onnx_backends(contributing, Path(tmp) / "lifted"),
-            **openvino_backends(contributing, calibration),
+            **openvino_backends(contributing, Path(tmp) / "lifted"),
         }
         with torch.inference_mode():
             references = [

@@ -16,6 +16,10 @@ SLOWER_INT8_ENCODING_WITHOUT_AMX = (1.7, 1.8)
 """The same for the int8 encoder (the default there). On a CPU without native bf16 the general
 widening applies."""
 
+OPENVINO_ENCODING_WITHOUT_AMX = (0.3, 0.4)
+"""The same for the OpenVINO int8 encoder, faster than announced there (0.33 s per batch of 16
+frames in `benchmarks/encoder_speed.py` against the announced 1.2)."""
+
 SECONDS_PER_FRAME = 0.075
 """Both views of one frame through the default encoder (1.2 s per batch of 16 frames)."""
 SECONDS_PER_DEMONSTRATION = 10
@@ -30,12 +34,17 @@ CALIBRATION_MINUTES = (30, 40)
 
 
 def rough_minutes(
-    low: float, high: float | None = None, encoding: bool = False, int8: bool = False
+    low: float,
+    high: float | None = None,
+    encoding: bool = False,
+    int8: bool = False,
+    openvino: bool = False,
 ) -> str:
     """A stage's announced duration: `low` (to `high`) minutes as measured on 2 cores with native
     bf16, widened by `SLOWER_WITHOUT_NATIVE_BF16` on a CPU without it, and for an `encoding`
     stage by `SLOWER_ENCODING_WITHOUT_AMX` (`SLOWER_INT8_ENCODING_WITHOUT_AMX` for the `int8`
-    encoder) on a CPU with native bf16 but no AMX tiles."""
+    encoder, `OPENVINO_ENCODING_WITHOUT_AMX` for the `openvino` one) on a CPU with native bf16
+    but no AMX tiles."""
     high = low if high is None else high
     where = "on 2 cores"
     if not native_bf16():
@@ -43,7 +52,11 @@ def rough_minutes(
         low, high, where = slow * low, slower * high, f"{where} without native bf16"
     elif encoding and not amx_tiles():
         slow, slower = (
-            SLOWER_INT8_ENCODING_WITHOUT_AMX if int8 else (SLOWER_ENCODING_WITHOUT_AMX,) * 2
+            OPENVINO_ENCODING_WITHOUT_AMX
+            if openvino
+            else SLOWER_INT8_ENCODING_WITHOUT_AMX
+            if int8
+            else (SLOWER_ENCODING_WITHOUT_AMX,) * 2
         )
         low, high, where = slow * low, slower * high, f"{where} without AMX"
     if round(high) < 1:

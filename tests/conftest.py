@@ -5,6 +5,7 @@ with a GPU too (`$DVRK_TWIN_DEVICE`, which the CLI processes they start inherit)
 from __future__ import annotations
 
 import os
+import tempfile
 
 # oneDNN's AVX512 kernels round the tiny models' convolutions differently from its AVX2 ones (a
 # calibrated threshold 6e-4 apart): capped at AVX2, the tests compute alike on x86 CPUs with and
@@ -19,6 +20,8 @@ from twin import World
 from twin.device import DEVICE_ENV
 
 os.environ[DEVICE_ENV] = "cpu"
+# what the twin derives once per machine (the OpenVINO encoders' quantized models): per test run
+os.environ.setdefault("DVRK_TWIN_CACHE", tempfile.mkdtemp(prefix="dvrk-twin-cache-"))
 
 
 @pytest.fixture

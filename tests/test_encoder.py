@@ -16,11 +16,11 @@ from twin.encoder import (
     ENCODERS,
     WEIGHTS_ENV,
     Encoder,
-    EncoderWeightsError,
     blur_patch_filters,
     check_identity,
     native_bf16,
 )
+from twin.encoder_weights import EncoderWeightsError
 
 
 def test_the_default_is_vit_small_patch14_dinov2_returning_16x16x384() -> None:
@@ -65,6 +65,8 @@ def test_announced_durations_widen_on_a_cpu_without_native_bf16_or_amx(
     assert (
         rough_minutes(20, encoding=True, int8=True) == "about 34-36 minutes on 2 cores without AMX"
     )
+    openvino = rough_minutes(20, encoding=True, openvino=True)
+    assert openvino == "about 6-8 minutes on 2 cores without AMX"
     assert rough_minutes(30) == "about 30 minutes on 2 cores"  # training: as fast as announced
     pretend_native_bf16(monkeypatch, False)  # as measured: 2.3x (training) to 4.8x (cache)
     assert rough_minutes(30) == "about 60-150 minutes on 2 cores without native bf16"
@@ -82,7 +84,7 @@ def test_seeded_initialisation_is_reproducible(tiny_encoder: Encoder) -> None:
 
 
 def test_unknown_encoder_lists_the_valid_ones() -> None:
-    with pytest.raises(UnknownNameError, match="dinov2_tiny, dinov2_vits14"):
+    with pytest.raises(UnknownNameError, match="dinov2_tiny, dinov2_tiny_ov_int8, dinov2_vits14"):
         Encoder("resnet18")
 
 
@@ -200,13 +202,13 @@ def test_the_int8_encoder_is_its_own_identity_and_batch_independent() -> None:
     assert together.shape == (3, 16, 16, 384) and cosine.min() > 0.99
 
 
-def test_the_default_encoder_is_int8_on_a_cpu_without_amx(
+def test_the_default_encoder_is_openvino_int8_on_a_cpu_without_amx(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     import twin.encoder as module
 
     monkeypatch.setattr(module, "amx_tiles", lambda: False)  # AVX2, or AVX512-BF16 alone
-    assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14_int8"
+    assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14_ov_int8"
     assert module.default_encoder(torch.device("cuda:0")) == "dinov2_vits14"  # int8 is CPU only
     monkeypatch.setattr(module, "amx_tiles", lambda: True)
     assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14"  # bf16 is faster there

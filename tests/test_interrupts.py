@@ -190,6 +190,7 @@ def test_a_killed_encoding_goes_on_from_its_last_saved_batch(
             self.after = after
             self.identity, self.grid = tiny_encoder.identity, tiny_encoder.grid
             self.dim, self.int8 = tiny_encoder.dim, tiny_encoder.int8
+            self.openvino = tiny_encoder.openvino
 
         def forward(self, views: torch.Tensor) -> torch.Tensor:
             calls.append(len(views))

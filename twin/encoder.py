@@ -14,7 +14,10 @@ When none is available the same architecture is built from a fixed seeded initia
 encoder's identity says so: `dinov2_vits14[random-init]@<digest>` (a warning is logged). The
 identity always ends in a digest of the weights, so a checkpoint trained on one set of features
 is refused with another. `dinov2_vits14_smooth` is that seeded stand-in with spatially smooth
-patch filters (`EncoderSpec.filter_blur_px`), and has no pretrained weights of its own.
+patch filters (`EncoderSpec.filter_blur_px`), and has no pretrained weights of its own. The int8
+variants: `dinov2_vits14_int8` (torch's dynamic int8 Linear layers) and `dinov2_vits14_ov_int8`
+(OpenVINO, static int8 by NNCF: `twin/encoder_openvino.py`, its identity's digest covering the
+quantized model too).
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import socket
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,25 +34,20 @@ from typing import cast
 import numpy as np
 import timm
 import torch
-from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
+from timm.models.vision_transformer import VisionTransformer
 
 from registry import Registry
 from twin.constants import IMAGE_SIZE
 from twin.device import resolve_device, torch_threads
+from twin.encoder_openvino import OpenVinoViT, calibration_views
+from twin.encoder_weights import hub_weights, load_weights
 
 WEIGHTS_ENV = "DVRK_TWIN_ENCODER_WEIGHTS"
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
+IMAGENET_MEAN = torch.tensor((0.485, 0.456, 0.406)).view(1, 3, 1, 1)
+IMAGENET_STD = torch.tensor((0.229, 0.224, 0.225)).view(1, 3, 1, 1)
 INIT_SEED = 0
 
 log = logging.getLogger(__name__)
-
-
-class EncoderWeightsError(ValueError):
-    """A weights file that cannot be loaded into the encoder; the message says why."""
-
-
-GIVE_WEIGHTS = "give the encoder's own weights (timm or torch-hub layout, safetensors or .pt)"
 
 
 @dataclass(frozen=True)
@@ -67,6 +64,9 @@ class EncoderSpec:
     int8: bool = False
     """Linear layers in int8 with dynamic activations (`quantize_int8`), each image encoded
     alone; its features differ from fp32's, so its identity (its name) is its own."""
+    openvino: bool = False
+    """Run on OpenVINO's CPU runtime in int8 by NNCF's static quantization (`OpenVinoViT`); its
+    identity includes the quantized model's digest."""
     dtype: torch.dtype | None = None
     """Its weights' dtype on every device (None: the device's, bf16 on a CPU with native bf16)."""
 
@@ -87,11 +87,11 @@ def amx_tiles() -> bool:
 
 
 def default_encoder(device: torch.device) -> str:
-    """The encoder used where none is named: `dinov2_vits14_int8` on a CPU without AMX tiles
-    (the faster there, with features close to fp32's: docs/results/speed.md), `dinov2_vits14` on
-    CUDA and on a CPU with AMX (where it runs in bf16)."""
+    """The encoder used where none is named: `dinov2_vits14_ov_int8` on a CPU without AMX tiles
+    (the fastest there, with features close to fp32's: docs/results/speed.md), `dinov2_vits14`
+    on CUDA and on a CPU with AMX (where it runs in bf16)."""
     if device.type == "cpu" and not amx_tiles():
-        return "dinov2_vits14_int8"
+        return "dinov2_vits14_ov_int8"
     return "dinov2_vits14"
 
 
@@ -140,6 +140,24 @@ _register(
 )
 _register(
     EncoderSpec(
+        "dinov2_vits14_ov_int8",
+        # dinov2_vits14 on OpenVINO in int8 by NNCF (twin/encoder_openvino.py)
+        lambda: ENCODERS.get("dinov2_vits14").build(),
+        "timm/vit_small_patch14_dinov2.lvd142m",
+        openvino=True,
+    )
+)
+_register(
+    EncoderSpec(
+        "dinov2_tiny_ov_int8",
+        # dinov2_tiny on OpenVINO in int8: the backend at test size
+        lambda: ENCODERS.get("dinov2_tiny").build(),
+        None,
+        openvino=True,
+    )
+)
+_register(
+    EncoderSpec(
         "dinov2_vits14_smooth",
         # A stand-in only (no hub weights): smooth first-layer filters, as a pretrained ViT's are,
         # keep the needle's heading in the features (docs/results/policy.md).
@@ -184,70 +202,6 @@ def _digest(model: torch.nn.Module) -> str:
     return h.hexdigest()[:12]
 
 
-def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
-    if not path.is_file():
-        raise EncoderWeightsError(f"encoder weights {path} do not exist")
-    try:
-        if path.suffix == ".safetensors":
-            from safetensors.torch import load_file
-
-            state: object = load_file(str(path))
-        else:
-            state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001  (any unreadable file is refused the same way)
-        # one line of our own: torch's message advises weights_only=False, which we never use
-        raise EncoderWeightsError(
-            f"cannot read encoder weights {path}: not a readable safetensors or PyTorch state "
-            f"dict ({type(error).__name__}); pickled code is never loaded; {GIVE_WEIGHTS}"
-        ) from None
-    for key in ("model", "state_dict", "teacher"):
-        if isinstance(state, dict) and key in state and isinstance(state[key], dict):
-            state = state[key]
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise EncoderWeightsError(f"{path} does not hold a state dict of tensors; {GIVE_WEIGHTS}")
-    return state
-
-
-def load_weights(model: VisionTransformer, path: Path) -> None:
-    """Load timm- or torch-hub-layout weights into `model`; `EncoderWeightsError` says why not."""
-    state = checkpoint_filter_fn(_read_state_dict(path), model)
-    missing, unexpected = (
-        sorted(set(model.state_dict()) - set(state)),
-        sorted(set(state) - set(model.state_dict())),
-    )
-    if missing or unexpected:
-        raise EncoderWeightsError(
-            f"{path} does not match the encoder: {len(missing)} keys missing {missing[:3]}, "
-            f"{len(unexpected)} unexpected {unexpected[:3]}; {GIVE_WEIGHTS}"
-        )
-    try:
-        model.load_state_dict(state, strict=True)
-    except RuntimeError as error:
-        first = str(error).strip().splitlines()[0]
-        raise EncoderWeightsError(
-            f"{path} does not match the encoder ({first}); {GIVE_WEIGHTS}"
-        ) from None
-
-
-def _hub_weights(repo: str) -> Path | None:
-    """Pretrained weights from the local cache, else downloaded when the hub is reachable."""
-    from huggingface_hub import hf_hub_download, try_to_load_from_cache
-
-    cached = try_to_load_from_cache(repo, "model.safetensors")
-    if isinstance(cached, str):
-        return Path(cached)
-    if os.environ.get("HF_HUB_OFFLINE") == "1":
-        return None
-    try:
-        socket.create_connection(("huggingface.co", 443), timeout=2).close()
-    except OSError:
-        return None
-    try:
-        return Path(hf_hub_download(repo, "model.safetensors"))
-    except Exception:  # noqa: BLE001  (no weights: fall back to the seeded initialisation)
-        return None
-
-
 class Encoder(torch.nn.Module):
     """A frozen ViT returning patch tokens; call it on `(B, 3, H, W)` views, get `(B, h, w, C)`.
 
@@ -271,8 +225,8 @@ class Encoder(torch.nn.Module):
         self.device = resolve_device(device)
         name = name or default_encoder(self.device)
         spec = ENCODERS.get(name)
-        if spec.int8 and self.device.type != "cpu":
-            raise ValueError(f"the encoder {name} runs on the CPU only (torch's x86 int8)")
+        if (spec.int8 or spec.openvino) and self.device.type != "cpu":
+            raise ValueError(f"the encoder {name} runs on the CPU only (int8 on x86)")
         with torch.random.fork_rng():
             torch.manual_seed(INIT_SEED)
             self.vit = spec.build()
@@ -283,13 +237,20 @@ class Encoder(torch.nn.Module):
         if weights is not None:
             load_weights(self.vit, Path(weights))
             source = f"file:{Path(weights).name}"
-        elif spec.hub_repo and (hub := _hub_weights(spec.hub_repo)) is not None:
+        elif spec.hub_repo and (hub := hub_weights(spec.hub_repo)) is not None:
             load_weights(self.vit, hub)
             source = spec.hub_repo.split(".", 1)[-1]
         else:
             source = "random-init"
         self.pretrained = source != "random-init"
-        self.identity = f"{name}[{source}]@{_digest(self.vit)}"
+        digest = _digest(self.vit)
+        self.openvino: OpenVinoViT | None = None
+        if spec.openvino:
+            self.vit.eval().float()
+            views = torch.from_numpy(calibration_views()).permute(0, 3, 1, 2)
+            self.openvino = OpenVinoViT(self.vit, normalise(views), f"{name}@{digest}")
+            digest = hashlib.sha256(f"{digest}{self.openvino.digest}".encode()).hexdigest()[:12]
+        self.identity = f"{name}[{source}]@{digest}"
         if not self.pretrained:
             message = (
                 f"no pretrained weights for {name} (set {WEIGHTS_ENV} or --encoder-weights); "
@@ -301,17 +262,14 @@ class Encoder(torch.nn.Module):
         self.vit.eval().requires_grad_(False)
         self.int8 = spec.int8
         fallback = default_dtype() if self.device.type == "cpu" else torch.float32
-        self.dtype = torch.float32 if spec.int8 else dtype or spec.dtype or fallback
+        fp32 = spec.int8 or spec.openvino
+        self.dtype = torch.float32 if fp32 else dtype or spec.dtype or fallback
         self.vit.to(self.dtype)
         if spec.int8:
             self.vit = cast(VisionTransformer, quantize_int8(self.vit))
         grid = self.vit.patch_embed.grid_size
         self.grid: tuple[int, int] = (int(grid[0]), int(grid[1]))
         self.dim: int = int(self.vit.embed_dim)
-        self.mean: torch.Tensor
-        self.std: torch.Tensor
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
         self.to(self.device)
         self.threads: int | None = None
         """The torch threads it encodes on (None: the caller's); set by `use_threads`."""
@@ -373,9 +331,10 @@ class Encoder(torch.nn.Module):
         x = torch.as_tensor(images).to(self.device)
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"expected views of shape (B, 3, H, W), got {tuple(x.shape)}")
-        x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
-        x = ((x - self.mean) / self.std).to(self.dtype)
-        if self.int8:  # one image a call: its activations' scale is its own
+        x = normalise(x).to(self.dtype)
+        if self.openvino is not None:
+            tokens = self.openvino(x)
+        elif self.int8:  # one image a call: its activations' scale is its own
             tokens = torch.cat([self.vit.forward_features(x[i : i + 1]) for i in range(len(x))])
         else:
             tokens = self.vit.forward_features(x)
@@ -386,6 +345,12 @@ class Encoder(torch.nn.Module):
         """Several RGB images `(224, 224, 3)` uint8 in one batched call -> `(V, 16, 16, C)`."""
         batch = torch.from_numpy(np.stack(views)).permute(0, 3, 1, 2)
         return self(batch)
+
+
+def normalise(views: torch.Tensor) -> torch.Tensor:
+    """Views `(B, 3, H, W)` uint8 or float in [0, 1] -> ImageNet-normalised float32."""
+    x = views.float() / 255.0 if views.dtype == torch.uint8 else views.float()
+    return (x - IMAGENET_MEAN.to(x.device)) / IMAGENET_STD.to(x.device)
 
 
 def check_identity(expected: str, actual: str, what: str) -> None:

@@ -108,8 +108,11 @@ def encode_dataset(dataset, encoder: Encoder, batch_size: int = 16) -> FeatureCa
             arrays[name][:reuse] = old[:reuse]
     table = dataset.hf_dataset
     batches = range(reuse, n, batch_size)
-    minutes = rough_minutes((n - reuse) * SECONDS_PER_FRAME / 60, encoding=True, int8=encoder.int8)
-    rate = "dinov2_vits14_int8" if encoder.int8 else "dinov2_vits14"
+    openvino = encoder.openvino is not None
+    minutes = rough_minutes(
+        (n - reuse) * SECONDS_PER_FRAME / 60, encoding=True, int8=encoder.int8, openvino=openvino
+    )
+    rate = "dinov2_vits14" + ("_ov_int8" if openvino else "_int8" if encoder.int8 else "")
     print(
         f"encoding {n - reuse} frames of {root_dataset} with {encoder.identity} into the feature "
         f"cache (with {rate} {minutes}) ...",
