@@ -12,6 +12,7 @@ from safetensors.torch import save_file
 
 from lab.durations import rough_minutes
 from registry import UnknownNameError
+from twin.device import torch_threads
 from twin.encoder import (
     ENCODERS,
     WEIGHTS_ENV,
@@ -223,14 +224,14 @@ def test_spare_threads_encode_the_tokens_of_one_thread(world) -> None:  # type: 
     for bit, so the episode is the one a study's one-thread rollout of the seed made."""
     encoder = Encoder.quiet("dinov2_tiny")
     views = [world.render("fixed"), world.render("wrist")]
-    torch.set_num_threads(1)
-    one = encoder.encode_views(views)
-    used = encoder.use_threads(2)
-    assert used in (1, 2) and encoder.threads == (2 if used == 2 else None)
-    assert torch.get_num_threads() == 1  # the caller's count is left as it was
-    assert torch.equal(encoder.encode_views(views), one)
-    assert torch.get_num_threads() == 1
-    assert encoder.use_threads(1) == 1 and encoder.threads is None
+    with torch_threads(1):  # the rest of the test run keeps its own count
+        one = encoder.encode_views(views)
+        used = encoder.use_threads(2)
+        assert used in (1, 2) and encoder.threads == (2 if used == 2 else None)
+        assert torch.get_num_threads() == 1  # the caller's count is left as it was
+        assert torch.equal(encoder.encode_views(views), one)
+        assert torch.get_num_threads() == 1
+        assert encoder.use_threads(1) == 1 and encoder.threads is None
 
 
 def test_threads_that_change_the_tokens_are_not_used(monkeypatch: pytest.MonkeyPatch) -> None:

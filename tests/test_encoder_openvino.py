@@ -60,6 +60,9 @@ def test_the_quantized_model_is_made_once_and_the_same_again(
     monkeypatch.setattr(OpenVinoViT, "_quantize", lambda *args: pytest.fail("quantized again"))
     assert Encoder.quiet("dinov2_tiny_ov_int8").identity == made.identity  # read back
     monkeypatch.undo()
+    for damaged in (saved[0].with_suffix(".bin"), saved[0]):  # cut short: made again, the same
+        damaged.write_bytes(damaged.read_bytes()[:-100])
+        assert Encoder.quiet("dinov2_tiny_ov_int8").identity == made.identity
     monkeypatch.setenv(CACHE_ENV, str(tmp_path / "second"))
     remade = Encoder.quiet("dinov2_tiny_ov_int8")  # quantized again from nothing
     assert remade.identity == made.identity

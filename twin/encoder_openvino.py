@@ -4,11 +4,11 @@ quantization: the backend of the encoders `*_ov_int8` (`twin.encoder`).
 NNCF's transformer preset (SmoothQuant, then static per-tensor activation scales) is calibrated
 once on `calibration_views()`: seeded renders of the twin's scene (the tray with a few objects
 of random colours, the table, the arm at `CALIBRATION_POSES` random poses) from both cameras, the
-same on every machine. Static
-scales make a frame's features independent of the batch it is encoded in. The quantized model is
-kept under `cache_root()`, keyed by the fp32 weights' digest, the calibration views' and the
-versions of OpenVINO and NNCF; `OpenVinoViT.digest` is the digest of the quantized model itself,
-which the encoder's identity includes (another NNCF may choose other scales). It runs with
+same on every machine. Static scales make a frame's features independent of the batch it is
+encoded in. The quantized model is kept under `cache_root()`, keyed by the fp32 weights' digest,
+the calibration views' and the versions of OpenVINO and NNCF, and made again when it changed
+since. `OpenVinoViT.digest`, the digest of its tokens of the calibration views, is part of the
+encoder's identity (another NNCF may choose other scales). It runs with
 OpenVINO's fp32 precision hint (no silent bf16 where the CPU has it) on as many threads as torch
 has at the call.
 """
@@ -111,6 +111,23 @@ def convert(vit: VisionTransformer) -> Any:
         )
 
 
+def _bin_digest(path: Path) -> str:
+    """The digest of the weights and scales (the .bin) of the model at `path`."""
+    return hashlib.sha256(path.with_suffix(".bin").read_bytes()).hexdigest()
+
+
+def _is_whole(path: Path) -> bool:
+    """Whether the model kept at `path` is as it was made (missing, cut short or changed since:
+    it is made again)."""
+    files = [path, path.with_suffix(".bin"), path.with_suffix(".sha256")]
+    if not all(file.exists() for file in files):
+        return False
+    if _bin_digest(path) != files[2].read_text().strip():
+        log.warning("the quantized encoder %s changed since it was made: making it again", path)
+        return False
+    return True
+
+
 class OpenVinoViT:
     """`vit.forward_features` quantized to int8 and compiled for OpenVINO's CPU plugin; call it on
     normalised views `(B, 3, 224, 224)` float32, get the tokens `(B, T, C)` float32.
@@ -128,24 +145,32 @@ class OpenVinoViT:
         versions = f"openvino-{version('openvino')}_nncf-{version('nncf')}"
         folder = cache_root() / "openvino" / f"{key}_calibration@{views}_{versions}"
         path = folder / "model.xml"
-        if not (path.exists() and path.with_suffix(".bin").exists()):
+        if not _is_whole(path):
             self._quantize(vit, calibration, path)
-        self._model = self._core.read_model(path)
-        self.digest = hashlib.sha256(path.with_suffix(".bin").read_bytes()).hexdigest()[:12]
-        """The quantized model's weights and scales, as kept on disk."""
+        try:
+            self._model = self._core.read_model(path)
+        except RuntimeError:  # its graph damaged: made again
+            log.warning("the quantized encoder %s cannot be read: making it again", path)
+            self._quantize(vit, calibration, path)
+            self._model = self._core.read_model(path)
         self._compiled: dict[int, Any] = {}
+        tokens = self(calibration).numpy()
+        self.digest = hashlib.sha256(tokens.tobytes()).hexdigest()[:12]
+        """The quantized model's tokens of the calibration views: what its features are (the
+        .bin's bytes differ from one quantization to the next in one process, its tokens not)."""
 
     def _quantize(self, vit: VisionTransformer, calibration: torch.Tensor, path: Path) -> None:
+        """Quantize `vit` into `path`: its .xml and .bin, and the .bin's digest beside them."""
+        logging.getLogger("torch.utils.cpp_extension").setLevel(logging.ERROR)  # NNCF's import
         import nncf
         import openvino as ov
 
         log.info("quantizing the encoder for OpenVINO (once on this machine) into %s", path)
-        model = convert(vit)
         samples = nncf.Dataset([view[None].numpy() for view in calibration])
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore")  # the tracer's notes on timm's shape checks
             quantized = nncf.quantize(
-                model,
+                convert(vit),
                 samples,
                 model_type=nncf.ModelType.TRANSFORMER,
                 subset_size=len(calibration),
@@ -153,8 +178,10 @@ class OpenVinoViT:
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(f"partial-{os.getpid()}.xml")
         ov.save_model(quantized, partial, compress_to_fp16=False)
+        digest = _bin_digest(partial)
         partial.with_suffix(".bin").replace(path.with_suffix(".bin"))
-        partial.replace(path)  # the .xml last: a model whose .xml exists is whole
+        partial.replace(path)
+        path.with_suffix(".sha256").write_text(digest)  # last: the model is whole
 
     def __call__(self, views: torch.Tensor) -> torch.Tensor:
         threads = torch.get_num_threads()
