@@ -203,13 +203,13 @@ def test_the_int8_encoder_is_its_own_identity_and_batch_independent() -> None:
     assert together.shape == (3, 16, 16, 384) and cosine.min() > 0.99
 
 
-def test_the_default_encoder_is_openvino_int8_on_a_cpu_without_amx(
+def test_the_default_encoder_is_int8_on_a_cpu_without_amx(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     import twin.encoder as module
 
     monkeypatch.setattr(module, "amx_tiles", lambda: False)  # AVX2, or AVX512-BF16 alone
-    assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14_ov_int8"
+    assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14_int8"
     assert module.default_encoder(torch.device("cuda:0")) == "dinov2_vits14"  # int8 is CPU only
     monkeypatch.setattr(module, "amx_tiles", lambda: True)
     assert module.default_encoder(torch.device("cpu")) == "dinov2_vits14"  # bf16 is faster there

@@ -29,7 +29,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import timm
@@ -87,11 +87,11 @@ def amx_tiles() -> bool:
 
 
 def default_encoder(device: torch.device) -> str:
-    """The encoder used where none is named: `dinov2_vits14_ov_int8` on a CPU without AMX tiles
-    (the fastest there, with features close to fp32's: docs/results/speed.md), `dinov2_vits14`
-    on CUDA and on a CPU with AMX (where it runs in bf16)."""
+    """The encoder used where none is named: `dinov2_vits14_int8` on a CPU without AMX tiles
+    (the faster there, with features close to fp32's: docs/results/speed.md), `dinov2_vits14` on
+    CUDA and on a CPU with AMX (where it runs in bf16)."""
     if device.type == "cpu" and not amx_tiles():
-        return "dinov2_vits14_ov_int8"
+        return "dinov2_vits14_int8"
     return "dinov2_vits14"
 
 
@@ -128,44 +128,22 @@ _register(
 )
 
 
-_register(
-    EncoderSpec(
-        "dinov2_vits14_int8",
-        # dinov2_vits14 with int8 Linear layers: the faster on a CPU without AMX, mean
-        # per-patch cosine > 0.999 to fp32 (benchmarks/encoder_speed.py, docs/results/speed.md)
-        lambda: ENCODERS.get("dinov2_vits14").build(),
-        "timm/vit_small_patch14_dinov2.lvd142m",
-        int8=True,
-    )
-)
-_register(
-    EncoderSpec(
-        "dinov2_vits14_ov_int8",
-        # dinov2_vits14 on OpenVINO in int8 by NNCF (twin/encoder_openvino.py)
-        lambda: ENCODERS.get("dinov2_vits14").build(),
-        "timm/vit_small_patch14_dinov2.lvd142m",
-        openvino=True,
-    )
-)
-_register(
-    EncoderSpec(
-        "dinov2_tiny_ov_int8",
-        # dinov2_tiny on OpenVINO in int8: the backend at test size
-        lambda: ENCODERS.get("dinov2_tiny").build(),
-        None,
-        openvino=True,
-    )
-)
-_register(
-    EncoderSpec(
-        "dinov2_vits14_smooth",
-        # A stand-in only (no hub weights): smooth first-layer filters, as a pretrained ViT's are,
-        # keep the needle's heading in the features (docs/results/policy.md).
-        lambda: ENCODERS.get("dinov2_vits14").build(),
-        None,
-        filter_blur_px=7.0,
-    )
-)
+def _variant(name: str, of: str, pretrained: bool = True, **options: Any) -> None:
+    """Register `name`: the architecture of the encoder `of` (with its hub weights where
+    `pretrained`), built with `options` (`EncoderSpec`'s fields)."""
+    base = ENCODERS.get(of)
+    _register(EncoderSpec(name, base.build, base.hub_repo if pretrained else None, **options))
+
+
+# dinov2_vits14 with int8 Linear layers: the faster on a CPU without AMX, mean per-patch cosine
+# > 0.999 to fp32 (benchmarks/encoder_speed.py, docs/results/speed.md)
+_variant("dinov2_vits14_int8", "dinov2_vits14", int8=True)
+# dinov2_vits14 on OpenVINO in int8 by NNCF (twin/encoder_openvino.py); dinov2_tiny's for tests
+_variant("dinov2_vits14_ov_int8", "dinov2_vits14", openvino=True)
+_variant("dinov2_tiny_ov_int8", "dinov2_tiny", openvino=True)
+# A stand-in only (no hub weights): smooth first-layer filters, as a pretrained ViT's are, keep
+# the needle's heading in the features (docs/results/policy.md).
+_variant("dinov2_vits14_smooth", "dinov2_vits14", pretrained=False, filter_blur_px=7.0)
 
 
 @torch.no_grad()

@@ -135,7 +135,7 @@ def add_encoder_options(parser: argparse.ArgumentParser) -> None:
         "dinov2_vits14, dinov2_vits14_ov_int8 (on OpenVINO in int8, CPU only), "
         "dinov2_vits14_int8 (its Linear layers in int8 in torch, CPU only), "
         "dinov2_vits14_smooth (a smooth stand-in without pretrained weights), dinov2_tiny "
-        "(tests); unset: dinov2_vits14_ov_int8 on a CPU without AMX, else dinov2_vits14",
+        "(tests); unset: dinov2_vits14_int8 on a CPU without AMX, else dinov2_vits14",
     )
     parser.add_argument(
         "--encoder-weights",

@@ -144,11 +144,11 @@ def _train_side_by_side(
     context = multiprocessing.get_context("spawn")
     policy_done, monitor_done = context.Event(), context.Event()
     with worker_pool(1, _events, (policy_done, monitor_done), threads) as pool:
-        job = (task, episodes, artifacts.monitor_dir, encoder.spec, sizes, cores - threads)
+        job = (task, episodes, artifacts.monitor_dir, encoder.spec, sizes, cores)
         monitor = submit(pool, _train_monitor_in_worker, job)
         try:
             with torch_threads(threads):
-                grow = ThreadsWhenDone(monitor_done, cores - threads)
+                grow = ThreadsWhenDone(monitor_done, cores)  # all of them, the partner's too
                 _train_policy(task, episodes, artifacts.policy_dir, encoder, sizes, grow)
         finally:
             policy_done.set()
