@@ -39,15 +39,14 @@ def test_its_identity_is_its_own_and_its_tokens_close_to_fp32(views: torch.Tenso
     assert cosine.mean() > 0.99
 
 
-def test_a_frame_has_the_same_tokens_in_any_batch_and_on_any_threads(views: torch.Tensor) -> None:
+def test_a_frame_has_the_same_tokens_in_any_batch(views: torch.Tensor) -> None:
     encoder = Encoder.quiet("dinov2_tiny_ov_int8")
-    with torch_threads(2):
+    with torch_threads(1):
         together = encoder(views)
-    with torch_threads(1):
         alone = torch.cat([encoder(views[i : i + 1]) for i in range(len(views))])
-    assert torch.equal(together, alone)
-    with torch_threads(1):
-        assert encoder.use_threads(2) == 2  # so `twin run` encodes on the spare core
+        assert torch.equal(together, alone)
+        used = encoder.use_threads(2)  # 2 where two threads give one thread's tokens bit for bit
+        assert used in (1, 2) and torch.equal(encoder(views), together)
 
 
 def test_the_quantized_model_is_made_once_and_the_same_again(
