@@ -8,9 +8,8 @@ same on every machine. Static scales make a frame's features independent of the 
 encoded in. The quantized model is kept under `cache_root()`, keyed by the fp32 weights' digest,
 the calibration views' and the versions of OpenVINO and NNCF, and made again when it changed
 since. `OpenVinoViT.digest`, the digest of its tokens of the calibration views, is part of the
-encoder's identity (another NNCF may choose other scales). It runs with
-OpenVINO's fp32 precision hint (no silent bf16 where the CPU has it) on as many threads as torch
-has at the call.
+encoder's identity (another NNCF may choose other scales). It runs with OpenVINO's fp32
+precision hint (no silent bf16 where the CPU has it) on as many threads as torch has at the call.
 """
 
 from __future__ import annotations
@@ -27,9 +26,7 @@ import numpy as np
 import torch
 from timm.models.vision_transformer import VisionTransformer
 
-from twin.bullet import pb
 from twin.constants import IMAGE_SIZE, JOINT_LOWER, JOINT_UPPER
-from twin.world import World
 
 CACHE_ENV = "DVRK_TWIN_CACHE"
 """Where the twin keeps what it derives once per machine (unset: `~/.cache/dvrk-twin`)."""
@@ -56,6 +53,9 @@ def cache_root() -> Path:
 def calibration_views(poses: int = CALIBRATION_POSES, seed: int = CALIBRATION_SEED) -> np.ndarray:
     """Both cameras' views of the twin's scene, with `CALIBRATION_OBJECTS` seeded objects on the
     tray, the arm at `poses` seeded random joint positions, `(2 * poses, 224, 224, 3)` uint8."""
+    from twin.bullet import pb  # here: importing the encoder does not load the simulator
+    from twin.world import World
+
     rng = np.random.default_rng(seed)
     middle, half = (JOINT_LOWER + JOINT_UPPER) / 2, (JOINT_UPPER - JOINT_LOWER) / 2
     views = []
@@ -74,6 +74,8 @@ def calibration_views(poses: int = CALIBRATION_POSES, seed: int = CALIBRATION_SE
 
 def _add_object(client: int, rng: np.random.Generator) -> None:
     """A visual-only box, sphere or cylinder of a random colour and size lying on the tray."""
+    from twin.bullet import pb
+
     size = rng.uniform(0.004, 0.015)
     shapes = [
         {"shapeType": pb.GEOM_BOX, "halfExtents": [size, size / 2, size / 2]},
