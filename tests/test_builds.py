@@ -5,13 +5,16 @@ task's executed-action noise where it has one)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from lab.data.recording import recorded_action_noise, recording_meta
 from lab.paths import monitor_demos, policy_demos
+from lab.pool import ThreadsWhenDone, submit
 from lab.train.build import BuildSizes, build_models
 from monitor.train import MonitorTrainConfig
 from monitor.world_model import WorldModelConfig
@@ -34,7 +37,21 @@ def test_policy_and_monitor_train_side_by_side(
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr("lab.defaults.POLICY_ACTION_NOISE", {"needle_pickup": 0.002})
     shutil.copytree(one_demo, monitor_demos("needle_pickup"))
+    grown: list[int] = []  # the thread counts each side takes once its partner is done
+
+    class Recorded(ThreadsWhenDone):
+        def __init__(self, partner_done: Any, threads: int) -> None:
+            grown.append(threads)
+            super().__init__(partner_done, threads)
+
+    def recorded_submit(pool: Any, task: Any, item: Any) -> Any:
+        grown.append(item[-1])  # the monitor worker's count travels in its job
+        return submit(pool, task, item)
+
+    monkeypatch.setattr("lab.train.build.ThreadsWhenDone", Recorded)
+    monkeypatch.setattr("lab.train.build.submit", recorded_submit)
     built = build_models("needle_pickup", tiny_encoder, True, 1, TINY_BUILD)
+    assert grown == [os.cpu_count(), os.cpu_count()]  # all the cores, the partner's too
     dart = policy_demos("needle_pickup")
     assert dart != monitor_demos("needle_pickup") and "2mm" in dart.name
     assert recorded_action_noise(recording_meta(dart)) == 0.002
@@ -57,7 +74,6 @@ def test_a_training_takes_the_cores_its_partner_freed() -> None:
 
     import torch
 
-    from lab.pool import ThreadsWhenDone
     from twin.device import torch_threads
 
     partner_done = threading.Event()

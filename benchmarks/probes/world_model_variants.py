@@ -5,18 +5,20 @@ of the world model's horizons K = 1..4", "the world model conditioned on the mea
 issue 51: "one demonstration set for the policy and the monitor").
 
     .venv/bin/python benchmarks/probes/world_model_variants.py --task ring_over_post
-        --policy expert [--variants K=1,K=2,K=3,state,dart] [--per-mode 10] [--nominal 20]
+        --policy expert [--variants K=1,K=2,K=3,K=4,state,dart] [--per-mode 10] [--nominal 20]
         [--calibration 19] [--view wrist] [--alpha 0.05] [--encoder dinov2_vits14] [--keep DIR]
         [--steps N] [--plot PATH] [--threads 2]
 
 The variants (`VARIANTS`): `K=1`, `K=2`, `K=3` the horizon, trained on the monitor's
-demonstrations; `state` conditioned on the measured joints and jaw of each step beside its action
-(K = 4); `dart` K = 4 trained on the policy's DART demonstrations (their executed actions, their
-frames through the monitor's frozen VAEs, so the stored latents stay valid).
+demonstrations; `K=4` the monitor's own world model trained again (with `--steps`: the FDR
+against the world model's training length); `state` conditioned on the measured joints and jaw of
+each step beside its action (K = 4); `dart` K = 4 trained on the policy's DART demonstrations
+(their executed actions, their frames through the monitor's frozen VAEs, so the stored latents
+stay valid).
 
 Reads the study's stored rollouts (`twin study offline` with the same options must have run;
 nothing is simulated). Each variant trains with the monitor's own training settings
-(`monitor.json`; `--steps` shortens them, for a smoke run) and is kept in `--keep` (unset:
+(`monitor.json`; `--steps` sets the world model's steps) and is kept in `--keep` (unset:
 `runs/probes/world_model_variants/<task>/<encoder>/`), so a second run rescores without training.
 Every variant's scores are progress-normalised on the study's reference successes, as `twin
 calibrate` normalises the monitor's. Rows (as `alarm_statistics.py` evaluates them, each alone and
@@ -65,6 +67,7 @@ VARIANTS = {
     "K=1": Variant(horizon=1),
     "K=2": Variant(horizon=2),
     "K=3": Variant(horizon=3),
+    "K=4": Variant(),
     "state": Variant(with_state=True),
     "dart": Variant(policy_demos=True),
 }
