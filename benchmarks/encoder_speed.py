@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import os
 import statistics
 import tempfile
 import time
@@ -43,7 +42,7 @@ from lab.data.datasets import open_dataset
 from lab.data.recording import record
 from twin.constants import OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
 from twin.encoder import Encoder, native_bf16, normalise, quantize_int8
-from twin.encoder_openvino import CACHE_ENV, OpenVinoViT, calibration_views, convert
+from twin.encoder_openvino import OpenVinoViT, calibration_views, convert
 
 CACHE_BATCH = 32
 """Views in one batch of the feature cache: 16 frames of both views (`lab.data.features`)."""
@@ -130,8 +129,7 @@ def openvino_backends(vit: VisionTransformer, folder: Path) -> dict[str, Backend
     import openvino as ov
 
     calibration = normalise(torch.from_numpy(calibration_views()).permute(0, 3, 1, 2))
-    os.environ[CACHE_ENV] = str(folder)
-    int8 = OpenVinoViT(vit, calibration, "benchmark")
+    int8 = OpenVinoViT(vit, calibration, "benchmark", folder)
     fp32 = ov.Core().compile_model(
         convert(vit), "CPU", {"INFERENCE_NUM_THREADS": torch.get_num_threads()}
     )

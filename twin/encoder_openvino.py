@@ -135,17 +135,19 @@ class OpenVinoViT:
     normalised views `(B, 3, 224, 224)` float32, get the tokens `(B, T, C)` float32.
 
     `calibration` are the normalised views NNCF calibrates on, `(N, 3, 224, 224)`; `key` names
-    the encoder and its fp32 weights; the quantized model is cached under it, the views' digest
-    and the versions.
+    the encoder and its fp32 weights; the quantized model is kept under it, the views' digest
+    and the versions, in `cache` (unset: `cache_root()`).
     """
 
-    def __init__(self, vit: VisionTransformer, calibration: torch.Tensor, key: str) -> None:
+    def __init__(
+        self, vit: VisionTransformer, calibration: torch.Tensor, key: str, cache: Path | None = None
+    ) -> None:
         import openvino as ov
 
         self._core = ov.Core()
         views = hashlib.sha256(calibration.numpy().tobytes()).hexdigest()[:12]
         versions = f"openvino-{version('openvino')}_nncf-{version('nncf')}"
-        folder = cache_root() / "openvino" / f"{key}_calibration@{views}_{versions}"
+        folder = (cache or cache_root()) / "openvino" / f"{key}_calibration@{views}_{versions}"
         path = folder / "model.xml"
         if not _is_whole(path):
             self._quantize(vit, calibration, path)
