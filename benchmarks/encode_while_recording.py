@@ -27,15 +27,13 @@ import numpy as np
 from machine import describe
 
 from lab.data.datasets import open_dataset
-from lab.data.features import encode_dataset
+from lab.data.features import VIEW_KEYS, encode_dataset
 from lab.data.recording import Episode, Recorder, record, record_episode
 from lab.episode import ExpertDriver
 from lab.pool import map_items
 from scenarios.scenario import Scenario
-from twin.constants import CAMERA_NAMES, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST
+from twin.constants import CAMERA_NAMES
 from twin.encoder import Encoder
-
-VIEWS = {"fixed": OBS_IMAGE_FIXED, "wrist": OBS_IMAGE_WRIST}
 
 
 def _worker(name: str, spec: tuple[str, Path | None, str]) -> tuple[Scenario, Encoder]:
@@ -52,11 +50,12 @@ def record_and_encode(
     episode = record_episode(scenario, seed, ExpertDriver())
     if not episode.flags["success"]:
         return episode, None
-    tokens = {
-        view: encoder.encode_views([obs[key] for obs, _ in episode.frames]).numpy()
-        for view, key in VIEWS.items()
+    return episode, {
+        view: encoder.encode_views([obs[key] for obs, _ in episode.frames])
+        .numpy()
+        .astype(np.float16)
+        for view, key in VIEW_KEYS.items()
     }
-    return episode, {view: t.astype(np.float16) for view, t in tokens.items()}
 
 
 def in_workers(
@@ -107,9 +106,12 @@ def main() -> None:
         frames = cache.num_frames
         same = all(np.array_equal(cache.views[v], tokens[v]) for v in CAMERA_NAMES)
         apart = max(
-            float(np.abs(cache.views[v].astype(np.float32) - tokens[v]).max())
-            for v in CAMERA_NAMES
-            if cache.views[v].shape == tokens[v].shape
+            (
+                float(np.abs(cache.views[v].astype(np.float32) - tokens[v]).max())
+                for v in CAMERA_NAMES
+                if cache.views[v].shape == tokens[v].shape
+            ),
+            default=float("nan"),  # the two recordings hold different frames
         )
     print("| way | seconds | of which recording | frames | ratio |")
     print("|---|---|---|---|---|")
