@@ -3,9 +3,9 @@
 channel (`monitor.tracking`, `twin run --tracking on`), rescored on a stored offline study.
 
     .venv/bin/python benchmarks/probes/alarm_statistics.py --task ring_over_post --policy expert
-        [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc] [--view wrist]
-        [--threshold progress] [--alpha 0.05] [--encoder dinov2_vits14] [--encoder-weights PATH]
-        [--plot PATH]
+        [--policy-dir DIR] [--per-mode 10] [--nominal 20] [--calibration 19] [--scorer wm-nc]
+        [--view wrist] [--threshold progress] [--alpha 0.05] [--encoder dinov2_vits14]
+        [--encoder-weights PATH] [--plot PATH]
 
 Reads the study's stored rollouts (`twin study offline` with the same options must have run;
 nothing is simulated). Per statistic, the threshold is calibrated exactly as `twin calibrate`

@@ -20,6 +20,9 @@ def stored_study_parser(description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--task", default="ring_over_post")
     parser.add_argument("--policy", default="act", choices=DRIVERS, help="who drove the study")
+    parser.add_argument(
+        "--policy-dir", type=Path, help="the policy folder the study ran (unset: the task's)"
+    )
     parser.add_argument("--per-mode", type=int, default=10)
     parser.add_argument("--nominal", type=int, default=20)
     parser.add_argument("--calibration", type=int, default=CALIBRATION_EPISODES)
@@ -34,6 +37,6 @@ def open_stored_study(args: argparse.Namespace) -> tuple[Encoder, StudySetup, St
     """The encoder (its missing-weights warning silenced: the tables name its identity), the
     study's setup and its stored rollouts for the options of `stored_study_parser`."""
     encoder = Encoder.quiet(args.encoder, weights=args.encoder_weights)
-    setup = StudySetup.build(args.task, encoder, args.policy)
+    setup = StudySetup.build(args.task, encoder, args.policy, args.policy_dir)
     study = StudyRollouts.stored(setup, args.per_mode, args.nominal, args.calibration)
     return encoder, setup, study
