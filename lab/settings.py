@@ -122,8 +122,9 @@ class SupervisionSettings:
     tracking: str = _setting(
         "off",
         "on: the arm's tracking error (each joint measured against the target commanded the "
-        "step before, in units of the successes' largest) alarms too, above its own calibrated "
-        "threshold; a success then alarms with probability at most twice the calibration's alpha",
+        "step before, in units of the successes' largest) alarms too, its threshold and the "
+        "views' calibrated together, so that a success alarms on either with probability at "
+        "most the calibration's alpha",
         ("off", "on"),
         "tracking channel",
     )

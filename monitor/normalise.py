@@ -107,6 +107,19 @@ class ViewTransform:
         tail = excess if self.shape < 1e-9 else np.log1p(self.shape * excess) / self.shape
         return np.where(r > self.body[-1], -np.log1p(-TAIL_QUANTILE) + tail, inside)
 
+    def limit(self, surprise: float) -> float:
+        """The score above which every score's surprise exceeds `surprise`: its exact inverse in
+        the tail, in the body the next of the `body` quantiles (a limit above the inverse only
+        removes alarms)."""
+        start = -np.log1p(-TAIL_QUANTILE)
+        if surprise <= start:
+            levels = np.linspace(0.0, TAIL_QUANTILE, len(self.body))
+            level = -np.expm1(-max(surprise, 0.0))
+            return self.body[min(int(np.searchsorted(levels, level, "right")), len(self.body) - 1)]
+        tail = surprise - start
+        excess = tail if self.shape < 1e-9 else np.expm1(self.shape * tail) / self.shape
+        return float(self.body[-1] + self.scale * excess)
+
     @staticmethod
     def fit(steps: np.ndarray) -> ViewTransform:
         """From the reference rollouts' finite step scores `(n,)`."""

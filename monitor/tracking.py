@@ -6,31 +6,31 @@ An actuator fault (a joint that executes its command off by an offset, a joint t
 in the measured state at once, long before the picture has changed; the real dVRK's PID flags a
 tracking error too, but only of a joint off its own setpoint beyond its tolerances (the
 watchdog's `TrackingWatch`, `intervene.supervisor`), which a setpoint executed off by an offset
-never is. The score is a causal function of each rollout fitted on reference successes only, so
-the conformal threshold of its episode maxima keeps the false-alarm guarantee, as the world
-model's scores do (`monitor.normalise`).
+never is. The score is a causal function of each rollout fitted on reference successes only. It
+alarms beside the views' score, never alone, so the two are calibrated as one statistic
+(`union_thresholds`): a new success then alarms on either with probability at most alpha, as on
+the views alone.
 
 The jaw is left out: a jaw closed on an object stays open by the object's width, by design.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from monitor.calibration import conformal_threshold
+from monitor.normalise import ViewTransform
 
 ARM_JOINTS = 6
 FLOOR = 2.0
 """The least tracking threshold, in units of the joints' scales: twice the largest error a
 reference success showed. The successes' peaks sit just below 1 (a wrist joint's lag behind a
-turn, the same in every episode), so their conformal threshold, the largest of N peaks, lies a
-percent or two above it and a success that lags 2% more alarms; a fault is tens of times over.
-The floor only removes alarms, so the false-alarm guarantee holds as for the conformal threshold
-alone."""
+turn, the same in every episode), so a threshold calibrated near them lets a success that lags 2%
+more alarm; a fault is tens of times over. The floor only removes alarms, so the false-alarm
+guarantee holds as for the calibrated threshold alone."""
 SCALE_FLOOR = 1e-4
 """The smallest per-joint scale (rad, m for the insertion): a joint that tracked perfectly in
 every reference success (the insertion at rest) still gets a finite score."""
@@ -72,29 +72,55 @@ class TrackingScale:
 
 
 def tracking_threshold(peaks: Sequence[float] | np.ndarray, alpha: float) -> float:
-    """The tracking score's threshold from calibration successes' episode peaks: their conformal
-    threshold (`monitor.calibration.conformal_threshold`), at least `FLOOR`."""
+    """The tracking score's threshold as an alarm alone (what the channel sees by itself), from
+    calibration successes' episode peaks: their conformal threshold
+    (`monitor.calibration.conformal_threshold`), at least `FLOOR`."""
     return max(conformal_threshold(peaks, alpha), FLOOR)
+
+
+def union_thresholds(
+    reference: Sequence[tuple[np.ndarray, np.ndarray]],
+    calibration: Sequence[tuple[np.ndarray, np.ndarray]],
+    alpha: float,
+) -> tuple[float, float]:
+    """The thresholds `(views, tracking)` at which the views' alarm series and the tracking score
+    alarm together with a false-alarm probability of at most `alpha`. Each rollout is a pair
+    `(views' alarm series (T,), tracking score (T,))` of a success.
+
+    The two are calibrated as one statistic: each step's larger surprise of the two
+    (`monitor.normalise.ViewTransform`, fitted per channel on the `reference` successes' steps),
+    whose calibration episode peaks give one conformal threshold; each channel's threshold is
+    that surprise in its own units (`ViewTransform.limit`), the tracking one at least `FLOOR`.
+    The tracking score counts only above `FLOOR`, where it can alarm: a success that never lags
+    that far leaves the views' threshold their own. Two channels each calibrated at `alpha` would
+    alarm on up to twice `alpha` of the successes.
+    """
+    if not reference:
+        raise ValueError("a union of alarms needs at least one reference success")
+    transforms = [
+        ViewTransform.fit(x[np.isfinite(x)])
+        for x in (
+            np.concatenate([np.asarray(r[k], dtype=float) for r in reference]) for k in (0, 1)
+        )
+    ]
+
+    def peak(series: tuple[np.ndarray, np.ndarray]) -> float:
+        views, arm = (np.asarray(x, dtype=float) for x in series)
+        counted = np.where(arm > FLOOR, transforms[1](arm), np.nan)  # it alarms above FLOOR only
+        return float(np.nanmax(np.fmax(transforms[0](views), counted)))
+
+    surprise = conformal_threshold([peak(r) for r in calibration], alpha)
+    views, tracking = (t.limit(surprise) for t in transforms)
+    return float(views), max(float(tracking), FLOOR)
 
 
 @dataclass(frozen=True)
 class TrackingChannel:
-    """The tracking score as an alarm of its own: the joints' `scale` and the `threshold` of
-    the score's episode peaks (`tracking_threshold`), calibrated on successes; with the views'
-    alarm beside it, a success alarms on either with probability at most the two levels' sum."""
+    """The tracking score as an alarm beside the views': the joints' `scale` and the
+    `threshold` of the score, calibrated together with the views' (`union_thresholds`)."""
 
     scale: TrackingScale
     threshold: float
-
-    @staticmethod
-    def fit(
-        reference: Sequence[np.ndarray], calibration: Sequence[np.ndarray], alpha: float
-    ) -> TrackingChannel:
-        """From reference successes' `tracking_errors` `(T_i, 6)` (the scale) and calibration
-        successes' (the threshold, at level `alpha`)."""
-        scale = TrackingScale.fit(reference)
-        peaks = [float(np.nanmax(scale.score(errors))) for errors in calibration]
-        return TrackingChannel(scale, tracking_threshold(peaks, alpha))
 
     def step_score(self, commanded: np.ndarray, measured: np.ndarray) -> float:
         """The score of one step: the joints `measured` `(>= 6,)` at it against the target
@@ -110,10 +136,3 @@ class TrackingChannel:
         if score > self.threshold:
             return f"arm tracking score {score:.3g} > {self.threshold:.3g}"
         return None
-
-    def to_json(self) -> dict[str, Any]:
-        return {"scale": list(self.scale.values), "threshold": self.threshold}
-
-    @staticmethod
-    def from_json(record: Mapping[str, Any]) -> TrackingChannel:
-        return TrackingChannel(TrackingScale(tuple(record["scale"])), float(record["threshold"]))

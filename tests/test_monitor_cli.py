@@ -50,7 +50,20 @@ def test_train_calibrate_and_study_offline(tmp_path: Path, tiny_monitored: Path)
     assert all(len(n["scales"]["wrist"]) == 10 for n in norms["progress"].values())
     assert calibration["reference"] == {"episodes": 1, "first_seed": 600_000}
     assert len(tracking["scale"]) == 6 and min(tracking["scale"]) > 0
-    assert tracking["threshold"] >= FLOOR  # one calibration success: its peak, or the floor
+    union = tracking["union"]  # every statistic's views beside the tracking channel, each a pair
+    assert set(union) == {"score", "mean3", "cusum"}
+    for name, by_kind in union.items():
+        own = thresholds if name == "score" else statistics[name]
+        for kind, by_scorer in by_kind.items():
+            assert {s: set(v) for s, v in by_scorer.items()} == {
+                s: set(v) for s, v in own[kind].items()
+            }
+            for by_view in by_scorer.values():
+                assert all(arm >= FLOOR for _, arm in by_view.values())
+    for scorer, by_view in union["score"]["progress"].items():  # one calibration success: its
+        for view, (views, _) in by_view.items():  # union's peak, at or above the view's own
+            own = thresholds["progress"][scorer][view]
+            assert views >= own - 1e-6 * abs(own)
     assert set(statistics) == {"mean3", "cusum"}
     for kind in ("episode", "progress"):  # one calibration rollout: its peak of each statistic
         for scorer, by_view in thresholds[kind].items():

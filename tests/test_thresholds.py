@@ -131,6 +131,20 @@ def test_a_progress_scale_interpolates_and_fills_empty_bins() -> None:
     assert np.all(np.diff(transform(np.linspace(0, 50, 500))) >= 0)  # monotone, body to tail
 
 
+@pytest.mark.parametrize("surprise", [0.3, 1.5, np.log(20), 4.0, 9.0])
+def test_a_transforms_limit_lets_every_score_above_it_exceed_the_surprise(surprise: float) -> None:
+    """`ViewTransform.limit`: in the tail its exact inverse, in the body the next body quantile,
+    so no score above the limit falls at or below the surprise (an alarm above the limit is an
+    alarm of the surprise)."""
+    rng = np.random.default_rng(1)
+    transform = ViewTransform.fit(np.round(rng.gamma(0.5, 2.0, size=5_000), 1))  # ties in the body
+    limit = transform.limit(surprise)
+    above = np.linspace(limit, limit + 30.0, 3001)[1:]
+    assert np.all(transform(above) > surprise)
+    if surprise > -np.log1p(-0.95):  # beyond the body: exact
+        assert transform(np.array([limit]))[0] == pytest.approx(surprise)
+
+
 def test_a_normalisation_round_trips_through_json() -> None:
     scores, progress = rollouts(np.random.default_rng(0), 5)
     norm = Normalisation.fit("progress", as_reference(scores, progress), VIEWS)

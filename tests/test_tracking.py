@@ -12,7 +12,14 @@ import pytest
 from intervene.supervisor import TrackingWatch
 from lab.defaults import CALIBRATION_SEEDS, FAILURE_SEEDS, NOMINAL_SEEDS, REFERENCE_SEEDS
 from lab.episode import ExpertDriver, TrackingKeeper, rollout
-from monitor.tracking import FLOOR, TrackingScale, tracking_errors, tracking_threshold
+from monitor.calibration import conformal_threshold
+from monitor.tracking import (
+    FLOOR,
+    TrackingScale,
+    tracking_errors,
+    tracking_threshold,
+    union_thresholds,
+)
 from scenarios import Scenario
 from twin.constants import CONTROL_PERIOD, JOINT_NAMES, TRACKING_TOLERANCE
 
@@ -92,3 +99,40 @@ def test_a_study_rollout_keeps_the_measured_state_its_tracking_errors_need(exper
     ((expected, _, _),) = _episodes("needle_pickup", rollout.seed, 1)
     assert stored.states is not None and stored.states.shape == (len(stored.actions), 7)
     np.testing.assert_allclose(stored.tracking_errors(), expected, atol=1e-6)
+
+
+def _pair(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A success's `(views' series (T,), tracking score (T,))`: two independent AR(1) series of a
+    random length, the tracking one NaN at step 0 and mostly above `FLOOR`."""
+    steps = int(rng.integers(60, 120))
+    series = []
+    for level, spread in ((0.6, 0.15), (2.5, 0.3)):
+        x = np.empty(steps)
+        x[0] = level
+        for t in range(1, steps):
+            x[t] = level + 0.7 * (x[t - 1] - level) + rng.normal(0.0, spread)
+        series.append(np.abs(x))
+    series[1][0] = np.nan
+    return series[0], series[1]
+
+
+def test_the_union_of_views_and_tracking_keeps_the_false_alarm_rate_at_most_alpha() -> None:
+    """Calibrated as one statistic (`union_thresholds`), a new success alarms on either channel
+    with probability at most alpha over many splits of synthetic exchangeable episodes; each
+    channel calibrated at alpha on its own alarms on far more."""
+    rng = np.random.default_rng(0)
+    alpha, calibration, splits = 0.1, 19, 300
+    reference = [_pair(rng) for _ in range(19)]
+    pairs = [_pair(rng) for _ in range(1500)]
+    peaks = np.array([[np.nanmax(x) for x in pair] for pair in pairs])
+    union, separate = [], []
+    for _ in range(splits):
+        order = rng.permutation(len(pairs))
+        cal, test = order[:calibration], order[calibration:]
+        views, arm = union_thresholds(reference, [pairs[i] for i in cal], alpha)
+        union.append(np.mean((peaks[test, 0] > views) | (peaks[test, 1] > arm)))
+        own = [max(conformal_threshold(peaks[cal, k], alpha), FLOOR * k) for k in (0, 1)]
+        separate.append(np.mean((peaks[test, 0] > own[0]) | (peaks[test, 1] > own[1])))
+    assert np.mean(union) <= alpha + 0.01
+    assert np.mean(union) >= alpha - 1.0 / (calibration + 1) - 0.01  # not vacuous
+    assert np.mean(separate) > alpha + 0.05

@@ -11,8 +11,9 @@ Reads the study's stored rollouts (`twin study offline` with the same options mu
 nothing is simulated). Per statistic, the threshold is calibrated exactly as `twin calibrate`
 calibrates it: the conformal threshold of the calibration successes' episode maxima of the
 statistic of the `--threshold` kind's normalised scores. A `+ tracking` row alarms as `twin run
---tracking on` does, on either the statistic or the tracking score above its own threshold
-(`tracking_threshold`, its scale fitted on the study's reference successes). Prints, per row, the
+--tracking on` does, on either the statistic or the tracking score (its scale fitted on the
+study's reference successes), the two calibrated as one statistic (`union_thresholds`, its
+surprises fitted on the same reference successes, normalised). Prints, per row, the
 FDR (a failed rollout that alarms at least once, the paper's rule), the false alarms on the
 held-out successes and their mean rate over 1000 random calibration / held-out splits of all
 successes (every channel recalibrated per split), and the median and 90th percentile time to
@@ -39,14 +40,15 @@ from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS
 from monitor.statistics import STATISTICS, alarm_series
-from monitor.tracking import TrackingScale, tracking_threshold
+from monitor.tracking import TrackingScale, union_thresholds
 from twin.constants import CONTROL_PERIOD
 
 Series = Callable[[Rollout], np.ndarray]
 """A rollout's alarm series `(T,)`."""
-Calibrate = Callable[[list[float]], float]
-"""A channel's threshold from calibration successes' episode peaks."""
-Channel = tuple[Series, Calibrate]
+Calibrate = Callable[[list[list[np.ndarray]]], list[float]]
+"""The thresholds of a row's channels from the calibration successes' series, `[rollout][channel]`
+`(T,)`."""
+Row = tuple[list[Series], Calibrate]
 
 
 def spread(times: list[float]) -> str:
@@ -55,27 +57,26 @@ def spread(times: list[float]) -> str:
     return f"{np.median(times):.2f} / {np.percentile(times, 90):.2f} ({len(times)})"
 
 
-def evaluate(study: StudyRollouts, channels: list[Channel]) -> tuple[list[str], dict]:
+def evaluate(study: StudyRollouts, row: Row) -> tuple[list[str], dict]:
     """A row's cells (FDR, false alarms, FAR over splits) and its seconds to detection per mode
-    (the paper's latency included) for an alarm from any of `channels`, each calibrated on its
-    own."""
+    (the paper's latency included) for an alarm from any of its channels, calibrated together."""
+    makers, calibrate = row
     everything = [*study.calibration, *study.held_out, *study.failed]
-    series = [{id(r): make(r) for r in everything} for make, _ in channels]
-    peaks = [{key: float(np.nanmax(x)) for key, x in by.items()} for by in series]
-    calibrations = [calibrate for _, calibrate in channels]
+    series = {id(r): [make(r) for make in makers] for r in everything}
+    peaks = {key: [float(np.nanmax(x)) for x in by] for key, by in series.items()}
 
     def limits(rollouts: list[Rollout]) -> list[float]:
-        return [c([p[id(r)] for r in rollouts]) for p, c in zip(peaks, calibrations, strict=True)]
+        return calibrate([series[id(r)] for r in rollouts])
 
     def alarms(r: Rollout, at: list[float]) -> bool:
-        return any(p[id(r)] > t for p, t in zip(peaks, at, strict=True))
+        return any(p > t for p, t in zip(peaks[id(r)], at, strict=True))
 
     calibrated = limits(study.calibration)
     found = sum(alarms(r, calibrated) for r in study.failed)
     false = sum(alarms(r, calibrated) for r in study.held_out)
     successes = [*study.calibration, *study.held_out]
     rng, rates = np.random.default_rng(0), []
-    for _ in range(SPLITS):  # as lab.studies.comparison.split_false_alarms, for every channel
+    for _ in range(SPLITS):  # as lab.studies.comparison.split_false_alarms, recalibrated per split
         order = rng.permutation(len(successes))
         cut = len(study.calibration)
         at = limits([successes[i] for i in order[:cut]])
@@ -85,8 +86,8 @@ def evaluate(study: StudyRollouts, channels: list[Channel]) -> tuple[list[str], 
         times[mode] = []
         for r in rollouts:
             steps = [
-                first_above(x[id(r)], r.failure_onset, t)
-                for x, t in zip(series, calibrated, strict=True)
+                first_above(x, r.failure_onset, t)
+                for x, t in zip(series[id(r)], calibrated, strict=True)
             ]
             seen = [step for step in steps if step is not None]
             if r.failure_onset >= 0 and seen:
@@ -99,24 +100,38 @@ def evaluate(study: StudyRollouts, channels: list[Channel]) -> tuple[list[str], 
     return cells, times
 
 
-def arm_channel(references: list[Rollout], alpha: float) -> Channel:
-    """The tracking channel as `twin run --tracking on` alarms on it: its scale fitted on the
-    `references`, its threshold `tracking_threshold` at `alpha`."""
-    scale = TrackingScale.fit([r.tracking_errors() for r in references])
-    return (lambda r: scale.score(r.tracking_errors()), lambda p: tracking_threshold(p, alpha))
-
-
 def tracked_rows(
-    study: StudyRollouts, views: Mapping[str, Channel], arm: Channel
+    study: StudyRollouts,
+    views: Mapping[str, Series],
+    references: list[Rollout],
+    alpha: float,
 ) -> tuple[list[list[str]], dict[str, dict[str, list[float]]]]:
-    """Two rows per named views channel, alone and beside the tracking channel `arm` (`name +
-    tracking`): the cells of `evaluate`, then the median / p90 time to detection over all modes
-    and per mode; and the times per row and mode."""
+    """Two rows per named views' alarm series, alone (its conformal threshold) and beside the
+    tracking channel as `twin run --tracking on` alarms on both (`name + tracking`: its scale
+    fitted on the `references`, the two calibrated together, `union_thresholds`): the cells of
+    `evaluate`, then the median / p90 time to detection over all modes and per mode; and the
+    times per row and mode."""
+    scale = TrackingScale.fit([r.tracking_errors() for r in references])
+
+    def arm(r: Rollout) -> np.ndarray:
+        return scale.score(r.tracking_errors())
+
+    def alone(calibration: list[list[np.ndarray]]) -> list[float]:
+        return [conformal_threshold([float(np.nanmax(x[0])) for x in calibration], alpha)]
+
     modes = list(study.failures)
     rows, times = [], {}
-    for name, channel in views.items():
-        for label, channels in ((name, [channel]), (f"{name} + tracking", [channel, arm])):
-            cells, times[label] = evaluate(study, channels)
+    for name, view in views.items():
+        reference = [(view(r), arm(r)) for r in references]
+
+        def union(
+            calibration: list[list[np.ndarray]],
+            reference: list = reference,  # type: ignore[type-arg]
+        ) -> list[float]:
+            return list(union_thresholds(reference, [(x[0], x[1]) for x in calibration], alpha))
+
+        for label, row in ((name, ([view], alone)), (f"{name} + tracking", ([view, arm], union))):
+            cells, times[label] = evaluate(study, row)
             every = spread([t for m in modes for t in times[label][m]])
             rows.append([label, *cells, every, *(spread(times[label][m]) for m in modes)])
     return rows, times
@@ -173,14 +188,15 @@ def main() -> None:
     encoder, setup, study = open_stored_study(args)
     setup.reference = args.calibration  # as the study fits its normalisations
 
+    references = setup.references()
+    for r in references:  # what the union's surprises are fitted on, as `twin calibrate` does
+        r.normalise(setup.progress, setup.normalisations())
+
     def statistic(name: str) -> Series:
         return lambda r: alarm_series(name, r.view_scores(args.scorer, args.view, args.threshold))
 
-    def conformal(peaks: list[float]) -> float:
-        return conformal_threshold(peaks, args.alpha)
-
-    views = {name: (statistic(name), conformal) for name in STATISTICS.names()}
-    rows, times = tracked_rows(study, views, arm_channel(setup.references(), args.alpha))
+    views = {name: statistic(name) for name in STATISTICS.names()}
+    rows, times = tracked_rows(study, views, references, args.alpha)
     title = (
         f"{args.task}, {args.policy} driving, {args.scorer} {args.view}, {args.threshold} "
         f"threshold, alpha {args.alpha}; encoder {encoder.identity}"

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from alarm_statistics import Series, arm_channel, plot, print_rows, tracked_rows
+from alarm_statistics import Series, plot, print_rows, tracked_rows
 from stored_study import open_stored_study, stored_study_parser
 from tqdm import tqdm
 
@@ -46,7 +46,6 @@ from lab.rollouts.progress import monitor_demo_latents
 from lab.rollouts.setup import StudySetup
 from lab.rollouts.store import Rollout, rollout_scores
 from monitor.artifacts import WEIGHTS as MONITOR_WEIGHTS
-from monitor.calibration import conformal_threshold
 from monitor.normalise import Normalisation
 from monitor.train import MonitorTrainConfig, train_world_model
 from monitor.world_model import FlowWorldModel
@@ -181,9 +180,9 @@ def main() -> None:
         parser.error(f"unknown variants {unknown}; valid: {', '.join(VARIANTS)}")
     variants = trained_variants(setup, names, keep, train)
     references = setup.references()
-    for r in references:
-        r.track(setup.progress)
-    everything = [*study.calibration, *study.held_out, *study.failed]
+    for r in references:  # the union with the tracking channel is fitted on their series too
+        r.normalise(setup.progress, setup.normalisations())
+    everything = [*study.calibration, *study.held_out, *study.failed, *references]
     series: dict[str, dict[int, np.ndarray]] = {
         MONITOR: {id(r): r.view_scores("wm-nc", args.view, "progress") for r in everything}
     }
@@ -196,22 +195,22 @@ def main() -> None:
                 inputs = conditioning(r.actions, r.states, with_state)
                 return rollout_scores(models, r.latents, inputs, ["wm-nc"])["wm-nc"]
 
-            fitted = [(raw(r), r.progress) for r in tqdm(references, desc=f"{name} references")]
+            raws = {
+                id(r): raw(r) for r in tqdm(everything, desc=f"rescoring {name}", unit="rollout")
+            }
+            fitted = [(raws[id(r)], r.progress) for r in references]
             norm = Normalisation.fit("progress", fitted, CAMERA_NAMES)
             series[name] = {
-                id(r): norm.normalised(args.view, raw(r)[args.view], r.progress)
-                for r in tqdm(everything, desc=f"rescoring {name}", unit="rollout")
+                id(r): norm.normalised(args.view, raws[id(r)][args.view], r.progress)
+                for r in everything
             }
     horizons = ["K=1", "K=2", "K=3", MONITOR]
     if all(k in series for k in horizons):
         series[COMBINED] = {
             key: np.fmax.reduce([series[k][key] for k in horizons]) for key in series[MONITOR]
         }
-    views = {
-        name: (looked_up(by), lambda p: conformal_threshold(p, args.alpha))
-        for name, by in series.items()
-    }
-    rows, times = tracked_rows(study, views, arm_channel(references, args.alpha))
+    views = {name: looked_up(by) for name, by in series.items()}
+    rows, times = tracked_rows(study, views, references, args.alpha)
     title = (
         f"{args.task}, {args.policy} driving, wm-nc {args.view}, progress threshold, alpha "
         f"{args.alpha}; encoder {encoder.identity}; world models {train.world_model_steps} steps"

@@ -14,7 +14,7 @@ from lab.episode import Driver
 from lab.settings import EncoderSettings, SupervisionSettings
 from monitor.online import OnlineMonitor
 from monitor.scoring import SolverConfig
-from monitor.tracking import TrackingChannel
+from monitor.tracking import TrackingChannel, TrackingScale
 from twin.encoder import Encoder, default_encoder
 
 
@@ -53,7 +53,8 @@ class RunParts:
     artifacts: dict[str, str]
     driving: Driving
     tracking: TrackingChannel | None = None
-    """The arm's tracking channel (`monitor.tracking`), with `tracking` on."""
+    """The arm's tracking channel (`monitor.tracking`), with `tracking` on (the views' thresholds
+    then those calibrated beside it: `monitor.tracking.union_thresholds`)."""
 
 
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:
@@ -80,6 +81,12 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
     norm = Normalisation.from_json(calibration["normalisations"][config.threshold][config.scorer])
     progress, _ = load_progress(monitor_dir)
     thresholds = calibrated(calibration, config.statistic, config.threshold)
+    tracking = None
+    if config.tracking == "on":  # the views' thresholds calibrated beside the tracking channel's
+        record = calibration["tracking"]
+        union = record["union"][config.statistic][config.threshold][config.scorer]
+        thresholds = {**thresholds, config.scorer: {v: views for v, (views, _) in union.items()}}
+        tracking = TrackingChannel(TrackingScale(tuple(record["scale"])), union[config.view][1])
     monitor = OnlineMonitor(
         models,
         [config.scorer],
@@ -95,7 +102,4 @@ def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunP
         "monitor": str(monitor_dir),
         "thresholds": str(path),
     }
-    tracking = None
-    if config.tracking == "on":
-        tracking = TrackingChannel.from_json(calibration["tracking"])
     return RunParts(encoder, driving.driver, monitor, thresholds, artifacts, driving, tracking)

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from lab.defaults import (
     ALPHA,
     CALIBRATION_SEEDS,
@@ -27,8 +29,8 @@ from lab.stored import read_json, write_json
 from monitor.calibration import JOINT_VIEW, conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS, Normalisation
 from monitor.scoring import SCORERS
-from monitor.statistics import DEFAULT_STATISTIC, STATISTICS, applies
-from monitor.tracking import TrackingChannel
+from monitor.statistics import DEFAULT_STATISTIC, STATISTICS, alarm_series, applies
+from monitor.tracking import TrackingScale, union_thresholds
 from twin.constants import CAMERA_NAMES
 
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
@@ -96,9 +98,47 @@ def stale_thresholds(path: Path, driver: str, monitor_dir: Path) -> str | None:
     others = other_statistics()
     if set(stored.get("statistics", {})) != set(others):
         return f"{path} has no {', '.join(others)} thresholds (calibrated before them)"
-    if "tracking" not in stored:
-        return f"{path} has no tracking threshold (calibrated before it)"
+    if "union" not in stored.get("tracking", {}):
+        return f"{path} has no thresholds beside the tracking channel (calibrated before them)"
     return None
+
+
+def union_record(
+    references: list[Rollout], calibration: list[Rollout], alpha: float
+) -> dict[str, object]:
+    """The tracking channel's record: its joints' `scale` (`TrackingScale`, fitted on the
+    `references`) and `union[statistic][kind][scorer][view]`, the thresholds `[views,
+    tracking]` of the views' alarm statistic beside the tracking score
+    (`monitor.tracking.union_thresholds`; every rollout normalised: `Rollout.normalise`)."""
+    scale = TrackingScale.fit([r.tracking_errors() for r in references])
+    arm = {id(r): scale.score(r.tracking_errors()) for r in [*references, *calibration]}
+
+    def pairs(
+        rollouts: list[Rollout], s: str, v: str, kind: str, name: str
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(alarm_series(name, r.view_scores(s, v, kind)), arm[id(r)]) for r in rollouts]
+
+    union = {
+        name: {
+            kind: {
+                s: {
+                    v: list(
+                        union_thresholds(
+                            pairs(references, s, v, kind, name),
+                            pairs(calibration, s, v, kind, name),
+                            alpha,
+                        )
+                    )
+                    for v in MONITOR_VIEWS
+                    if applies(name, kind, v)
+                }
+                for s in SCORERS
+            }
+            for kind in THRESHOLD_KINDS
+        }
+        for name in STATISTICS.names()
+    }
+    return {"scale": list(scale.values), "union": union}
 
 
 def calibrate_run(
@@ -106,15 +146,13 @@ def calibrate_run(
 ) -> Path:
     """Thresholds of every kind from `episodes` successful rollouts, normalised as fitted on
     `reference` other successes (`StudySetup.normalisations`), and the arm's tracking channel
-    (`monitor.tracking.TrackingChannel`: its scale fitted on the same reference successes),
-    stored beside the monitor."""
+    (`union_record`: its scale fitted on the same reference successes), stored beside the
+    monitor."""
     setup.reference = reference
     calibration, _ = setup.successes(CALIBRATION_SEEDS, episodes)
-    tracking = TrackingChannel.fit(
-        [r.tracking_errors() for r in setup.references()],
-        [r.tracking_errors() for r in calibration],
-        alpha,
-    )
+    references = setup.references()
+    for r in references:
+        r.normalise(setup.progress, setup.normalisations())
     out = thresholds_path(setup.monitor_dir, setup.driving.label)
     record = {
         "alpha": alpha,
@@ -128,7 +166,7 @@ def calibrate_run(
             for name in other_statistics()
         },
         "normalisations": normalisations_json(setup.normalisations()),
-        "tracking": tracking.to_json(),
+        "tracking": union_record(references, calibration, alpha),
     }
     write_json(out, record)
     return out
