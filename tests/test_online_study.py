@@ -1,7 +1,14 @@
-"""The online study's per-mode summary, on hand-made `metrics.json` records."""
+"""The online study's per-mode summary, on hand-made `metrics.json` records; its episodes kept
+only for the thresholds they were made with."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import pytest
+
+from lab.stored import StoredFileError
+from lab.studies.online import check_thresholds
 from lab.studies.online_tables import summary_row
 
 
@@ -45,3 +52,18 @@ def test_an_alarm_before_an_injection_that_never_came_is_the_policys_own_failure
     row = summary_row("pause", "ring_slippage", paused, unaided)
     # seed 0 failed with nothing injected; seed 1's failure came from the slippage at step 28
     assert row["false interventions"] == "2/3" and row["of which the policy fails unaided"] == "1/2"
+
+
+def test_episodes_of_thresholds_calibrated_again_since_are_refused(tmp_path: Path) -> None:
+    thresholds, root = tmp_path / "thresholds_act.json", tmp_path / "alarm"
+    thresholds.write_text('{"alpha": 0.05}')
+    check_thresholds(root, thresholds)  # a new folder records them
+    (root / "pause" / "ring_drop" / "0").mkdir(parents=True)
+    (root / "pause" / "ring_drop" / "0" / "metrics.json").write_text("{}")
+    check_thresholds(root, thresholds)  # the same thresholds: its episodes are kept
+    thresholds.write_text('{"alpha": 0.05, "again": true}')
+    with pytest.raises(StoredFileError, match=r"\(calibrated again since\): delete .*alarm to run"):
+        check_thresholds(root, thresholds)
+    (root / "thresholds.json").unlink()  # episodes from before the thresholds were recorded
+    with pytest.raises(StoredFileError, match="of thresholds it did not record"):
+        check_thresholds(root, thresholds)

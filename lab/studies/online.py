@@ -13,7 +13,8 @@ raised no alarm, every intervention gives that same episode (`lab.closed_loop.br
 Episodes go to `runs/study_online/<task>/<encoder identity>/<rollout key>/<alarm>/<intervention>/
 <scenario>/<seed>/` (run folders; `<alarm>` names the scorer, view, threshold kind and latency:
 another alarm is another set of branches of the same rollouts); an episode whose `metrics.json`
-exists is not run again. Missing episodes run in `workers` processes, each on one torch thread.
+exists is not run again, unless the thresholds were calibrated again since (`check_thresholds`).
+Missing episodes run in `workers` processes, each on one torch thread.
 """
 
 from __future__ import annotations
@@ -35,14 +36,18 @@ from lab.defaults import (
     NOMINAL_SEEDS,
     SUCCESS_ATTEMPTS,
 )
-from lab.paths import online_study_dir
+from lab.paths import file_digest, online_study_dir
 from lab.pool import default_workers, map_items
 from lab.rollouts.setup import StudySetup
 from lab.rollouts.store import Rollout
-from lab.stored import read_json
+from lab.stored import StoredFileError, read_json, write_json
 from lab.studies.online_tables import BASELINES, write_study_tables
 from monitor.statistics import DEFAULT_STATISTIC
 from scenarios.scenario import failure_names
+
+THRESHOLDS_RECORD = "thresholds.json"
+"""What an alarm folder keeps of the thresholds its episodes were made with: their file and its
+digest (`check_thresholds`)."""
 
 
 @dataclass(frozen=True)
@@ -137,6 +142,26 @@ def alarm_name(base: RunConfig) -> str:
     return f"{base.scorer}_{base.view}{kind}{statistic}{tracking}_latency-{latency}"
 
 
+def check_thresholds(root: Path, thresholds: Path) -> None:
+    """Refuse (`StoredFileError`) an alarm folder `root` whose episodes were made under other
+    thresholds than the file `thresholds` holds now (calibrated again since), or under thresholds
+    it did not record; record them in a new one (`THRESHOLDS_RECORD`)."""
+    digest, record = file_digest(thresholds), root / THRESHOLDS_RECORD
+    remedy = f"delete {root} to run its episodes again"
+    if record.exists():
+        made = read_json(record, remedy, ("digest",))["digest"]
+        if made != digest:
+            raise StoredFileError(
+                f"{root} holds episodes made with the thresholds {made}; {thresholds} now holds "
+                f"{digest} (calibrated again since): {remedy}"
+            )
+        return
+    if any(root.rglob("metrics.json")):
+        raise StoredFileError(f"{root} holds episodes of thresholds it did not record: {remedy}")
+    root.mkdir(parents=True, exist_ok=True)
+    write_json(record, {"thresholds": str(thresholds), "digest": digest})
+
+
 def online_study(
     task: str,
     interventions: list[str],
@@ -167,6 +192,7 @@ def online_study(
     key = setup.root.name  # the offline study's rollout key: the same driver, weights, device
     alarm = alarm_name(base) + ("_whole" if whole else "")
     root = online_study_dir(task, parts.encoder.identity, key, alarm)
+    check_thresholds(root, Path(parts.artifacts["thresholds"]))
     labels = branch_labels(interventions, operators or [base.operator], base.operator)
     extra = {b: (b, base.operator) for b in BASELINES if b not in labels}
     branched = {"none": ("none", base.operator), **labels, **extra}  # none first: the unaided
