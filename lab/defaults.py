@@ -60,10 +60,10 @@ STATE_NOISE: dict[str, float] = {"needle_pickup": 0.5, "ring_over_post": 0.1}
 (docs/results/policy.md, "Why the state is noised"). A task not listed trains without noise, as
 lerobot's ACT does."""
 
-POLICY_MEMBERS: dict[str, int] = {"ring_over_post": 2}
+POLICY_MEMBERS: dict[str, int] = {"ring_over_post": 2, "needle_pickup": 2}
 """Each task's default number of trainings (seeds `--seed`, `--seed` + 1, ...) that its policy
-averages (`PolicyEnsemble`; docs/results/policy.md, "Why the ring's policy is two trainings"). A
-task not listed trains one policy."""
+averages (`PolicyEnsemble`; docs/results/policy.md, "Why the ring's policy is two trainings" and
+"The needle's policy rebuilt after the contact fix"). A task not listed trains one policy."""
 
 POLICY_ACTION_NOISE: dict[str, float] = {"ring_over_post": 0.0015}
 """Each task's default executed-action noise (metres, `scenarios.action_noise`) of the policy's

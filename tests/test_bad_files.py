@@ -18,7 +18,7 @@ CALIBRATE = ("calibrate", *TINY, "--policy", "expert", "--episodes", "1", "--alp
 CALIBRATE += ("--workers", "1")
 EVAL = ("eval", "policy", *TINY, "--policy-dir", "policy", "--episodes", "1", "--workers", "1")
 TRAIN = ("train", "policy", *TINY, "--size", "tiny", "--steps", "1", "--batch-size", "2")
-TRAIN += ("--demos", "demos", "--episodes", "1", "--out", "retrained")
+TRAIN += ("--demos", "demos", "--episodes", "1", "--members", "1", "--out", "retrained")
 RUN = ("run", "--scenario", "needle_pickup", "--policy", "expert", "--encoder", "dinov2_tiny")
 RUN += ("--out", "run")
 

@@ -106,7 +106,7 @@ def test_a_killed_training_never_looks_finished_and_restarts(
 ) -> None:
     shutil.copytree(workspace, tmp_path, dirs_exist_ok=True)
     train = ["train", "policy", *TINY, "--size", "tiny", "--batch-size", "2", "--demos", "demos"]
-    train += ["--episodes", "1", "--out", "policy"]
+    train += ["--episodes", "1", "--members", "1", "--out", "policy"]
     monkeypatch.chdir(tmp_path)
     assert main([*train, "--steps", "1"]) == 0  # a finished training, then one killed over it
     log = tmp_path / "policy" / "train_log.jsonl"

@@ -302,6 +302,7 @@ def test_a_training_goes_on_from_a_checkpoint(
 ) -> None:
     def train(out: str, config: TrainConfig, **kwargs: object) -> Path:
         kwargs.setdefault("size", TINY)
+        kwargs.setdefault("members", 1)  # one checkpoint, not the task's ensemble
         return train_policy_run(
             "needle_pickup",
             demos=one_demo,
