@@ -8,7 +8,7 @@ tracking error too, but only of a joint off its own setpoint beyond its toleranc
 watchdog's `TrackingWatch`, `intervene.supervisor`), which a setpoint executed off by an offset
 never is. The score is a causal function of each rollout fitted on reference successes only. It
 alarms beside the views' score, never alone, so the two are calibrated as one statistic
-(`union_thresholds`): a new success then alarms on either with probability at most alpha, as on
+(`TrackingUnion`): a new success then alarms on either with probability at most alpha, as on
 the views alone.
 
 The jaw is left out: a jaw closed on an object stays open by the object's width, by design.
@@ -78,46 +78,53 @@ def tracking_threshold(peaks: Sequence[float] | np.ndarray, alpha: float) -> flo
     return max(conformal_threshold(peaks, alpha), FLOOR)
 
 
-def union_thresholds(
-    reference: Sequence[tuple[np.ndarray, np.ndarray]],
-    calibration: Sequence[tuple[np.ndarray, np.ndarray]],
-    alpha: float,
-) -> tuple[float, float]:
-    """The thresholds `(views, tracking)` at which the views' alarm series and the tracking score
-    alarm together with a false-alarm probability of at most `alpha`. Each rollout is a pair
-    `(views' alarm series (T,), tracking score (T,))` of a success.
+@dataclass(frozen=True)
+class TrackingUnion:
+    """The views' alarm series and the tracking score calibrated as one statistic, so that a
+    success alarms on either with a probability of at most alpha (two channels each calibrated at
+    alpha would alarm on up to twice alpha of the successes). Each rollout is a pair `(views'
+    alarm series (T,), tracking score (T,))` of a success.
 
-    The two are calibrated as one statistic: each step's larger surprise of the two
-    (`monitor.normalise.ViewTransform`, fitted per channel on the `reference` successes' steps),
-    whose calibration episode peaks give one conformal threshold; each channel's threshold is
-    that surprise in its own units (`ViewTransform.limit`), the tracking one at least `FLOOR`.
-    The tracking score counts only above `FLOOR`, where it can alarm: a success that never lags
-    that far leaves the views' threshold their own. Two channels each calibrated at `alpha` would
-    alarm on up to twice `alpha` of the successes.
-    """
-    if not reference:
-        raise ValueError("a union of alarms needs at least one reference success")
-    transforms = [
-        ViewTransform.fit(x[np.isfinite(x)])
-        for x in (
+    The statistic is each step's larger surprise of the two (`monitor.normalise.ViewTransform`:
+    `views` and `arm`, fitted per channel on reference successes' steps); the tracking score
+    counts only above `FLOOR`, where it can alarm, so a success that never lags that far leaves
+    the views' threshold their own."""
+
+    views: ViewTransform
+    arm: ViewTransform
+
+    @staticmethod
+    def fit(reference: Sequence[tuple[np.ndarray, np.ndarray]]) -> TrackingUnion:
+        """From reference successes' pairs."""
+        if not reference:
+            raise ValueError("a union of alarms needs at least one reference success")
+        views, arm = (
             np.concatenate([np.asarray(r[k], dtype=float) for r in reference]) for k in (0, 1)
         )
-    ]
+        return TrackingUnion(
+            ViewTransform.fit(views[np.isfinite(views)]), ViewTransform.fit(arm[np.isfinite(arm)])
+        )
 
-    def peak(series: tuple[np.ndarray, np.ndarray]) -> float:
+    def peak(self, series: tuple[np.ndarray, np.ndarray]) -> float:
+        """The statistic's episode maximum of one rollout's pair."""
         views, arm = (np.asarray(x, dtype=float) for x in series)
-        counted = np.where(arm > FLOOR, transforms[1](arm), np.nan)  # it alarms above FLOOR only
-        return float(np.nanmax(np.fmax(transforms[0](views), counted)))
+        counted = np.where(arm > FLOOR, self.arm(arm), np.nan)  # it alarms above FLOOR only
+        return float(np.nanmax(np.fmax(self.views(views), counted)))
 
-    surprise = conformal_threshold([peak(r) for r in calibration], alpha)
-    views, tracking = (t.limit(surprise) for t in transforms)
-    return float(views), max(float(tracking), FLOOR)
+    def thresholds(
+        self, calibration: Sequence[tuple[np.ndarray, np.ndarray]], alpha: float
+    ) -> tuple[float, float]:
+        """The thresholds `(views, tracking)`: the conformal threshold at `alpha` of the
+        calibration successes' peaks (`peak`), in each channel's own units
+        (`ViewTransform.limit`), the tracking one at least `FLOOR`."""
+        surprise = conformal_threshold([self.peak(r) for r in calibration], alpha)
+        return float(self.views.limit(surprise)), max(float(self.arm.limit(surprise)), FLOOR)
 
 
 @dataclass(frozen=True)
 class TrackingChannel:
     """The tracking score as an alarm beside the views': the joints' `scale` and the
-    `threshold` of the score, calibrated together with the views' (`union_thresholds`)."""
+    `threshold` of the score, calibrated together with the views' (`TrackingUnion`)."""
 
     scale: TrackingScale
     threshold: float

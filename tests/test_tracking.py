@@ -16,9 +16,9 @@ from monitor.calibration import conformal_threshold
 from monitor.tracking import (
     FLOOR,
     TrackingScale,
+    TrackingUnion,
     tracking_errors,
     tracking_threshold,
-    union_thresholds,
 )
 from scenarios import Scenario
 from twin.constants import CONTROL_PERIOD, JOINT_NAMES, TRACKING_TOLERANCE
@@ -117,7 +117,7 @@ def _pair(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_the_union_of_views_and_tracking_keeps_the_false_alarm_rate_at_most_alpha() -> None:
-    """Calibrated as one statistic (`union_thresholds`), a new success alarms on either channel
+    """Calibrated as one statistic (`TrackingUnion`), a new success alarms on either channel
     with probability at most alpha over many splits of synthetic exchangeable episodes; each
     channel calibrated at alpha on its own alarms on far more."""
     rng = np.random.default_rng(0)
@@ -125,13 +125,13 @@ def test_the_union_of_views_and_tracking_keeps_the_false_alarm_rate_at_most_alph
     reference = [_pair(rng) for _ in range(19)]
     pairs = [_pair(rng) for _ in range(1500)]
     peaks = np.array([[np.nanmax(x) for x in pair] for pair in pairs])
-    union, separate = [], []
+    fitted, union, separate = TrackingUnion.fit(reference), [], []
     for _ in range(splits):
         order = rng.permutation(len(pairs))
         cal, test = order[:calibration], order[calibration:]
-        views, arm = union_thresholds(reference, [pairs[i] for i in cal], alpha)
+        views, arm = fitted.thresholds([pairs[i] for i in cal], alpha)
         union.append(np.mean((peaks[test, 0] > views) | (peaks[test, 1] > arm)))
-        own = [max(conformal_threshold(peaks[cal, k], alpha), FLOOR * k) for k in (0, 1)]
+        own = conformal_threshold(peaks[cal, 0], alpha), tracking_threshold(peaks[cal, 1], alpha)
         separate.append(np.mean((peaks[test, 0] > own[0]) | (peaks[test, 1] > own[1])))
     assert np.mean(union) <= alpha + 0.01
     assert np.mean(union) >= alpha - 1.0 / (calibration + 1) - 0.01  # not vacuous

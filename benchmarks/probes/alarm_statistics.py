@@ -12,7 +12,7 @@ nothing is simulated). Per statistic, the threshold is calibrated exactly as `tw
 calibrates it: the conformal threshold of the calibration successes' episode maxima of the
 statistic of the `--threshold` kind's normalised scores. A `+ tracking` row alarms as `twin run
 --tracking on` does, on either the statistic or the tracking score (its scale fitted on the
-study's reference successes), the two calibrated as one statistic (`union_thresholds`, its
+study's reference successes), the two calibrated as one statistic (`TrackingUnion`, its
 surprises fitted on the same reference successes, normalised). Prints, per row, the
 FDR (a failed rollout that alarms at least once, the paper's rule), the false alarms on the
 held-out successes and their mean rate over 1000 random calibration / held-out splits of all
@@ -40,7 +40,7 @@ from lab.tables import markdown_table
 from monitor.calibration import conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS
 from monitor.statistics import STATISTICS, alarm_series
-from monitor.tracking import TrackingScale, union_thresholds
+from monitor.tracking import TrackingScale, TrackingUnion
 from twin.constants import CONTROL_PERIOD
 
 Series = Callable[[Rollout], np.ndarray]
@@ -108,7 +108,7 @@ def tracked_rows(
 ) -> tuple[list[list[str]], dict[str, dict[str, list[float]]]]:
     """Two rows per named views' alarm series, alone (its conformal threshold) and beside the
     tracking channel as `twin run --tracking on` alarms on both (`name + tracking`: its scale
-    fitted on the `references`, the two calibrated together, `union_thresholds`): the cells of
+    fitted on the `references`, the two calibrated together, `TrackingUnion`): the cells of
     `evaluate`, then the median / p90 time to detection over all modes and per mode; and the
     times per row and mode."""
     scale = TrackingScale.fit([r.tracking_errors() for r in references])
@@ -122,13 +122,12 @@ def tracked_rows(
     modes = list(study.failures)
     rows, times = [], {}
     for name, view in views.items():
-        reference = [(view(r), arm(r)) for r in references]
+        fitted = TrackingUnion.fit([(view(r), arm(r)) for r in references])
 
         def union(
-            calibration: list[list[np.ndarray]],
-            reference: list = reference,  # type: ignore[type-arg]
+            calibration: list[list[np.ndarray]], fitted: TrackingUnion = fitted
         ) -> list[float]:
-            return list(union_thresholds(reference, [(x[0], x[1]) for x in calibration], alpha))
+            return list(fitted.thresholds([(x[0], x[1]) for x in calibration], alpha))
 
         for label, row in ((name, ([view], alone)), (f"{name} + tracking", ([view, arm], union))):
             cells, times[label] = evaluate(study, row)
@@ -188,9 +187,7 @@ def main() -> None:
     encoder, setup, study = open_stored_study(args)
     setup.reference = args.calibration  # as the study fits its normalisations
 
-    references = setup.references()
-    for r in references:  # what the union's surprises are fitted on, as `twin calibrate` does
-        r.normalise(setup.progress, setup.normalisations())
+    references = setup.normalised_references()  # as `twin calibrate` fits the union
 
     def statistic(name: str) -> Series:
         return lambda r: alarm_series(name, r.view_scores(args.scorer, args.view, args.threshold))

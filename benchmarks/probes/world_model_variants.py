@@ -179,9 +179,7 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown variants {unknown}; valid: {', '.join(VARIANTS)}")
     variants = trained_variants(setup, names, keep, train)
-    references = setup.references()
-    for r in references:  # the union with the tracking channel is fitted on their series too
-        r.normalise(setup.progress, setup.normalisations())
+    references = setup.normalised_references()  # the union is fitted on their series too
     everything = [*study.calibration, *study.held_out, *study.failed, *references]
     series: dict[str, dict[int, np.ndarray]] = {
         MONITOR: {id(r): r.view_scores("wm-nc", args.view, "progress") for r in everything}

@@ -54,7 +54,7 @@ class RunParts:
     driving: Driving
     tracking: TrackingChannel | None = None
     """The arm's tracking channel (`monitor.tracking`), with `tracking` on (the views' thresholds
-    then those calibrated beside it: `monitor.tracking.union_thresholds`)."""
+    then those calibrated beside it: `monitor.tracking.TrackingUnion`)."""
 
 
 def build_parts(config: RunConfig, demonstrations: int = DEMONSTRATIONS) -> RunParts:

@@ -30,7 +30,7 @@ from monitor.calibration import JOINT_VIEW, conformal_threshold
 from monitor.normalise import THRESHOLD_KINDS, Normalisation
 from monitor.scoring import SCORERS
 from monitor.statistics import DEFAULT_STATISTIC, STATISTICS, alarm_series, applies
-from monitor.tracking import TrackingScale, union_thresholds
+from monitor.tracking import TrackingScale, TrackingUnion
 from twin.constants import CAMERA_NAMES
 
 MONITOR_VIEWS = (*CAMERA_NAMES, JOINT_VIEW)
@@ -109,7 +109,7 @@ def union_record(
     """The tracking channel's record: its joints' `scale` (`TrackingScale`, fitted on the
     `references`) and `union[statistic][kind][scorer][view]`, the thresholds `[views,
     tracking]` of the views' alarm statistic beside the tracking score
-    (`monitor.tracking.union_thresholds`; every rollout normalised: `Rollout.normalise`)."""
+    (`monitor.tracking.TrackingUnion`; every rollout normalised: `Rollout.normalise`)."""
     scale = TrackingScale.fit([r.tracking_errors() for r in references])
     arm = {id(r): scale.score(r.tracking_errors()) for r in [*references, *calibration]}
 
@@ -123,10 +123,8 @@ def union_record(
             kind: {
                 s: {
                     v: list(
-                        union_thresholds(
-                            pairs(references, s, v, kind, name),
-                            pairs(calibration, s, v, kind, name),
-                            alpha,
+                        TrackingUnion.fit(pairs(references, s, v, kind, name)).thresholds(
+                            pairs(calibration, s, v, kind, name), alpha
                         )
                     )
                     for v in MONITOR_VIEWS
@@ -150,9 +148,7 @@ def calibrate_run(
     monitor."""
     setup.reference = reference
     calibration, _ = setup.successes(CALIBRATION_SEEDS, episodes)
-    references = setup.references()
-    for r in references:
-        r.normalise(setup.progress, setup.normalisations())
+    references = setup.normalised_references()
     out = thresholds_path(setup.monitor_dir, setup.driving.label)
     record = {
         "alpha": alpha,

@@ -75,6 +75,14 @@ class StudySetup:
         reference, _ = self.successes(REFERENCE_SEEDS, self.reference, normalise=False)
         return reference
 
+    def normalised_references(self) -> list[Rollout]:
+        """The `references`, normalised as fitted on themselves (`normalisations`): what the
+        tracking channel's union with the views is fitted on (`monitor.tracking.TrackingUnion`)."""
+        reference = self.references()
+        for r in reference:
+            r.normalise(self.progress, self.normalisations())
+        return reference
+
     @property
     def driver(self) -> Driver:
         return self.driving.driver
