@@ -140,7 +140,8 @@ def test_watch_pauses_the_served_ring_drop_over_ros2(ring_watch: tuple[Path, flo
     cwd, _, expected = ring_watch
     env = {
         **os.environ,
-        "ROS_DOMAIN_ID": str(random.Random(os.getpid()).randint(1, 200)),
+        # ROS 2's safe range on Linux: higher domains put DDS's ports among the ephemeral ones
+        "ROS_DOMAIN_ID": str(random.Random(os.getpid()).randint(1, 101)),
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
     }
     link = ["--transport", "ros2", "--clock", "lockstep"]
@@ -174,6 +175,11 @@ def test_watch_pauses_the_served_ring_drop_over_ros2(ring_watch: tuple[Path, flo
             timeout=600,
         )
         stdout, stderr = served.communicate(timeout=120)
+    except subprocess.TimeoutExpired as late:  # with the served twin's own account
+        served.kill()
+        raise AssertionError(
+            f"{late}; the served twin: {served.communicate()[1][-3000:]}"
+        ) from late
     finally:
         served.kill()
     assert watched.returncode == 0, watched.stderr[-3000:]
