@@ -14,7 +14,7 @@ from lab.closed_loop.config import RunParts
 from lab.closed_loop.record import stop_of, supervision, write_run
 from lab.crtk.config import ServeConfig, WatchConfig
 from lab.crtk.serve import serve_episode
-from lab.crtk.watch import ALIVE_TIMEOUT, SILENT, Watcher
+from lab.crtk.watch import ALIVE_TIMEOUT, Watcher
 from lab.stored import write_json
 from twin.constants import CONTROL_PERIOD
 
@@ -36,7 +36,7 @@ def watch(
             served = serve_episode(serve, transport, stop=lambda: watcher.done)
             watcher.state.ended = watcher.state.ended or "the served episode ended"
         else:  # lockstep: the twin waits for this watch's steps until its episode is over
-            while not (watcher.done and (config.clock == "real" or watcher.silent(SILENT))):
+            while not (watcher.done and (config.clock == "real" or watcher.gone())):
                 time.sleep(STATE_PERIOD)
                 watcher.check_alive(ALIVE_TIMEOUT)
     finally:

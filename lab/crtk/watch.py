@@ -65,6 +65,8 @@ ALIVE_TIMEOUT = 0.5
 the arm (clock `real`)."""
 SILENT = 5.0
 """Wall-clock seconds without `measured_js` after which the arm is gone: the watch ends."""
+NO_ARM = 120.0
+"""Wall-clock seconds a watch waits for the arm's first `measured_js` before it ends."""
 IMAGE_TIMEOUT = 0.5
 """Seconds without a new pair of images before the watchdog stops the arm."""
 
@@ -115,6 +117,7 @@ class Watcher:
         self.run = config.run_config()
         self.lock = threading.Lock()
         """Held by a tick and by `check_alive` (another thread's transport calls the ticks)."""
+        self.began = time.monotonic()
         self.start: float | None = None
         self.stamp = self.now = 0.0
         """The last tick's stamp, and the arm's clock then from its first message (s)."""
@@ -361,6 +364,14 @@ class Watcher:
         entry = self.arm.topics.latest.get("measured_js")
         return entry is not None and time.monotonic() - entry[1] > timeout
 
+    def unheard(self) -> bool:
+        """Whether no `measured_js` has come at all."""
+        return self.arm.topics.latest.get("measured_js") is None
+
+    def gone(self) -> bool:
+        """Whether the arm went silent (`SILENT`) or was never heard."""
+        return self.silent(SILENT) or self.unheard()
+
     def check_alive(self, timeout: float) -> None:
         """For a transport that delivers from another thread: end the watch once the arm is
         disabled or gone (`SILENT`), and with clock `real` stop the arm if no state came for
@@ -372,6 +383,11 @@ class Watcher:
                 return
             if self.silent(SILENT):
                 self.state.ended = "the arm went silent"
+            elif self.unheard() and time.monotonic() - self.began > NO_ARM:
+                self.state.ended = (
+                    f"no {self.config.namespace} measured_js in {NO_ARM:g} s: is the twin "
+                    "served (twin serve) on this transport?"
+                )
             elif self.config.clock == "real" and self.start is not None and self.silent(timeout):
                 reason = f"{WATCHDOG}no measured_js for {timeout * 1e3:.0f} ms"
                 if self.supervisor.hears(reason):
