@@ -264,7 +264,8 @@ def test_a_lockstep_watch_that_never_hears_the_arm_ends_in_one_line(
     )
     metrics = watch_session(config, build_parts(config.run_config()), Loopback(), tmp_path / "out")
     assert metrics["ended"] == (
-        "no PSM1 measured_js in 0.3 s: is the twin served (twin serve) on this transport?"
+        "no PSM1 measured_js in 0.3 s: is the arm (a dVRK or twin serve) publishing on this "
+        "transport?"
     )
     assert metrics["frames"] == 0 and (tmp_path / "out" / "config.json").exists()
 

@@ -374,9 +374,10 @@ class Watcher:
 
     def check_alive(self, timeout: float) -> None:
         """For a transport that delivers from another thread: end the watch once the arm is
-        disabled or gone (`SILENT`), and with clock `real` stop the arm if no state came for
-        `timeout` s, since the tick that would notice never runs (in lockstep the twin waits
-        for this watch: a pause in its messages is the watch's own)."""
+        disabled or gone (`SILENT`) or was never heard (`NO_ARM`), and with clock `real` stop
+        the arm if no state came for `timeout` s, since the tick that would notice never runs
+        (in lockstep the twin waits for this watch: a pause in its messages is the watch's
+        own)."""
         with self.lock:
             self._end(self.now)
             if self.done:
@@ -385,8 +386,8 @@ class Watcher:
                 self.state.ended = "the arm went silent"
             elif self.unheard() and time.monotonic() - self.began > NO_ARM:
                 self.state.ended = (
-                    f"no {self.config.namespace} measured_js in {NO_ARM:g} s: is the twin "
-                    "served (twin serve) on this transport?"
+                    f"no {self.config.namespace} measured_js in {NO_ARM:g} s: is the arm (a dVRK "
+                    "or twin serve) publishing on this transport?"
                 )
             elif self.config.clock == "real" and self.start is not None and self.silent(timeout):
                 reason = f"{WATCHDOG}no measured_js for {timeout * 1e3:.0f} ms"
