@@ -243,11 +243,13 @@ def test_a_real_clock_watch_stops_a_silent_arm_and_a_stale_one(
         assert modes[-1].data == ("intervening" if stale else "nominal")  # no tick, no word
 
 
-def test_a_lockstep_watch_that_never_hears_the_arm_ends_in_one_line(
-    tiny_monitored: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("clock", ["lockstep", "real"])
+def test_a_watch_that_never_hears_the_arm_ends_in_one_line(
+    clock: str, tiny_monitored: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """No twin served: a lockstep watch ends once `NO_ARM` s pass without a first `measured_js`
-    and says what to check, instead of waiting for ever; the run folder holds its config."""
+    """No twin served: a watch on either clock ends once `NO_ARM` s pass without a first
+    `measured_js` and says what to check, instead of waiting for ever (the real clock's watchdog
+    needs a first state); the run folder holds its config."""
     import shutil
 
     from bridge.transport import Loopback
@@ -259,9 +261,7 @@ def test_a_lockstep_watch_that_never_hears_the_arm_ends_in_one_line(
     shutil.copytree(tiny_monitored, tmp_path, dirs_exist_ok=True)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(watching, "NO_ARM", 0.3)
-    config = WatchConfig(
-        task="needle_pickup", policy="expert", encoder="dinov2_tiny", clock="lockstep"
-    )
+    config = WatchConfig(task="needle_pickup", policy="expert", encoder="dinov2_tiny", clock=clock)
     metrics = watch_session(config, build_parts(config.run_config()), Loopback(), tmp_path / "out")
     assert metrics["ended"] == (
         "no PSM1 measured_js in 0.3 s: is the arm (a dVRK or twin serve) publishing on this "
