@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from intervene.handoff import OPERATORS
-from lab.closed_loop.record import metrics_of, write_run
+from lab.closed_loop.folder import write_run
+from lab.closed_loop.record import metrics_of
 from lab.closed_loop.supervised import Scored, SupervisedDriver, run_episode, verdict_of
 from lab.episode import Driver, Frame, Tick, rollout
 from lab.rollouts.store import Rollout

@@ -31,7 +31,8 @@ from intervene.interventions import MotionSettings
 from intervene.supervision import Supervision
 from intervene.supervisor import WATCHDOG, FrozenViews, Mode
 from lab import operators  # noqa: F401  (registers the scripted-expert operator)
-from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate, metrics_of, write_run
+from lab.closed_loop.folder import annotate, write_run
+from lab.closed_loop.record import PSM_LIMITS, RunRecord, metrics_of
 from lab.defaults import HANDOFF_EXTRA_STEPS
 from lab.episode import Driver, Frame, Handover, Tick, rollout, tracking_alarm
 from monitor.calibration import JOINT_VIEW

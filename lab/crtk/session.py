@@ -1,5 +1,5 @@
 """A `twin watch` session: watch until the arm is done (or serve the twin in this process first),
-then write the run record of `twin run` (`lab.closed_loop.record`) and print its summary."""
+then write the run folder of `twin run` (`lab.closed_loop.folder`) and print its summary."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from pathlib import Path
 from bridge.topics import STATE_PERIOD
 from bridge.transport import Transport
 from lab.closed_loop.config import RunParts
-from lab.closed_loop.record import stop_of, supervision, write_run
+from lab.closed_loop.folder import write_run
+from lab.closed_loop.record import stop_of, supervision
 from lab.crtk.config import ServeConfig, WatchConfig
 from lab.crtk.serve import serve_episode
 from lab.crtk.watch import ALIVE_TIMEOUT, Watcher
@@ -50,7 +51,7 @@ def watch(
 def write_watch(
     out: Path, config: WatchConfig, parts: RunParts, metrics: dict, watcher: Watcher
 ) -> None:
-    """The run folder of `twin run` (`lab.closed_loop.record.write_run`); without a frame, the
+    """The run folder of `twin run` (`lab.closed_loop.folder.write_run`); without a frame, the
     config and the metrics alone."""
     limits = parts.thresholds.get(config.scorer, {})
     if watcher.record.rows:

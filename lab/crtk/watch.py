@@ -1,6 +1,6 @@
 """`twin watch`: the monitor (encoder, VAE, world model, the calibrated threshold) and the
 supervisor with its interventions beside any CRTK arm and two image topics: the served twin
-(`twin serve`) or a real dVRK. It writes the run record of `twin run` (`lab.closed_loop.record`).
+(`twin serve`) or a real dVRK. It writes the run folder of `twin run` (`lab.closed_loop.folder`).
 
 A tick runs once per state period (100 Hz on the dVRK: on every `measured_js` with clock
 `real`; in lockstep once all of a period's messages, and the images of its control step, are
@@ -42,7 +42,8 @@ from intervene.motion import MotionLog
 from intervene.supervision import Supervision
 from intervene.supervisor import WATCHDOG, FrozenViews, Mode
 from lab.closed_loop.config import RunParts
-from lab.closed_loop.record import PSM_LIMITS, RunRecord, annotate
+from lab.closed_loop.folder import annotate
+from lab.closed_loop.record import PSM_LIMITS, RunRecord
 from lab.closed_loop.supervised import score_step
 from lab.crtk.config import WatchConfig
 from lab.episode import TRACKING

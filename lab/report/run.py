@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.closed_loop.record import TRACKING, mark_events, run_events, score_column
+from lab.closed_loop.folder import mark_events, run_events
+from lab.closed_loop.record import TRACKING, score_column
 from lab.report.page import escape, image, table, trace_block, write_page
 from lab.stored import read_json
 from lab.train.curves import PLOT as TRAINING_PLOT
