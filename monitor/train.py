@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import copy
 import json
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Protocol
 
 import numpy as np
 import torch
+from torch.optim import Optimizer
 from tqdm import tqdm
 
 from monitor.rnd import RND, RNDConfig
@@ -43,23 +46,56 @@ class MonitorData:
     episodes: np.ndarray
 
 
+class Resume(Protocol):
+    """Where an interrupted training goes on from, stage by stage (`lab.train.resume`)."""
+
+    def restore(
+        self, stage: str, optimizer: Optimizer, rng: np.random.Generator, log: Path | None
+    ) -> tuple[int, list[float]]: ...
+
+    def seconds(self, stage: str) -> float: ...
+
+    def save(
+        self,
+        stage: str,
+        optimizer: Optimizer,
+        rng: np.random.Generator,
+        losses: list[float],
+        log: IO[str] | None,
+        seconds: float,
+        force: bool = False,
+    ) -> None: ...
+
+
+@dataclass(frozen=True)
+class Fitting:
+    """What every stage's training shares: the random generator its batches are drawn from, the
+    loss log, the hook called before each step and the resume point (None: none)."""
+
+    rng: np.random.Generator
+    log: Path | None = None
+    on_step: Callable[[], None] | None = None
+    resume: Resume | None = None
+
+
 def _fit(
     name: str,
     parameters: list[torch.nn.Parameter],
     steps: int,
     lr: float,
     loss_fn: Callable[[], tuple[torch.Tensor, dict[str, float]]],
-    log: Path | None,
-    on_step: Callable[[], None] | None,
+    fitting: Fitting,
 ) -> list[float]:
     optimizer = torch.optim.AdamW(parameters, lr=lr, weight_decay=1e-4)
-    losses: list[float] = []
-    handle = log.open("a") if log else None
+    resume, rng = fitting.resume, fitting.rng
+    done, losses = resume.restore(name, optimizer, rng, fitting.log) if resume else (0, [])
+    before, began = (resume.seconds(name) if resume else 0.0), time.time()
+    handle = fitting.log.open("a") if fitting.log else None
     try:
-        bar = tqdm(range(steps), desc=f"training {name}", unit="step")
+        bar = tqdm(range(done, steps), desc=f"training {name}", unit="step")
         for step in bar:
-            if on_step:
-                on_step()
+            if fitting.on_step:
+                fitting.on_step()
             loss, parts = loss_fn()
             optimizer.zero_grad()
             loss.backward()
@@ -71,6 +107,9 @@ def _fit(
                 handle.write(
                     json.dumps({"stage": name, "step": step, "loss": losses[-1], **parts}) + "\n"
                 )
+            if resume:
+                seconds = before + time.time() - began
+                resume.save(name, optimizer, rng, losses, handle, seconds, step == steps - 1)
     finally:
         if handle:
             handle.close()
@@ -105,10 +144,11 @@ def train_world_model(
     log: Path | None = None,
     on_step: Callable[[], None] | None = None,
     start: FlowWorldModel | None = None,
+    resume: Resume | None = None,
 ) -> tuple[FlowWorldModel, list[float]]:
     """Flow-matching world model on frozen latents `{view: (N, H, W, Z)}` and actions `(N, A)`,
     on their device; with `start`, a copy of that model trained on (its config must be
-    `wm_config`; `start` is left unchanged)."""
+    `wm_config`; `start` is left unchanged); with `resume`, from its saved steps."""
     if start is not None:
         if start.config != wm_config:
             raise ValueError(f"start model's config {start.config} is not {wm_config}")
@@ -143,8 +183,7 @@ def train_world_model(
         train.world_model_steps,
         train.lr,
         wm_loss,
-        log,
-        on_step,
+        Fitting(rng, log, on_step, resume),
     )
     world_model.eval().requires_grad_(False)
     return world_model, curve
@@ -177,12 +216,15 @@ def train_monitor(
     log: Path | None = None,
     on_step: Callable[[], None] | None = None,
     device: str | torch.device = "cpu",
+    resume: Resume | None = None,
 ) -> tuple[MonitorModels, dict[str, list[float]]]:
     """All four stages on `device`; returns the frozen models (there) and the loss curves per
-    stage; `on_step()` is called before every training step."""
+    stage; `on_step()` is called before every training step. With `resume` each stage goes on
+    from its saved steps (a finished one is put back as it ended) and is saved as it trains."""
     device = torch.device(device)
     torch.manual_seed(train.seed)
     rng = np.random.default_rng(train.seed)
+    fitting = Fitting(rng, log, on_step, resume)
     n = len(data.actions)
     curves: dict[str, list[float]] = {}
     vaes: dict[str, FeatureVAE] = {}
@@ -199,7 +241,7 @@ def train_monitor(
             return vae.loss(_frames(features, rng.integers(0, n, train.batch_size), device))
 
         curves[f"vae/{view}"] = _fit(
-            f"vae/{view}", list(vae.parameters()), train.vae_steps, 1e-3, vae_loss, log, on_step
+            f"vae/{view}", list(vae.parameters()), train.vae_steps, 1e-3, vae_loss, fitting
         )
         vae.eval().requires_grad_(False)
         with torch.no_grad():
@@ -215,7 +257,7 @@ def train_monitor(
 
     actions = torch.from_numpy(np.asarray(data.actions, dtype=np.float32)).to(device)
     world_model, curves["world_model"] = train_world_model(
-        latents, actions, data.episodes, wm_config, train, rng, log, on_step
+        latents, actions, data.episodes, wm_config, train, rng, log, on_step, resume=resume
     )
 
     logpzo_config = WorldModelConfig(
@@ -243,7 +285,7 @@ def train_monitor(
         return total, parts
 
     curves["logpzo"] = _fit(
-        "logpzo", list(logpzo.parameters()), train.logpzo_steps, train.lr, logpzo_loss, log, on_step
+        "logpzo", list(logpzo.parameters()), train.logpzo_steps, train.lr, logpzo_loss, fitting
     )
 
     rnds = {view: RND(rnd_config).to(device) for view in wm_config.views}
@@ -258,7 +300,7 @@ def train_monitor(
         return total, parts
 
     params = [p for model in rnds.values() for p in model.predictor.parameters()]
-    curves["rnd"] = _fit("rnd", params, train.rnd_steps, 1e-3, rnd_loss, log, on_step)
+    curves["rnd"] = _fit("rnd", params, train.rnd_steps, 1e-3, rnd_loss, fitting)
     models = MonitorModels(vaes, world_model, logpzo, rnds, encoder).eval()
     for module in (*vaes.values(), world_model, logpzo, *rnds.values()):
         module.requires_grad_(False)

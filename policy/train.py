@@ -8,14 +8,19 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, Protocol
 
 import numpy as np
 import torch
+from torch.optim import Optimizer
 from tqdm import tqdm
 
 from policy.dino_act import DinoACTPolicy, LoadedPolicy, PolicySize, Processor, new_policy
 from twin.constants import ACTION, OBS_IMAGE_FIXED, OBS_IMAGE_WRIST, OBS_STATE
 from twin.encoder import native_bf16
+
+STAGE = "policy"
+"""The one stage of a policy's training, as its resume point names it."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,26 @@ def stats_of(demos: Demonstrations) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
+class Resume(Protocol):
+    """Where an interrupted training goes on from (`lab.train.resume.ResumeFile`)."""
+
+    def restore(
+        self, stage: str, optimizer: Optimizer, rng: np.random.Generator, log: Path | None
+    ) -> tuple[int, list[float]]: ...
+
+    def seconds(self, stage: str) -> float: ...
+
+    def save(
+        self,
+        stage: str,
+        optimizer: Optimizer,
+        rng: np.random.Generator,
+        losses: list[float],
+        log: IO[str] | None,
+        seconds: float,
+    ) -> None: ...
+
+
 @dataclass
 class TrainResult:
     policy: DinoACTPolicy
@@ -123,11 +148,13 @@ def run_training(
     on_step: Callable[[], None] | None = None,
     init: LoadedPolicy | None = None,
     device: str | torch.device = "cpu",
+    resume: Resume | None = None,
 ) -> TrainResult:
     """Train DINOv2-ACT on `demos` on `device`: a fresh one, or (`init`, of the same `size`,
     loaded onto `device`) a trained checkpoint continued with its own normalisation statistics
     and a fresh optimiser state. Writes one JSON line per step to `log_path` and calls
-    `on_step()` before every step."""
+    `on_step()` before every step; with `resume`, goes on from its saved steps and saves there
+    as it trains."""
     if config.state_noise is None:
         raise ValueError("TrainConfig.state_noise is None: give the task's default (0: none)")
     torch.manual_seed(config.seed)
@@ -142,12 +169,13 @@ def run_training(
     optimizer = torch.optim.AdamW(
         policy.get_optim_params(), lr=config.lr, weight_decay=config.weight_decay
     )
-    losses: list[float] = []
+    done, losses = resume.restore(STAGE, optimizer, rng, log_path) if resume else (0, [])
+    before = resume.seconds(STAGE) if resume else 0.0
     step_seconds: list[float] = []
     start = time.time()
-    log = log_path.open("w") if log_path else None
+    log = log_path.open("a" if done else "w") if log_path else None
     try:
-        bar = tqdm(range(config.steps), desc="training policy", unit="step")
+        bar = tqdm(range(done, config.steps), desc="training policy", unit="step")
         for step in bar:
             if on_step:
                 on_step()
@@ -170,9 +198,11 @@ def run_training(
             bar.set_postfix(loss=f"{losses[-1]:.3f}")
             if log:
                 log.write(json.dumps({"step": step, "loss": losses[-1], **parts}) + "\n")
+            if resume:
+                resume.save(STAGE, optimizer, rng, losses, log, before + time.time() - start)
     finally:
         if log:
             log.close()
     policy.eval()
-    seconds = time.time() - start
+    seconds = before + time.time() - start
     return TrainResult(policy, preprocessor, postprocessor, losses, seconds, step_seconds)

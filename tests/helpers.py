@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import torch
 
+from monitor.train import MonitorData
 from twin.constants import JOINT_LOWER, JOINT_UPPER
 
 
@@ -141,3 +142,22 @@ def assert_golden(path: Path, name: str) -> None:
     for key in MACHINE_KEYS:
         actual.pop(key, None)
     _compare(actual, json.loads(golden_path.read_text()), strict, name)
+
+
+def synthetic_episodes(episodes: int = 6, length: int = 20, seed: int = 0) -> MonitorData:
+    """Features whose next frame follows the action: y_{t+1} = y_t + B a_t (smooth, nominal)."""
+    rng = np.random.default_rng(seed)
+    mix = rng.normal(size=(7, 16)) * 0.3
+    features, actions, index = [], [], []
+    for e in range(episodes):
+        y = rng.normal(size=(4, 4, 16))
+        for _ in range(length):
+            a = np.sin(np.arange(7) + rng.normal(0, 0.1))
+            features.append(y.copy())
+            actions.append(a)
+            index.append(e)
+            y = y + (a @ mix)[None, None, :]
+    f = np.asarray(features, dtype=np.float32)
+    return MonitorData(
+        {"fixed": f, "wrist": f.copy()}, np.asarray(actions, np.float32), np.asarray(index)
+    )

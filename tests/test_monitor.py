@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import synthetic_episodes
 
 from monitor.artifacts import MonitorCheckpointError, load_models, save_models
 from monitor.calibration import conformal_threshold
@@ -150,25 +151,6 @@ def test_every_conditioning_mode_gives_a_velocity_of_the_latent_shape(mode: str)
     assert velocity.shape == (3, *SHAPE) and aux is not None and aux.shape == (3, *SHAPE)
     with pytest.raises(ValueError, match="valid: none, mod, tok, tok"):
         WorldModelConfig(conditioning="film")
-
-
-def synthetic_episodes(episodes: int = 6, length: int = 20, seed: int = 0) -> MonitorData:
-    """Features whose next frame follows the action: y_{t+1} = y_t + B a_t (smooth, nominal)."""
-    rng = np.random.default_rng(seed)
-    mix = rng.normal(size=(7, 16)) * 0.3
-    features, actions, index = [], [], []
-    for e in range(episodes):
-        y = rng.normal(size=(4, 4, 16))
-        for _ in range(length):
-            a = np.sin(np.arange(7) + rng.normal(0, 0.1))
-            features.append(y.copy())
-            actions.append(a)
-            index.append(e)
-            y = y + (a @ mix)[None, None, :]
-    f = np.asarray(features, dtype=np.float32)
-    return MonitorData(
-        {"fixed": f, "wrist": f.copy()}, np.asarray(actions, np.float32), np.asarray(index)
-    )
 
 
 @pytest.fixture(scope="module")

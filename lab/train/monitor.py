@@ -21,6 +21,7 @@ from lab.data.recording import (
 )
 from lab.paths import monitor_demos, monitor_dir
 from lab.train.curves import LOG, write_curves
+from lab.train.resume import RESUME, ResumeFile
 from monitor.artifacts import CONFIG, save_models
 from monitor.rnd import RNDConfig
 from monitor.scoring import MonitorModels
@@ -37,6 +38,7 @@ def train_monitor_models(
     train: MonitorTrainConfig,
     log: Path | None = None,
     on_step: Callable[[], None] | None = None,
+    resume: ResumeFile | None = None,
 ) -> tuple[MonitorModels, dict[str, list[float]]]:
     """`monitor.train.train_monitor` with the sizes `twin train monitor` gives `encoder`'s
     features (the VAE on its feature width, RND on the world model's latent shape), on the
@@ -51,6 +53,7 @@ def train_monitor_models(
         log,
         on_step,
         encoder.device,
+        resume,
     )
 
 
@@ -80,9 +83,13 @@ def train_monitor_run(
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     log = out / LOG
-    log.unlink(missing_ok=True)
     (out / CONFIG).unlink(missing_ok=True)  # an interrupted training never looks finished
-    models, curves = train_monitor_models(data, encoder, wm, train, log, on_step)
+    made_of = {"task": task, "demonstrations": str(demos), **recorded_twin(recorded)}
+    made_of |= {"frames": len(data.actions), "encoder": encoder.identity, "wm": asdict(wm)}
+    resume = ResumeFile(out / RESUME, {**made_of, "train": asdict(train)})
+    if not resume.resuming:
+        log.unlink(missing_ok=True)
+    models, curves = train_monitor_models(data, encoder, wm, train, log, on_step, resume)
     meta = {
         "task": task,
         "demonstrations": str(demos),
@@ -90,11 +97,12 @@ def train_monitor_run(
         **recorded_twin(recorded),
         "frames": len(data.actions),
         "train": asdict(train),
-        "training_seconds": round(time.time() - start, 1),
+        "training_seconds": round(time.time() - start + resume.earlier, 1),
         "device": str(encoder.device),
         "final_losses": {k: float(np.mean(v[-50:])) for k, v in curves.items()},
         "encoder_pretrained": encoder.pretrained,
     }
     save_models(out, models, meta)
+    resume.finish()
     write_curves(out)
     return out

@@ -20,6 +20,7 @@ from lab.defaults import policy_action_noise, policy_members, with_task_defaults
 from lab.paths import policy_demos, policy_dir
 from lab.stored import read_json
 from lab.train.curves import LOG, write_curves
+from lab.train.resume import RESUME, ResumeFile
 from policy.dino_act import (
     ENSEMBLE_META,
     TWIN_META,
@@ -132,7 +133,8 @@ def _train_member(
             return
     out.mkdir(parents=True, exist_ok=True)
     (out / TWIN_META).unlink(missing_ok=True)  # an interrupted training never looks finished
-    result = run_training(data, size, config, out / LOG, on_step, init, device)
+    resume = ResumeFile(out / RESUME, {**meta, "train": asdict(config)})
+    result = run_training(data, size, config, out / LOG, on_step, init, device, resume)
     trained = {
         **meta,
         "train": asdict(config),
@@ -142,4 +144,5 @@ def _train_member(
         "final_loss_mean_last_100": float(np.mean(result.losses[-100:])),
     }
     save_policy(out, result.policy, result.preprocessor, result.postprocessor, trained)
+    resume.finish()
     write_curves(out)
