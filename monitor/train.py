@@ -92,7 +92,9 @@ def _fit(
     before, began = (resume.seconds(name) if resume else 0.0), time.time()
     handle = fitting.log.open("a") if fitting.log else None
     try:
-        bar = tqdm(range(done, steps), desc=f"training {name}", unit="step")
+        bar = tqdm(
+            range(done, steps), desc=f"training {name}", total=steps, initial=done, unit="step"
+        )
         for step in bar:
             if fitting.on_step:
                 fitting.on_step()

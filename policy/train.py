@@ -175,7 +175,8 @@ def run_training(
     start = time.time()
     log = log_path.open("a" if done else "w") if log_path else None
     try:
-        bar = tqdm(range(done, config.steps), desc="training policy", unit="step")
+        steps = range(done, config.steps)
+        bar = tqdm(steps, desc="training policy", total=config.steps, initial=done, unit="step")
         for step in bar:
             if on_step:
                 on_step()
