@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import copy
 import json
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,8 +52,6 @@ class Resume(Protocol):
         self, stage: str, optimizer: Optimizer, rng: np.random.Generator, log: Path | None
     ) -> tuple[int, list[float]]: ...
 
-    def seconds(self, stage: str) -> float: ...
-
     def save(
         self,
         stage: str,
@@ -62,7 +59,6 @@ class Resume(Protocol):
         rng: np.random.Generator,
         losses: list[float],
         log: IO[str] | None,
-        seconds: float,
         force: bool = False,
     ) -> None: ...
 
@@ -89,7 +85,6 @@ def _fit(
     optimizer = torch.optim.AdamW(parameters, lr=lr, weight_decay=1e-4)
     resume, rng = fitting.resume, fitting.rng
     done, losses = resume.restore(name, optimizer, rng, fitting.log) if resume else (0, [])
-    before, began = (resume.seconds(name) if resume else 0.0), time.time()
     handle = fitting.log.open("a") if fitting.log else None
     try:
         bar = tqdm(
@@ -110,8 +105,7 @@ def _fit(
                     json.dumps({"stage": name, "step": step, "loss": losses[-1], **parts}) + "\n"
                 )
             if resume:
-                seconds = before + time.time() - began
-                resume.save(name, optimizer, rng, losses, handle, seconds, step == steps - 1)
+                resume.save(name, optimizer, rng, losses, handle, force=step == steps - 1)
     finally:
         if handle:
             handle.close()

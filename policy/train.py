@@ -113,11 +113,12 @@ def stats_of(demos: Demonstrations) -> dict[str, dict[str, np.ndarray]]:
 class Resume(Protocol):
     """Where an interrupted training goes on from (`lab.train.resume.ResumeFile`)."""
 
+    earlier: float
+    """The seconds the training ran before this process."""
+
     def restore(
         self, stage: str, optimizer: Optimizer, rng: np.random.Generator, log: Path | None
     ) -> tuple[int, list[float]]: ...
-
-    def seconds(self, stage: str) -> float: ...
 
     def save(
         self,
@@ -126,7 +127,6 @@ class Resume(Protocol):
         rng: np.random.Generator,
         losses: list[float],
         log: IO[str] | None,
-        seconds: float,
     ) -> None: ...
 
 
@@ -170,13 +170,17 @@ def run_training(
         policy.get_optim_params(), lr=config.lr, weight_decay=config.weight_decay
     )
     done, losses = resume.restore(STAGE, optimizer, rng, log_path) if resume else (0, [])
-    before = resume.seconds(STAGE) if resume else 0.0
     step_seconds: list[float] = []
     start = time.time()
     log = log_path.open("a" if done else "w") if log_path else None
     try:
-        steps = range(done, config.steps)
-        bar = tqdm(steps, desc="training policy", total=config.steps, initial=done, unit="step")
+        bar = tqdm(
+            range(done, config.steps),
+            desc="training policy",
+            total=config.steps,
+            initial=done,
+            unit="step",
+        )
         for step in bar:
             if on_step:
                 on_step()
@@ -200,10 +204,10 @@ def run_training(
             if log:
                 log.write(json.dumps({"step": step, "loss": losses[-1], **parts}) + "\n")
             if resume:
-                resume.save(STAGE, optimizer, rng, losses, log, before + time.time() - start)
+                resume.save(STAGE, optimizer, rng, losses, log)
     finally:
         if log:
             log.close()
     policy.eval()
-    seconds = before + time.time() - start
+    seconds = (resume.earlier if resume else 0.0) + time.time() - start
     return TrainResult(policy, preprocessor, postprocessor, losses, seconds, step_seconds)

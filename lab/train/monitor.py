@@ -84,19 +84,21 @@ def train_monitor_run(
     start = time.time()
     log = out / LOG
     (out / CONFIG).unlink(missing_ok=True)  # an interrupted training never looks finished
-    made_of = {"task": task, "demonstrations": str(demos), **recorded_twin(recorded)}
-    made_of |= {"frames": len(data.actions), "encoder": encoder.identity, "wm": asdict(wm)}
-    resume = ResumeFile(out / RESUME, {**made_of, "train": asdict(train)})
-    if not resume.resuming:
-        log.unlink(missing_ok=True)
-    models, curves = train_monitor_models(data, encoder, wm, train, log, on_step, resume)
-    meta = {
+    trained_on = {
         "task": task,
         "demonstrations": str(demos),
         "action_noise": recorded_action_noise(recorded),
         **recorded_twin(recorded),
         "frames": len(data.actions),
         "train": asdict(train),
+    }
+    key = {**trained_on, "encoder": encoder.identity, "world_model": asdict(wm)}
+    resume = ResumeFile(out / RESUME, key)
+    if not resume.resuming:
+        log.unlink(missing_ok=True)
+    models, curves = train_monitor_models(data, encoder, wm, train, log, on_step, resume)
+    meta = {
+        **trained_on,
         "training_seconds": round(time.time() - start + resume.earlier, 1),
         "device": str(encoder.device),
         "final_losses": {k: float(np.mean(v[-50:])) for k, v in curves.items()},

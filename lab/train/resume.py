@@ -35,16 +35,17 @@ class ResumeFile:
         self.stages: dict[str, dict[str, Any]] = {}
         self.log_bytes: int | None = None
         """How much of the loss log the last save had written (None: nothing to cut back)."""
-        self.saved_at = time.monotonic()
+        self.opened = self.saved_at = time.monotonic()
         self.earlier = 0.0
-        """The seconds that the steps put back (`restore`) took before."""
+        """The seconds the training had run, up to its last save, before this process."""
         if not path.exists():
             return
         with reading(path, f"delete {path} to train from the first step"):
             stored = torch.load(path, map_location="cpu", weights_only=False)
-            stored_key, stages, log_bytes = stored["key"], stored["stages"], stored["log_bytes"]
+            stored_key, stages = stored["key"], stored["stages"]
+            log_bytes, seconds = stored["log_bytes"], float(stored["seconds"])
         if stored_key == self.key:
-            self.stages, self.log_bytes = stages, log_bytes
+            self.stages, self.log_bytes, self.earlier = stages, log_bytes, seconds
             return
         changed = sorted(
             k for k in {*stored_key, *self.key} if stored_key.get(k) != self.key.get(k)
@@ -85,7 +86,6 @@ class ResumeFile:
         if log is not None and log.exists() and self.log_bytes is not None:
             os.truncate(log, self.log_bytes)
             self.log_bytes = None
-        self.earlier += float(saved["seconds"])
         print(f"going on from {self.path}: {stage} at step {len(saved['losses'])}", flush=True)
         return len(saved["losses"]), list(saved["losses"])
 
@@ -96,12 +96,11 @@ class ResumeFile:
         rng: np.random.Generator,
         losses: list[float],
         log: IO[str] | None = None,
-        seconds: float = 0.0,
         force: bool = False,
     ) -> None:
-        """After a finished step: keep `stage`'s state (with the `seconds` its steps took) when
-        `every_s` have passed since the last save, or with `force` (a stage's end); the file is
-        replaced whole."""
+        """After a finished step: keep `stage`'s state when `every_s` have passed since the last
+        save, or with `force` (a stage's end); the file is replaced whole, with the seconds the
+        training has run so far."""
         if not force and time.monotonic() - self.saved_at < self.every_s:
             return
         if log is not None:
@@ -113,17 +112,14 @@ class ResumeFile:
             "torch_rng": torch.get_rng_state(),
             "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None,
             "losses": list(losses),
-            "seconds": seconds,
         }
         written = 0 if log is None else log.tell()
+        seconds = self.earlier + time.monotonic() - self.opened
+        stored = {"key": self.key, "stages": self.stages, "log_bytes": written, "seconds": seconds}
         partial = self.path.with_name(self.path.name + ".partial")
-        torch.save({"key": self.key, "stages": self.stages, "log_bytes": written}, partial)
+        torch.save(stored, partial)
         partial.replace(self.path)
         self.saved_at = time.monotonic()
-
-    def seconds(self, stage: str) -> float:
-        """The seconds the saved steps of `stage` took (0 when none is saved)."""
-        return float(self.stages.get(stage, {}).get("seconds", 0.0))
 
     def finish(self) -> None:
         """The training's model is saved: the resume point is no longer needed."""
